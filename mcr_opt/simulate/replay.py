@@ -18,11 +18,13 @@ replay builds nothing and costs O(n^3) per Newton step at most.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from .. import model
+from ..rig_errors import NOMINAL, RigCondition
 
 FIELD_SUBSTEP_T = 1e-3  # largest field change per continuation sub-step
 GRAD_TOL = 1e-10  # |dU/dq|_inf / k_bar at convergence (dimensionless torque)
@@ -107,12 +109,18 @@ class _Chain:
         self.q = np.zeros((0, 3))
         self.f = 1.0  # fraction of the base segment that is out
         self.perturbation_rad = 0.0
+        self.random_imperfection_rad = 0.0
+        self.rng = None
 
     def imperfection(self, j) -> np.ndarray:
-        """The starting angles of the j-th segment to emerge: zero, or a small pattern that
-        is deterministic and asymmetric in x and z, so a symmetric pitchfork cannot hide."""
+        """The starting angles of the j-th segment to emerge: zero, a small pattern that
+        is deterministic and asymmetric in x and z (so a symmetric pitchfork cannot hide),
+        plus, for an imperfect robot, seeded random angles on all three axes."""
         a = self.perturbation_rad
-        return a * np.array([np.sin(1.3 * j + 0.4), 0.0, np.cos(0.7 * j + 0.2)])
+        q = a * np.array([np.sin(1.3 * j + 0.4), 0.0, np.cos(0.7 * j + 0.2)])
+        if self.random_imperfection_rad:
+            q = q + self.rng.normal(0.0, self.random_imperfection_rad, 3)
+        return q
 
     @property
     def n_free(self) -> int:
@@ -232,53 +240,83 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON):
     return q, H, bool(np.max(np.abs(g)) / k_bar < GRAD_TOL)
 
 
+class Replayer:
+    """The quasi-static robot, one schedule row at a time (the replay and the rig-sim plant).
+
+    ``row(insertion_m, field_T)`` executes one row as the rig does (CONTRACTS 6: the field
+    first, then the advance, unless the condition says otherwise) and returns its
+    :class:`Frame`. See :func:`replay` for the arguments.
+    """
+
+    def __init__(self, design: ChainDesign, segments_per_link: int = 10, start_inserted_m: float = 0.0,
+                 perturbation_rad: float = 0.0, condition: RigCondition | None = None):
+        self.condition = condition or NOMINAL
+        self.k_bar = design.k_bar  # eigenvalues stay in units of the design's own k_bar
+        if self.condition.stiffness_scale != 1.0:
+            design = dc_replace(design, joint_stiffness=design.joint_stiffness * self.condition.stiffness_scale)
+        self.design = design
+        self.chain = _Chain(design, segments_per_link)
+        self.R0 = np.asarray(design.base_rotation, dtype=float)
+        self.origin = np.asarray(design.base_origin_m, dtype=float)
+        self.B_prev = self.condition.applied_field(np.zeros(3))
+        self.chain.perturbation_rad = float(perturbation_rad)
+        self.chain.random_imperfection_rad = float(self.condition.imperfection_rad)
+        self.chain.rng = np.random.default_rng(self.condition.imperfection_seed)
+        for _ in self.chain.pieces_to(start_inserted_m):
+            pass
+        self.H = np.zeros((0, 0))
+
+    def _settle(self, B_base) -> bool:
+        k, m, _ = self.chain.arrays()
+        self.chain.q, self.H, ok = equilibrium(self.chain.q, k, m, B_base, self.k_bar)
+        return ok
+
+    def row(self, insertion_m: float, field_T) -> Frame:
+        chain, R0 = self.chain, self.R0
+        s_target = float(insertion_m)
+        B_commanded = np.asarray(field_T, dtype=float)
+        B_world = self.condition.applied_field(B_commanded)
+        B_prev = self.B_prev
+        converged = True
+        if self.condition.advance_first:
+            for _ in chain.pieces_to(s_target):
+                converged &= self._settle(R0.T @ B_prev)
+        n_sub = max(1, int(np.ceil(np.max(np.abs(B_world - B_prev)) / FIELD_SUBSTEP_T)))
+        for j in range(1, n_sub + 1):
+            converged &= self._settle(R0.T @ (B_prev + (B_world - B_prev) * j / n_sub))
+        for _ in chain.pieces_to(s_target):
+            converged &= self._settle(R0.T @ B_world)
+        self.B_prev = B_world
+        min_eig = float(np.linalg.eigvalsh(self.H)[0]) / self.k_bar if chain.n_free else np.inf
+        _, _, lengths = chain.arrays()
+        pts = (self.origin + model.chain_points(chain.q, lengths) @ R0.T if chain.n_free
+               else self.origin[None, :].copy())
+        return Frame(chain.insertion, B_commanded.copy(), chain.q.copy(), pts,
+                     float(min_eig) if np.isfinite(min_eig) else 0.0,
+                     bool(min_eig > STABLE_TOL), bool(converged))
+
+
 def replay(design: ChainDesign, schedule, segments_per_link: int = 10,
            path_points_m=None, start_inserted_m: float = 0.0,
-           perturbation_rad: float = 0.0) -> ReplayResult:
+           perturbation_rad: float = 0.0, condition: RigCondition | None = None) -> ReplayResult:
     """Replay ``schedule`` (rows of (insertion_m, field_T world)) by continuation.
 
     ``path_points_m`` (N+1, 3 world) enables the Fig. 8 error metrics. A robot that starts
     ``start_inserted_m`` out (straight, no field) serves the free-space ramp of paper
     Sec. II-D; ``perturbation_rad`` gives every segment a small asymmetric starting angle
     as it emerges (an imperfect robot), so that an instability hidden by symmetry shows.
+    ``condition`` replays on a rig that is not the model (:mod:`mcr_opt.rig_errors`): the
+    coils make ``condition.applied_field`` of each row's field, the moduli are scaled,
+    the row's two operations may come in the other order, and emerging segments may start
+    at random angles. Frames keep the *commanded* field; eigenvalues stay in units of the
+    design's own k_bar.
     """
-    chain = _Chain(design, segments_per_link)
-    R0 = np.asarray(design.base_rotation, dtype=float)
-    origin = np.asarray(design.base_origin_m, dtype=float)
-    k_bar = design.k_bar
-    B_prev = np.zeros(3)
-    chain.perturbation_rad = float(perturbation_rad)
-    for _ in chain.pieces_to(start_inserted_m):
-        pass
-    frames: list[Frame] = []
-    all_converged = True
-    H = np.zeros((0, 0))
-    for row in schedule:
-        s_target = float(row[0])
-        B_world = np.asarray(row[1], dtype=float)
-        converged_row = True
-        n_sub = max(1, int(np.ceil(np.max(np.abs(B_world - B_prev)) / FIELD_SUBSTEP_T)))
-        for j in range(1, n_sub + 1):
-            B_base = R0.T @ (B_prev + (B_world - B_prev) * j / n_sub)
-            k, m, _ = chain.arrays()
-            chain.q, H, ok = equilibrium(chain.q, k, m, B_base, k_bar)
-            converged_row &= ok
-        B_base = R0.T @ B_world
-        for _ in chain.pieces_to(s_target):
-            k, m, _ = chain.arrays()
-            chain.q, H, ok = equilibrium(chain.q, k, m, B_base, k_bar)
-            converged_row &= ok
-        min_eig = float(np.linalg.eigvalsh(H)[0]) / k_bar if chain.n_free else np.inf
-        B_prev = B_world
-        _, _, lengths = chain.arrays()
-        pts = origin + model.chain_points(chain.q, lengths) @ R0.T if chain.n_free else origin[None, :].copy()
-        frames.append(Frame(chain.insertion, B_world.copy(), chain.q.copy(), pts,
-                            float(min_eig) if np.isfinite(min_eig) else 0.0,
-                            bool(min_eig > STABLE_TOL), bool(converged_row)))
-        all_converged &= converged_row
+    robot = Replayer(design, segments_per_link, start_inserted_m, perturbation_rad, condition)
+    frames = [robot.row(row[0], row[1]) for row in schedule]
     step_err, mean_err = path_errors(frames, design, segments_per_link, path_points_m)
     return ReplayResult(segments_per_link, frames, step_err, mean_err, max_twist_deg(frames),
-                        all(f.stable for f in frames if len(f.joint_angles_rad)), all_converged)
+                        all(f.stable for f in frames if len(f.joint_angles_rad)),
+                        all(f.converged for f in frames))
 
 
 def max_twist_deg(frames) -> float:
