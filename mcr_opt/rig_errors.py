@@ -192,17 +192,78 @@ class Imperfection(RigErrorClass):
 ERROR_CLASSES: dict[str, type[RigErrorClass]] = {
     c.key: c for c in (StrayField, CoilGain, Misalignment, Stiffness, RowOrder, Imperfection)}
 
-OBJECTIVES = ("worst", "mean", "quantile")
+class RobustObjective(ABC):
+    """How the errors of several rig conditions become one design objective.
+
+    ``value`` aggregates measured errors (reports); ``epigraph`` states the same thing as
+    smooth NLP pieces over per-condition costs ``E`` (CasADi expressions or numbers):
+    it returns (objective, constraints as (expr, lower, upper), new variables as (symbol,
+    lower, upper, start)), using ``sym(name, n)`` to make variables.
+    """
+
+    name = ""
+
+    def __init__(self, quantile: float = 0.9):
+        self.quantile = quantile
+
+    @abstractmethod
+    def value(self, errors) -> float:
+        """The aggregate of measured errors."""
+
+    @abstractmethod
+    def epigraph(self, E: list, sym):
+        """(f, constraints, variables) of the NLP form over costs E."""
+
+
+class WorstCase(RobustObjective):
+    """min max_s E_s, as min tau s.t. E_s <= tau."""
+
+    name = "worst"
+
+    def value(self, errors):
+        return float(np.max(errors))
+
+    def epigraph(self, E, sym):
+        tau = sym("tau", 1)
+        return tau, [(e - tau, -np.inf, 0.0) for e in E], [(tau, 0.0, np.inf, 1.0)]
+
+
+class Mean(RobustObjective):
+    """min mean_s E_s."""
+
+    name = "mean"
+
+    def value(self, errors):
+        return float(np.mean(errors))
+
+    def epigraph(self, E, sym):
+        return sum(E) / len(E), [], []
+
+
+class Quantile(RobustObjective):
+    """The ``quantile`` of the errors; designed through its conditional value at risk
+    (mean of the worst 1 - q share, Rockafellar-Uryasev), a smooth upper bound on it:
+    min z + sum_s s_s / ((1 - q) K), s_s >= E_s - z, s_s >= 0."""
+
+    name = "quantile"
+
+    def value(self, errors):
+        return float(np.quantile(np.asarray(errors, dtype=float), self.quantile))
+
+    def epigraph(self, E, sym):
+        K = len(E)
+        z, s = sym("z", 1), sym("s", K)
+        f = z + sum(s[i] for i in range(K)) / max((1 - self.quantile) * K, 1.0)
+        cons = [(s[i] - E[i] + z, 0.0, np.inf) for i in range(K)]
+        return f, cons, [(z, -np.inf, np.inf, 0.0), (s, 0.0, np.inf, 1.0)]
+
+
+OBJECTIVES: dict[str, type[RobustObjective]] = {c.name: c for c in (WorstCase, Mean, Quantile)}
 
 
 def aggregate(errors_mm, objective: str, quantile: float = 0.9) -> float:
     """The robust objective over scenario errors: worst, mean or a quantile."""
-    e = np.asarray(errors_mm, dtype=float)
-    if objective == "worst":
-        return float(np.max(e))
-    if objective == "mean":
-        return float(np.mean(e))
-    return float(np.quantile(e, quantile))
+    return OBJECTIVES[objective](quantile).value(errors_mm)
 
 
 @dataclass(frozen=True)
@@ -232,6 +293,10 @@ class RobustSpec:
                 fields.update(c.draw(rng))
             out.append(replace(NOMINAL, label=f"draw {i}", **fields))
         return out
+
+    @property
+    def robust_objective(self) -> RobustObjective:
+        return OBJECTIVES[self.objective](self.quantile)
 
     def to_json(self) -> dict:
         return {"classes": {c.key: c.size for c in self.classes}, "objective": self.objective,
@@ -277,3 +342,103 @@ def robust_spec_from_section(sec, present: bool | None = None) -> RobustSpec | N
         raise sec.error(next(iter(table)), "no error class with a size > 0: name at least one of "
                         f"{', '.join(ERROR_CLASSES)}")
     return RobustSpec(tuple(classes), objective, quantile, monte_carlo, seed)
+
+
+# ----------------------------------------------------------------------------- defaults
+# The rig errors a design is judged against when nobody declared any (FINDINGS 9): what a
+# Helmholtz rig of this kind really has. The one place this default lives.
+DEFAULT_ROBUST: dict = {"stray_field_mT": 0.5, "gain": 0.05, "misalignment_deg": 2.0, "stiffness": 0.10,
+                        "advance_first": True}
+
+
+def robust_spec_from_sizes(sizes: dict, file="<robust>", key: str = "robust", **options) -> RobustSpec:
+    """A spec from ``{class key: size}`` (``advance_first``: true/false), checked like the
+    ``[robust]`` table: unknown keys and out-of-range sizes raise :class:`InputError`
+    naming ``file`` and ``key.<class>``. ``options`` are the other :class:`RobustSpec`
+    fields (objective, quantile, monte_carlo, seed)."""
+    from .fileio import Section
+
+    return robust_spec_from_section(Section(file, {**sizes, **options}, f"{key}."), present=True)
+
+
+def default_robust_spec() -> RobustSpec:
+    """:data:`DEFAULT_ROBUST` as a spec."""
+    return robust_spec_from_sizes(DEFAULT_ROBUST, "<default>")
+
+
+def _sizes_of_scenarios(conditions: list[RigCondition]) -> dict:
+    """The smallest class sizes that contain every given scenario (for draws when a
+    solution lists its scenarios but not its classes)."""
+    sizes = {"stray_field_mT": max((float(np.max(np.abs(c.field_offset_T))) / MT for c in conditions), default=0.0),
+             "gain": max((abs(c.gain - 1.0) for c in conditions), default=0.0),
+             "misalignment_deg": max((float(np.degrees(np.max(np.abs(c.misalignment_rad)))) for c in conditions),
+                                     default=0.0),
+             "stiffness": max((abs(c.stiffness_scale - 1.0) for c in conditions), default=0.0),
+             "advance_first": any(c.advance_first for c in conditions),
+             "imperfection_deg": max((float(np.degrees(c.imperfection_rad)) for c in conditions), default=0.0)}
+    return {k: (v if isinstance(v, bool) else float(f"{v:.12g}")) for k, v in sizes.items() if v}
+
+
+def robust_spec_from_json(obj, file="<json>", key: str = "design.robust"):
+    """Read a spec written into a JSON file (a solution's ``design.robust``), tolerantly.
+
+    Accepts what :meth:`RobustSpec.to_json` writes (``{"classes": {...}, "objective": ...}``),
+    CONTRACTS 2's ``{"scenarios": [RigCondition.to_json(), ...], ...}``, or both, plus any
+    other keys (``worst_mm``, ...), which are ignored. Returns ``(spec, scenarios)``:
+    ``scenarios`` is the listed conditions (None when the object lists none: then the
+    spec's own corner scenarios apply). Without ``classes`` the classes are the smallest
+    that contain the listed scenarios. ``None`` (or absent) gives ``(None, None)``; a value
+    that is there but malformed raises :class:`InputError` naming ``file`` and the key.
+    """
+    if obj is None:
+        return None, None
+    if not isinstance(obj, dict):
+        raise InputError(file, key, f"must be an object or null, got {type(obj).__name__}")
+    classes = obj.get("classes")
+    if classes is not None and not isinstance(classes, dict):
+        raise InputError(file, f"{key}.classes", "must be an object {class key: size}")
+    scenarios = None
+    raw = obj.get("scenarios")
+    if raw is not None and not isinstance(raw, list):
+        raise InputError(file, f"{key}.scenarios", "must be a list of rig conditions")
+    if raw is not None and not (classes and not all(isinstance(c, dict) for c in raw)):
+        # a list of conditions; one that is not (labels, say) is ignored when the classes
+        # say what to run, since the classes make the same corner scenarios
+        scenarios = [_condition_from_json(c, file, f"{key}.scenarios[{i}]") for i, c in enumerate(raw)]
+    options = {k: obj[k] for k in ("objective", "quantile", "monte_carlo", "seed") if obj.get(k) is not None}
+    if classes:
+        sizes = {k: (bool(v) if k == RowOrder.key and isinstance(v, (int, float)) else v) for k, v in classes.items()}
+        return _spec_renaming_keys(sizes, options, file, key), scenarios
+    if scenarios is not None:
+        sizes = _sizes_of_scenarios(scenarios) or dict(DEFAULT_ROBUST)  # only the nominal listed
+        return _spec_renaming_keys(sizes, options, file, key), scenarios
+    raise InputError(file, key, "names neither classes nor scenarios")
+
+
+def _spec_renaming_keys(sizes: dict, options: dict, file, key: str) -> RobustSpec:
+    """:func:`robust_spec_from_sizes`, with an error named where it is in the JSON object
+    (``key.classes.<class>`` for a size, ``key.<option>`` for an option)."""
+    try:
+        return robust_spec_from_sizes(sizes, file, key, **options)
+    except InputError as exc:
+        name = exc.key.rsplit(".", 1)[-1]
+        where = f"{key}.{name}" if name in options else f"{key}.classes.{name}"
+        raise InputError(file, where, exc.message) from None
+
+
+def _condition_from_json(c, file, key: str) -> RigCondition:
+    """One listed scenario (``RigCondition.to_json()``), checked; errors name ``key``."""
+    if not isinstance(c, dict):
+        raise InputError(file, key, "must be an object (a rig condition)")
+    try:
+        cond = RigCondition.from_json(c)
+        offset = tuple(float(x) for x in cond.field_offset_T)
+        mis = tuple(float(x) for x in cond.misalignment_rad)
+        if len(offset) != 3 or len(mis) != 2:
+            raise ValueError("field_offset_T needs 3 values, misalignment_rad 2")
+    except (TypeError, ValueError) as exc:
+        raise InputError(file, key, f"is not a rig condition: {exc}") from None
+    values = np.r_[offset, mis, cond.gain, cond.stiffness_scale, cond.imperfection_rad]
+    if not np.all(np.isfinite(values)) or cond.gain <= 0 or cond.stiffness_scale <= 0 or cond.imperfection_rad < 0:
+        raise InputError(file, key, "needs finite values, gain and stiffness_scale > 0, imperfection_rad >= 0")
+    return replace(cond, field_offset_T=offset, misalignment_rad=mis)
