@@ -35,7 +35,10 @@ RATE_HZ, TIMEOUT_S = 2.0, 1.0
 def solution(path: Path, n: int) -> Path:
     rows = [{"insertion_m": 0.001 * (r + 1), "field_T": [0.02 * np.cos(0.2 * r), 0.0, 0.02 * np.sin(0.2 * r)]}
             for r in range(n)]
-    path.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1, "schedule": rows}))
+    # The robot and increment bound the insertion (the runner refuses more): n mm of robot.
+    path.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1, "schedule": rows,
+                                "robot": {"n_links": int(np.ceil(n / 10)), "link_length_m": 0.01},
+                                "insertion": {"increment_m": 0.001, "rate_hz": RATE_HZ}}))
     return path
 
 

@@ -73,7 +73,8 @@ def test_shipped_example_files_agree():
 
 def test_example_rig_dry_run(tmp_path, capsys):
     sol = tmp_path / "sol.json"
-    sol.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1, "schedule": [
+    sol.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1,
+                               "robot": {"n_links": 5, "link_length_m": 0.01}, "schedule": [
         {"insertion_m": 0.001, "field_T": [0.01, 0, 0]}, {"insertion_m": 0.002, "field_T": [0, 0.02, 0]}]}))
     assert main(["run", str(sol), "--rig", str(HARDWARE / "example_rig.toml"), "--dry-run"]) == 0
     out = capsys.readouterr().out
@@ -170,6 +171,7 @@ def test_bad_rig_file(tmp_path, capsys, edit, key):
     rig.write_text(edit(RIG))
     sol = tmp_path / "sol.json"
     sol.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1,
+                               "robot": {"n_links": 5, "link_length_m": 0.01},
                                "schedule": [{"insertion_m": 0.001, "field_T": [0, 0, 0]}]}))
     one_line_error(capsys, ["run", str(sol), "--rig", str(rig), "--dry-run"], str(rig), key)
 
@@ -197,6 +199,7 @@ def test_bad_solution(tmp_path, capsys, solution, key):
     rig = tmp_path / "rig.toml"
     rig.write_text(RIG)
     sol = tmp_path / "sol.json"
+    solution = {"robot": {"n_links": 5, "link_length_m": 0.01}, **solution}  # bounds the insertion
     sol.write_text(json.dumps(solution))
     one_line_error(capsys, ["run", str(sol), "--rig", str(rig), "--dry-run"], str(sol), key)
 
@@ -208,7 +211,9 @@ def test_steps_round_on_the_cumulative_insertion(tmp_path):
     rig.write_text(RIG.replace("steps_per_mm = 200", "steps_per_mm = 10.5"))
     sol = tmp_path / "sol.json"
     schedule = [{"insertion_m": 0.0003 * (r + 1), "field_T": [0, 0, 0]} for r in range(20)]
-    sol.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1, "schedule": schedule}))
+    sol.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1, "schedule": schedule,
+                               "robot": {"n_links": 1, "link_length_m": 0.01},
+                               "insertion": {"increment_m": 0.0003}}))
     rows = read_schedule(sol, read_rig(rig))
     assert sum(r.steps for r in rows) == round(10.5 * 6.0)
     assert {r.steps for r in rows} <= {3, 4}

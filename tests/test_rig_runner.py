@@ -32,10 +32,15 @@ def sim():
         yield rig
 
 
-def write_solution(path: Path, rows) -> Path:
-    """A solution file with just the keys the rig reads (plus one it must ignore)."""
+def write_solution(path: Path, rows, n_links=None, increment_m=0.001) -> Path:
+    """A solution file with just the keys the rig reads (plus one it must ignore): the
+    robot (10 mm links, enough of them for the schedule unless given) and the increment."""
     schedule = [{"insertion_m": ins, "field_T": list(b)} for ins, b in rows]
+    if n_links is None:
+        n_links = max(1, int(np.ceil(max(ins for ins, _ in rows if np.isfinite(ins)) / 0.01 - 1e-9)))
     path.write_text(json.dumps({"format": "mcr-opt/solution", "version": 1, "problem": "test",
+                                "robot": {"n_links": n_links, "link_length_m": 0.01},
+                                "insertion": {"increment_m": increment_m, "rate_hz": 2.0},
                                 "schedule": schedule}))
     return path
 
@@ -93,18 +98,18 @@ def switch_off_time(sim, lost=()):
 
 # ----------------------------------------------------------------------------- streams
 def test_exact_command_stream(sim, tmp_path):
-    # Advance, hold (a field ramp at constant insertion), retract half a millimetre.
+    # Advance, hold (a field ramp at constant insertion), advance half a millimetre.
     sol = write_solution(tmp_path / "sol.json", [(0.001, (0.01, 0.0, -0.005)),
                                                  (0.001, (0.0, 0.004, 0.0)),
-                                                 (0.0005, (0.0, 0.0, 0.03))])
+                                                 (0.0015, (0.0, 0.0, 0.03))])
     log = tmp_path / "run.jsonl"
     assert run_cli(sol, "--rig", write_rig(sim, tmp_path), "--log", log, sim=sim) == 0
     start, end = ["*IDN?", "CURR 0", "OUTP ON"], ["CURR 0", "OUTP OFF"]
     assert sim.supplies["x"].commands() == start + ["CURR 5.0000", "CURR 0.0000", "CURR 0.0000"] + end
     assert sim.supplies["y"].commands() == start + ["CURR 0.0000", "CURR 2.0000", "CURR 0.0000"] + end
     assert sim.supplies["z"].commands() == start + ["CURR -2.5000", "CURR 0.0000", "CURR 15.0000"] + end
-    assert sim.inserter.commands() == ["G0 A0", "G0 A200", "G0 A0", "G0 A-100", "M0"]
-    assert sim.inserter.responder.position_steps == 100
+    assert sim.inserter.commands() == ["G0 A0", "G0 A200", "G0 A0", "G0 A100", "M0"]
+    assert sim.inserter.responder.position_steps == 300
     assert_switched_off(sim)
     entries = read_log(log)
     assert assert_log_complete(entries, 3)["outcome"] == "completed"
@@ -151,10 +156,12 @@ def test_dry_run_prints_the_real_stream_and_opens_no_port(sim, tmp_path, capsys)
     assert times == pytest.approx([r / FAST_HZ for r in range(5)])  # 4 rows + the final hold
 
 
-@pytest.mark.parametrize("case", ["field", "current", "nan", "negative_insertion"])
+@pytest.mark.parametrize("case", ["field", "current", "nan", "negative_insertion", "beyond_robot",
+                                  "backwards", "big_increment", "infinite_insertion", "no_robot"])
 def test_limits_refused_with_exit_2_and_nothing_sent(sim, tmp_path, capsys, case):
     rows = ramp(3)
     rig_kw = {}
+    sol_kw = {}
     if case == "field":
         rows[1] = (0.002, (0.0, 0.0301, 0.0))  # beyond 30 mT on y
         key = "schedule[1].field_T[1]"
@@ -165,10 +172,32 @@ def test_limits_refused_with_exit_2_and_nothing_sent(sim, tmp_path, capsys, case
     elif case == "nan":
         rows[0] = (0.001, (float("nan"), 0.0, 0.0))
         key = "schedule[0].field_T"
-    else:
+    elif case == "negative_insertion":
         rows[2] = (-0.001, (0.0, 0.0, 0.0))
         key = "schedule[2].insertion_m"
-    sol = write_solution(tmp_path / "sol.json", rows)
+    elif case == "beyond_robot":  # 1000 m to a 10 mm robot: today's stepper would try
+        rows[2] = (1000.0, (0.0, 0.0, 0.0))
+        sol_kw = {"n_links": 1, "increment_m": 1e6}
+        key = "schedule[2].insertion_m"
+    elif case == "backwards":
+        rows[2] = (0.0015, (0.0, 0.0, 0.0))
+        key = "schedule[2].insertion_m"
+    elif case == "big_increment":  # 3 mm in one row of a 1 mm problem
+        rows[2] = (0.005, (0.0, 0.0, 0.0))
+        key = "schedule[2].insertion_m"
+    elif case == "infinite_insertion":
+        rows[1] = (float("inf"), (0.0, 0.0, 0.0))
+        key = "schedule[1].insertion_m"
+        sol_kw = {"n_links": 5}
+    else:
+        key = "robot"
+    sol = write_solution(tmp_path / "sol.json", rows, **sol_kw)
+    if case == "infinite_insertion":  # json.dumps writes Infinity, which read_json takes
+        assert "Infinity" in sol.read_text()
+    if case == "no_robot":
+        doc = json.loads(sol.read_text())
+        del doc["robot"]
+        sol.write_text(json.dumps(doc))
     log = tmp_path / "run.jsonl"
     assert run_cli(sol, "--rig", write_rig(sim, tmp_path, **rig_kw), "--log", log, sim=sim) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -11,9 +11,9 @@ simulated instruments. User documentation: docs/rig.md.
 from .coil import CoilModel, fit_coil
 from .config import RigConfig, Row, read_rig, read_schedule
 from .protocols import Inserter, Supply, register
-from .runner import Outcome, Runner, RunLog, dry_run, serial_links
+from .runner import LogFailed, Outcome, Runner, RunLog, dry_run, serial_links
 from .transport import BadReply, DeviceLost, DeviceTimeout, RigFault, SerialLink, Stopped
 
 __all__ = ["CoilModel", "fit_coil", "RigConfig", "Row", "read_rig", "read_schedule", "Inserter",
-           "Supply", "register", "Outcome", "Runner", "RunLog", "dry_run", "serial_links",
+           "Supply", "register", "LogFailed", "Outcome", "Runner", "RunLog", "dry_run", "serial_links",
            "BadReply", "DeviceLost", "DeviceTimeout", "RigFault", "SerialLink", "Stopped"]

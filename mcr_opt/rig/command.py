@@ -1,18 +1,23 @@
 """``mcr-opt run SOLUTION.json --rig RIG.toml [--log RUN.jsonl] [--dry-run]`` (CONTRACTS 6).
 
-Exit 0 when the whole schedule ran; 2 when the solution or rig file is bad or the
-schedule breaks a limit (nothing is sent); 1 on a rig fault; 128 + signal number when
-stopped by SIGINT (130) or SIGTERM (143). The coils are zeroed and off in every case.
+Exit 0 when the whole schedule ran; 2 when the solution or rig file is bad, the
+schedule breaks a limit or the log path is one of the inputs (nothing is sent); 1 on a
+rig fault (including a run log that cannot be written); 128 + signal number when stopped
+by a signal (SIGINT 130, SIGTERM 143, SIGHUP 129, ...; docs/rig.md "Safety"). The coils
+are zeroed and off in every case.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..fileio import refuse_overwrite
 from .config import read_rig, read_schedule
 from .runner import Runner, RunLog, dry_run, serial_links
 
@@ -49,23 +54,66 @@ def run(args) -> int:
         return outcome.exit_code
 
     log_path = Path(args.log) if args.log else default_log_path(args.solution)
+    # The log is appended to: a log path that is the solution or the rig file would
+    # corrupt an input (and the next run would refuse it). Same check as every writer.
+    refuse_overwrite(log_path, args.solution, args.rig, rig.coil_file, option="--log")
     try:
         log_path.parent.mkdir(parents=True, exist_ok=True)
         log = RunLog(log_path)
     except OSError as exc:
         raise InputError(log_path, None, f"cannot open the run log: {exc.strerror or exc}") from None
-    print(f"mcr-opt run: {summary}; log {log_path}", flush=True)
+    _say(f"mcr-opt run: {summary}; log {log_path}", sys.stdout)
     try:
         outcome = Runner(rig, rows, serial_links(rig), log=log,
                          meta={"solution": str(args.solution), "rig": str(args.rig)}).run()
     finally:
         log.close()
-    off = "; ".join(f"{k}: {v}" for k, v in outcome.shutdown.items() if v != "ok")
-    coils = "coils zeroed and off" if not off else f"shutdown incomplete ({off})"
-    if outcome.status == "completed":
-        print(f"mcr-opt run: {outcome.rows_done} rows done, {coils}")
+    coils = shutdown_summary(outcome.shutdown)
+    log_note = f"log {log_path}" if not (outcome.log_error or log.broken) else \
+        f"log {log_path} incomplete ({outcome.log_error or log.broken})"
+    if outcome.status == "completed" and not log.broken:
+        _say(f"mcr-opt run: {outcome.rows_done} rows done, {coils}", sys.stdout)
     else:
         at = "" if outcome.row_in_progress is None else f" at row {outcome.row_in_progress}"
-        print(f"mcr-opt run: {outcome.status}{at} after {outcome.rows_done} rows: {outcome.reason}; "
-              f"{coils}; log {log_path}", file=sys.stderr)
+        _say(f"mcr-opt run: {outcome.status}{at} after {outcome.rows_done} rows: {outcome.reason}; "
+             f"{coils}; {log_note}", sys.stderr)
+        if outcome.status == "completed":  # every row ran, but the log lost its tail
+            return 1
     return outcome.exit_code
+
+
+def shutdown_summary(shutdown: dict) -> str:
+    """What the shutdown achieved, for the one line: a device never opened was never
+    switched on, so it does not make the shutdown incomplete."""
+    failed = "; ".join(f"{k}: {v}" for k, v in shutdown.items() if v not in ("ok", "not opened"))
+    if failed:
+        return f"shutdown incomplete ({failed})"
+    if shutdown and all(v == "not opened" for v in shutdown.values()):
+        return "no port was opened, no current sent"
+    return "coils zeroed and off"
+
+
+def _say(line: str, stream) -> None:
+    """Print one line where the user may no longer be: after SIGHUP the terminal is gone
+    (EIO), a closed pipe gives EPIPE, and a background run writing to its terminal gets
+    SIGTTOU. None of that may turn a safe stop into a traceback or a hang: the line is
+    dropped, and the stream replaced by /dev/null so that the interpreter's flush at exit
+    cannot fail either (the run log has the whole story)."""
+    ttou = getattr(signal, "SIGTTOU", None)
+    previous = None
+    try:
+        if ttou is not None:
+            previous = signal.signal(ttou, signal.SIG_IGN)
+    except ValueError:  # not the main thread: leave the signal alone
+        ttou = None
+    try:
+        print(line, file=stream, flush=True)
+    except (OSError, ValueError):
+        devnull = open(os.devnull, "w", encoding="utf-8")
+        if stream is sys.stdout:
+            sys.stdout = devnull
+        else:
+            sys.stderr = devnull
+    finally:
+        if ttou is not None:
+            signal.signal(ttou, previous if previous is not None else signal.SIG_DFL)

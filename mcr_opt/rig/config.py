@@ -49,6 +49,11 @@ class RigConfig:
     readback: bool
     readback_tolerance_A: float | None
 
+    @property
+    def devices(self) -> tuple[DeviceConfig, ...]:
+        """Every device of the rig, in the order the runner opens them."""
+        return (*self.supplies, self.inserter)
+
 
 @dataclass(frozen=True)
 class Row:
@@ -152,21 +157,51 @@ def check_currents(currents, rig: RigConfig) -> str | None:
     return None
 
 
-def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
-    """Read a solution's ``schedule`` and check every row against the rig's limits.
+def _insertion_bounds(obj: dict, file: str) -> tuple[float, float]:
+    """(robot length, problem increment) [m] that bound a schedule's insertion.
 
-    Only ``format``, ``version`` and ``schedule`` are read; other keys are ignored.
+    The robot's length is ``robot.n_links * robot.link_length_m`` (CONTRACTS 2: both
+    required); the increment is ``insertion.increment_m`` as ``solve`` writes it, or the
+    contract's default of 1 mm for a solution without that (added) key.
+    """
+    robot = obj.get("robot")
+    if not isinstance(robot, dict):
+        raise InputError(file, "robot", "is required (n_links and link_length_m bound the insertion)")
+    n = check_number(robot.get("n_links"), file, "robot.n_links", integer=True, min=1)
+    l = check_number(robot.get("link_length_m"), file, "robot.link_length_m", min=0, min_exclusive=True)
+    increment = 1e-3
+    ins = obj.get("insertion")
+    if ins is not None:
+        if not isinstance(ins, dict):
+            raise InputError(file, "insertion", "must be an object with increment_m")
+        if "increment_m" in ins:
+            increment = check_number(ins["increment_m"], file, "insertion.increment_m", min=0,
+                                     min_exclusive=True)
+    return n * l, increment
+
+
+def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
+    """Read a solution's ``schedule`` and check every row against the robot and the rig.
+
+    Reads ``format``, ``version``, ``robot.n_links``/``link_length_m``, the optional
+    ``insertion.increment_m`` and ``schedule``; other keys are ignored. Refused (exit 2,
+    before any port opens): a non-finite value; an insertion beyond the robot's length;
+    an insertion that goes backwards; an increment beyond the problem's increment (or
+    the rig's ``max_increment_mm``); a field or current beyond the coil limits.
     Steps are rounded on the cumulative insertion, so that rounding never accumulates
     (per row this is ``round(steps_per_mm * increment_mm)`` whenever that is whole).
     """
     file = str(solution_path)
     obj = read_json(solution_path, "mcr-opt/solution", 1)
+    length_m, increment_m = _insertion_bounds(obj, file)
     schedule = obj.get("schedule")
     if not isinstance(schedule, list) or not schedule:
         raise InputError(file, "schedule", "must be a non-empty list of rows")
     rows = []
     position_steps = 0
     previous_m = 0.0
+    # Slack of a nanometre for the floating-point sums that built the schedule.
+    eps_m = 1e-9
     for r, item in enumerate(schedule):
         key = f"schedule[{r}]"
         if not isinstance(item, dict):
@@ -175,18 +210,29 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
             if name not in item:
                 raise InputError(file, f"{key}.{name}", "is required")
         insertion = check_number(item["insertion_m"], file, f"{key}.insertion_m", min=0)
-        field_T = check_array(item["field_T"], file, f"{key}.field_T", (3,))
-        field_mT = field_T * 1e3
-        for k, axis in enumerate(AXES):
-            if abs(field_mT[k]) > rig.max_field_mT[k] + _FIELD_SLACK_mT:
-                raise InputError(file, f"{key}.field_T[{k}]",
-                                 f"B_{axis} = {field_mT[k]:.4g} mT is beyond max_field_mT "
-                                 f"{rig.max_field_mT[k]:g} of {rig.file}")
+        if insertion > length_m + eps_m:
+            raise InputError(file, f"{key}.insertion_m",
+                             f"{insertion * 1e3:.6g} mm is beyond the robot's length {length_m * 1e3:.6g} mm "
+                             "(robot.n_links x robot.link_length_m)")
         increment_mm = (insertion - previous_m) * 1e3
+        if increment_mm < -eps_m * 1e3:
+            raise InputError(file, f"{key}.insertion_m",
+                             f"goes backwards ({previous_m * 1e3:.6g} -> {insertion * 1e3:.6g} mm); "
+                             "the runner only inserts")
+        if increment_mm > increment_m * 1e3 + eps_m * 1e3:
+            raise InputError(file, f"{key}.insertion_m",
+                             f"increment {increment_mm:.6g} mm is beyond the problem's increment "
+                             f"{increment_m * 1e3:.6g} mm (insertion.increment_m)")
         if rig.max_increment_mm is not None and abs(increment_mm) > rig.max_increment_mm + 1e-9:
             raise InputError(file, f"{key}.insertion_m",
                              f"increment {increment_mm:.4g} mm is beyond max_increment_mm "
                              f"{rig.max_increment_mm:g} of {rig.file}")
+        field_T = check_array(item["field_T"], file, f"{key}.field_T", (3,))
+        field_mT = field_T * 1e3
+        why = check_field(field_mT, rig)
+        if why:
+            k, message = why
+            raise InputError(file, f"{key}.field_T[{k}]", message)
         currents = rig.coil.currents_A(field_mT)
         why = check_currents(currents, rig)
         if why:
@@ -196,3 +242,13 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
                         int(target - position_steps)))
         position_steps, previous_m = target, insertion
     return tuple(rows)
+
+
+def check_field(field_mT, rig: RigConfig) -> tuple[int, str] | None:
+    """(axis index, why) if a field component [mT] is beyond ``max_field_mT``, else None."""
+    for k, axis in enumerate(AXES):
+        value = float(field_mT[k])
+        if not np.isfinite(value) or abs(value) > rig.max_field_mT[k] + _FIELD_SLACK_mT:
+            return k, (f"B_{axis} = {value:.4g} mT is beyond max_field_mT "
+                       f"{rig.max_field_mT[k]:g} of {rig.file}")
+    return None

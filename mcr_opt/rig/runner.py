@@ -1,5 +1,6 @@
 """The schedule loop: open, identify, switch on, stream rows on absolute deadlines, and
-always - on a normal end, a fault, Ctrl-C or SIGTERM - zero and switch off.
+always - on a normal end, a fault, a failed log write, a row more than one period late,
+or any catchable signal that would end or suspend the process - zero and switch off.
 
 Command stream of a run (docs/rig.md has an example):
 
@@ -36,26 +37,80 @@ class Outcome:
     exit_code: int = 1
     shutdown: dict = field(default_factory=dict)  # device -> "ok" or what failed
     idn: dict = field(default_factory=dict)
+    log_error: str | None = None  # why the run log is incomplete (None: every line written)
+
+
+class LogFailed(RigFault):
+    """The run log could not be written (full disk, lost mount, unwritable file): the
+    run must not go on without a record, so it stops like any other rig fault."""
 
 
 class RunLog:
-    """JSON Lines run log: appended, one event a line, flushed as it is written."""
+    """JSON Lines run log: appended, one event a line, flushed as it is written.
+
+    A write that fails raises :class:`LogFailed` (the run stops and zeroes the coils);
+    after the first failure the log is ``broken`` and later writes are not attempted,
+    so the shutdown is never delayed by a dead file system.
+    """
 
     def __init__(self, path):
         self.path = str(path)
+        self.broken: str | None = None
         self._fh = open(path, "a", encoding="utf-8")
 
     def write(self, event: str, **fields) -> None:
-        self._fh.write(json.dumps({"event": event, **fields}) + "\n")
-        self._fh.flush()  # to the OS: a killed run keeps every row written so far
+        if self.broken:
+            raise LogFailed(f"run log {self.path}: not written since an earlier failure ({self.broken})")
+        line = json.dumps({"event": event, **fields}) + "\n"
+        try:
+            self._fh.write(line)
+            self._fh.flush()  # to the OS: a killed run keeps every row written so far
+        except (OSError, ValueError) as exc:  # ValueError: the file was closed under us
+            self.broken = getattr(exc, "strerror", None) or str(exc)
+            raise LogFailed(f"run log {self.path}: writing the {event!r} line failed: {self.broken}") from None
 
     def close(self) -> None:
-        self._fh.close()
+        try:
+            self._fh.close()
+        except OSError as exc:  # the buffered tail could not be written: already reported
+            self.broken = self.broken or (exc.strerror or str(exc))
+
+
+# Signals whose default action ends the process (Term or Core) and that a program may
+# catch, plus the three that suspend it (a suspended run would hold the last currents for
+# as long as it stays stopped, so a suspend request is a stop: coils zeroed, then exit).
+# Not here: SIGKILL and SIGSTOP (uncatchable), and the synchronous faults SIGSEGV, SIGBUS,
+# SIGFPE, SIGILL, SIGABRT, SIGSYS, SIGTRAP, which mean the interpreter itself is broken
+# and cannot safely run Python code (docs/rig.md, "Safety", says what covers those).
+_STOP_SIGNAL_NAMES = ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGPIPE", "SIGALRM", "SIGUSR1",
+                      "SIGUSR2", "SIGXCPU", "SIGXFSZ", "SIGVTALRM", "SIGPROF", "SIGIO", "SIGPWR",
+                      "SIGSTKFLT", "SIGTSTP", "SIGTTIN", "SIGTTOU")
+SUSPEND_SIGNALS = tuple(getattr(signal, n) for n in ("SIGTSTP", "SIGTTIN", "SIGTTOU") if hasattr(signal, n))
+
+
+def stop_signals() -> tuple[int, ...]:
+    """Every catchable signal that would end or suspend the run on this platform,
+    including the real-time signals (default action: terminate)."""
+    sigs = {getattr(signal, n) for n in _STOP_SIGNAL_NAMES if hasattr(signal, n)}
+    if hasattr(signal, "SIGRTMIN"):
+        sigs |= set(range(signal.SIGRTMIN, signal.SIGRTMAX + 1))
+    valid = signal.valid_signals() if hasattr(signal, "valid_signals") else sigs
+    return tuple(sorted(s for s in sigs if s in valid))
+
+
+def signal_name(signum: int) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:  # a real-time signal has no name of its own
+        return f"SIGRTMIN+{signum - signal.SIGRTMIN}" if hasattr(signal, "SIGRTMIN") else f"signal {signum}"
 
 
 class _Signals:
-    """SIGINT and SIGTERM raise :class:`Stopped` once; later ones (and any during the
-    shutdown) are only noted, so that nothing interrupts switching the coils off."""
+    """Every signal of :func:`stop_signals` raises :class:`Stopped` once; later ones (and
+    any during the shutdown) are only noted, so that nothing interrupts switching the
+    coils off. While holding, the suspend signals are ignored outright: a background
+    process writing to its terminal gets SIGTTOU on every write, and a noted-and-restarted
+    write would loop."""
 
     def __init__(self):
         self.holding = False
@@ -66,21 +121,28 @@ class _Signals:
         if self.holding:
             self.noted.append(signum)
             return
-        self.holding = True
-        raise Stopped(signum, signal.Signals(signum).name)
+        self.hold()
+        raise Stopped(signum, signal_name(signum))
 
     def hold(self) -> None:
         self.holding = True
+        if self._previous:  # installed (main thread only)
+            for sig in SUSPEND_SIGNALS:
+                if sig in self._previous:
+                    signal.signal(sig, signal.SIG_IGN)
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                self._previous[sig] = signal.signal(sig, self._handler)
+            for sig in stop_signals():
+                try:
+                    self._previous[sig] = signal.signal(sig, self._handler)
+                except (OSError, ValueError):  # reserved by the C library on this platform
+                    pass
         return self
 
     def __exit__(self, *exc):
         for sig, previous in self._previous.items():
-            signal.signal(sig, previous)
+            signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
 
 
 def serial_links(rig: RigConfig):
@@ -108,16 +170,20 @@ class Runner:
 
     # ------------------------------------------------------------------ the run
     def run(self) -> Outcome:
-        """Run the whole schedule; never raises for a rig fault or a signal."""
+        """Run the whole schedule; never raises for a rig fault, a log failure or a signal.
+
+        Whatever ends the run (the last row, a fault, a signal, a failed log write, any
+        exception) passes through the same shutdown before this returns.
+        """
         out = Outcome()
-        self._write("start", rows=len(self.rows), rate_hz=self.rig.rate_hz,
-                    reply_timeout_s=self.rig.reply_timeout_s,
-                    coil_mT_per_A=self.rig.coil.mT_per_A.tolist(),
-                    coil_offset_mT=self.rig.coil.offset_mT.tolist(),
-                    ports={d.name: d.port for d in (*self.rig.supplies, self.rig.inserter)}, **self.meta)
         with _Signals() as signals:
             try:
                 try:
+                    self._write("start", rows=len(self.rows), rate_hz=self.rig.rate_hz,
+                                reply_timeout_s=self.rig.reply_timeout_s,
+                                coil_mT_per_A=self.rig.coil.mT_per_A.tolist(),
+                                coil_offset_mT=self.rig.coil.offset_mT.tolist(),
+                                ports={d.name: d.port for d in self.rig.devices}, **self.meta)
                     self._open_and_start(out)
                     self._stream(out)
                     out.status, out.exit_code = "completed", 0
@@ -131,12 +197,19 @@ class Runner:
             out.shutdown = self.shutdown()
             for link in self.links.values():
                 link.close()
-            self._write("end", outcome=out.status, reason=out.reason, rows_done=out.rows_done,
-                        row_in_progress=out.row_in_progress, shutdown=out.shutdown,
-                        exit_code=out.exit_code, t_s=self._elapsed())
+            try:
+                self._write("end", outcome=out.status, reason=out.reason, rows_done=out.rows_done,
+                            row_in_progress=out.row_in_progress, shutdown=out.shutdown,
+                            exit_code=out.exit_code, t_s=self._elapsed())
+            except LogFailed as exc:
+                out.log_error = out.log_error or str(exc)
+            except BaseException as exc:  # noqa: BLE001 - the coils are off; report, never raise
+                out.log_error = out.log_error or f"end line not written: {type(exc).__name__}: {exc}"
         return out
 
     def _record(self, out: Outcome, exc: BaseException) -> None:
+        if isinstance(exc, LogFailed):
+            out.log_error = str(exc)
         if isinstance(exc, Stopped):
             out.status, out.exit_code = "stopped", 128 + exc.signum
             out.reason = str(exc)
@@ -163,11 +236,20 @@ class Runner:
 
     def _stream(self, out: Outcome) -> None:
         rig = self.rig
+        period = 1.0 / rig.rate_hz
         self._t0 = self.clock()
         for row in self.rows:
             out.row_in_progress = row.index
             # Absolute deadlines: a late row never delays the ones after it.
-            self._wait(self._t0 + row.index / rig.rate_hz)
+            deadline = self._t0 + row.index * period
+            self._wait(deadline)
+            late = self.clock() - deadline
+            if late > period:
+                # The process was suspended (SIGSTOP, a debugger, a starved machine) or a
+                # reply took that long: the overdue rows must not go out as a burst.
+                raise RigFault(f"row {row.index} is {late:.3f} s late (more than one period, "
+                               f"{period:.3f} s): the run was suspended or stalled; stopping "
+                               "instead of sending overdue rows")
             t_s, wall = self._elapsed(), time.time()
             why = check_currents(row.currents_A, rig)  # last guard before the wire
             if why:
@@ -182,7 +264,7 @@ class Runner:
             self._write("row", **entry)
             out.rows_done += 1
         out.row_in_progress = None
-        self._wait(self._t0 + len(self.rows) / rig.rate_hz)  # the last field holds one period too
+        self._wait(self._t0 + len(self.rows) * period)  # the last field holds one period too
 
     def _read_back(self, row: Row) -> list[float]:
         values = [supply.read_current() for supply in self.supplies]

@@ -27,6 +27,33 @@ def add_arguments(parser) -> None:
     parser.add_argument("--echo", action="store_true", help="print every command as it arrives")
 
 
+def write_checked_rig(path, text: str) -> None:
+    """Write the rig file only if ``mcr-opt run`` would accept it: the text goes through
+    the same reader (:func:`~mcr_opt.rig.config.read_rig`) from a temporary file in the
+    target folder first, so rig-sim can never hand out a rig file that ``run`` refuses
+    (e.g. ``--rate-hz 5000`` beyond the reader's 1000 Hz)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from .config import read_rig
+
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".check.toml", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        try:
+            read_rig(tmp)
+        except InputError as exc:
+            raise InputError("command line", exc.key or None,
+                             f"rig-sim would write a rig file that mcr-opt run refuses: {exc.message}") from None
+    finally:
+        os.unlink(tmp)
+    atomic_write_text(target, text)
+
+
 def run(args) -> int:
     for name in ("duration", "rate_hz", "reply_timeout_s"):
         value = getattr(args, name)
@@ -43,7 +70,7 @@ def run(args) -> int:
     try:
         start = time.monotonic()
         rig.start()
-        atomic_write_text(args.out, rig.rig_toml(rate_hz=args.rate_hz, reply_timeout_s=args.reply_timeout_s))
+        write_checked_rig(args.out, rig.rig_toml(rate_hz=args.rate_hz, reply_timeout_s=args.reply_timeout_s))
         for name, inst in rig.instruments.items():
             print(f"{name:<9}{inst.path}")
         print(f"rig file: {args.out}  (mcr-opt run SOLUTION.json --rig {args.out})", flush=True)
