@@ -26,6 +26,7 @@ COMMANDS = {
     "coil-fit": ("mcr_opt.rig.coil_fit_command", "fit the coil mT/A matrix from teslameter data"),
     "rig-sim": ("mcr_opt.rig.simulator_command", "simulated rig on pseudo-terminals for rehearsal"),
     "sweep": ("mcr_opt.sweep.command", "design-space study as many solves on Dask"),
+    "robustness": ("mcr_opt.robustness.command", "replay a solution under rig-error scenarios and Monte-Carlo draws"),
 }
 
 

@@ -112,3 +112,13 @@ def load_solution(path) -> LoadedSolution:
         B = check_array(row.get("field_T"), path, f"schedule[{i}].field_T", (3,))
         schedule.append((s, B))
     return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule)
+
+
+def design_from_solution(sol: LoadedSolution):
+    """``(ChainDesign, schedule, path_points_world)`` of a loaded solution: what every
+    replay of a solution file needs (the path is None when the file has none)."""
+    from .simulate.replay import ChainDesign
+
+    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2,
+                         sol.base_rotation, sol.base_origin_m)
+    return design, sol.schedule, sol.path_points_m

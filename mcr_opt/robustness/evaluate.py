@@ -1,0 +1,269 @@
+"""One design replayed under many rig conditions: the declared scenarios and Monte-Carlo draws.
+
+A design's nominal replay says what the model does; FINDINGS 9-14 show that what the rig
+does can be a different branch entirely (the pancreatic design: 0.45 mm nominal, 18.7 mm
+with a 0.5 mT stray field). So a design is judged by its replay under every corner
+scenario of the declared error classes (one error at a time, full size, both signs) and
+under random draws with every class at once (uniform within its size), each with the
+small random imperfections every real robot has (FINDINGS 14).
+
+Every condition is one independent replay (0.1-0.3 s on the named problems), so they run
+in a process pool (fork: the design is inherited, not pickled per task), one BLAS thread
+per worker (the workers already fill the cores). Workers ignore Ctrl-C; the parent
+terminates them on any exception, so an interrupt stops everything at once and leaves
+no result behind.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..rig_errors import Imperfection, RigCondition, RobustSpec
+from ..simulate.replay import ChainDesign, replay, whole_link_frames
+
+DEFAULT_IMPERFECTION_DEG = 0.006  # FINDINGS 14: ~1e-4 rad, what a real robot always has
+SERIAL_BELOW = 3  # fewer conditions than this: not worth starting processes
+
+
+@dataclass
+class ConditionResult:
+    """The replay of the design under one rig condition, reduced to what a report needs."""
+
+    condition: RigCondition
+    mean_error_mm: float
+    step_errors_mm: list  # per design step t = 1..N
+    stable: bool  # every frame's equilibrium stable
+    converged: bool  # every equilibrium solved to tolerance
+    max_twist_deg: float
+    final_points_m: np.ndarray  # (n_segments + 1, 3) world: the shape at the last row
+    step_points_m: dict = field(default_factory=dict)  # t -> link-end points (t + 1, 3) world
+
+    @property
+    def worst_step(self) -> tuple[int, float]:
+        """(design step t, its error [mm]) of the largest step error."""
+        if not self.step_errors_mm:
+            return 0, float("nan")
+        i = int(np.argmax(self.step_errors_mm))
+        return i + 1, float(self.step_errors_mm[i])
+
+    def to_json(self, points: bool = True) -> dict:
+        t, e = self.worst_step
+        out = {"label": self.condition.label, "condition": self.condition.to_json(),
+               "mean_spatial_error_mm": self.mean_error_mm, "step_mean_error_mm": list(self.step_errors_mm),
+               "worst_step": t, "worst_step_error_mm": e, "stable_throughout": self.stable,
+               "all_converged": self.converged, "max_twist_deg": self.max_twist_deg}
+        if points:
+            out["final_points_m"] = self.final_points_m
+        return out
+
+
+def replay_condition(design: ChainDesign, schedule, path_points_m, condition: RigCondition,
+                     segments_per_link: int = 10) -> ConditionResult:
+    """Replay ``schedule`` on a rig with ``condition`` and keep what the report needs."""
+    r = replay(design, schedule, segments_per_link, path_points_m, condition=condition)
+    S = segments_per_link
+    steps = {t: f.points_m[::S][:t + 1] for t, f in whole_link_frames(r.frames, design.link_length_m,
+                                                                       design.n_links).items()}
+    return ConditionResult(condition, float(r.mean_spatial_error_mm), [float(e) for e in r.step_mean_error_mm],
+                           bool(r.stable_throughout), bool(r.all_converged), float(r.max_twist_deg),
+                           np.asarray(r.frames[-1].points_m), steps)
+
+
+# ----------------------------------------------------------------------------- conditions
+def draw_spec(spec: RobustSpec, imperfection_deg: float) -> RobustSpec:
+    """The spec the Monte-Carlo draws come from: ``spec``, plus random imperfections of
+    ``imperfection_deg`` unless the spec declares its own (declared sizes win)."""
+    if imperfection_deg <= 0 or any(isinstance(c, Imperfection) for c in spec.classes):
+        return spec
+    return replace(spec, classes=tuple(spec.classes) + (Imperfection(imperfection_deg),))
+
+
+def draw_conditions(spec: RobustSpec, n: int, seed: int, imperfection_deg: float) -> list[RigCondition]:
+    """``n`` seeded draws, every class at once (:meth:`RobustSpec.draws`), with imperfections."""
+    return draw_spec(spec, imperfection_deg).draws(n, seed) if n else []
+
+
+def scenario_conditions(spec: RobustSpec, imperfection_deg: float, seed: int,
+                        declared: list[RigCondition] | None = None) -> list[tuple[RigCondition, bool]]:
+    """``(condition, declared)``: the declared scenarios (a solution's own list, else the
+    spec's corners, nominal first), and, when the spec has no imperfection class, one
+    imperfect-nominal row (not declared): it separates what the imperfection alone does
+    from what the rig errors do."""
+    conds = list(declared) if declared is not None else spec.scenarios(include_nominal=True)
+    if not any(c.is_nominal for c in conds):
+        conds.insert(0, RigCondition())
+    out = [(c, True) for c in conds]
+    if imperfection_deg > 0 and not any(isinstance(c, Imperfection) for c in spec.classes):
+        out.append((RigCondition(label=f"imperfect {imperfection_deg:g} deg (seed {seed + 1})",
+                                 imperfection_rad=float(np.radians(imperfection_deg)),
+                                 imperfection_seed=seed + 1), False))
+    return out
+
+
+# ----------------------------------------------------------------------------- parallel runs
+_JOB: tuple | None = None  # (design, schedule, path, S) in a worker, set by _worker_init
+
+
+def _worker_init(job):
+    global _JOB
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; no traceback per worker
+    from .. import limit_blas_threads
+
+    limit_blas_threads(1)
+    _JOB = job
+
+
+def _worker_run(index_condition):
+    index, condition = index_condition
+    design, schedule, path, S = _JOB
+    return index, replay_condition(design, schedule, path, condition, S)
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run_conditions(design: ChainDesign, schedule, path_points_m, conditions: list[RigCondition],
+                   segments_per_link: int = 10, workers: int | None = None,
+                   progress: bool = False, desc: str = "robustness") -> list[ConditionResult]:
+    """Replay under every condition (in order), over ``workers`` processes (default: every
+    core). Any exception, Ctrl-C included, terminates the workers before it propagates."""
+    workers = min(workers or default_workers(), len(conditions))
+    bar = None
+    if progress and conditions:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(conditions), desc=desc, unit="replay", dynamic_ncols=True, leave=False,
+                   file=sys.stderr)
+    try:
+        if workers <= 1 or len(conditions) < SERIAL_BELOW or os.name != "posix":
+            results = []
+            for c in conditions:
+                results.append(replay_condition(design, schedule, path_points_m, c, segments_per_link))
+                if bar is not None:
+                    bar.update(1)
+            return results
+        return _run_pool(design, schedule, path_points_m, conditions, segments_per_link, workers, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _run_pool(design, schedule, path, conditions, S, workers, bar) -> list[ConditionResult]:
+    ctx = multiprocessing.get_context("fork")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=((design, schedule, path, S),))
+    results: list = [None] * len(conditions)
+    try:
+        futures = [pool.submit(_worker_run, (i, c)) for i, c in enumerate(conditions)]
+        for fut in as_completed(futures):
+            i, r = fut.result()
+            results[i] = r
+            if bar is not None:
+                bar.update(1)
+    except BaseException:
+        _terminate(pool)
+        raise
+    pool.shutdown(wait=True)
+    return results
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: pending work cancelled, running workers terminated (the executor
+    has no public way to do this before Python 3.14)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=2.0)
+
+
+# ----------------------------------------------------------------------------- the evaluation
+def distribution(results: list[ConditionResult]) -> dict | None:
+    """Median, 95th percentile, worst and fraction stable of the draws' mean errors."""
+    if not results:
+        return None
+    e = np.array([r.mean_error_mm for r in results], dtype=float)
+    worst = int(np.nanargmax(e)) if np.any(np.isfinite(e)) else 0
+    return {"median_mm": float(np.median(e)), "p95_mm": float(np.percentile(e, 95)),
+            "worst_mm": float(e[worst]), "worst_draw": worst, "mean_mm": float(np.mean(e)),
+            "fraction_stable": float(np.mean([r.stable for r in results])),
+            "fraction_converged": float(np.mean([r.converged for r in results]))}
+
+
+@dataclass
+class Robustness:
+    """Everything a robustness report says about one design."""
+
+    spec: RobustSpec
+    spec_source: str  # where the spec came from: "solution", "<problem file>", "default"
+    scenarios: list  # ConditionResult, the table's rows
+    declared: list  # bool per scenario: declared (True) or the added imperfect row
+    draws: list  # ConditionResult per Monte-Carlo draw
+    seed: int
+    imperfection_deg: float
+    segments_per_link: int
+    path_points_m: np.ndarray
+
+    @property
+    def nominal(self) -> ConditionResult:
+        return next(r for r in self.scenarios if r.condition.is_nominal)
+
+    @property
+    def worst_scenario(self) -> ConditionResult:
+        """Unstable before stable, then the largest mean error."""
+        return max(self.scenarios, key=lambda r: (not r.stable, np.nan_to_num(r.mean_error_mm, nan=np.inf)))
+
+    @property
+    def monte_carlo(self) -> dict | None:
+        return distribution(self.draws)
+
+    def to_json(self) -> dict:
+        worst = self.worst_scenario
+        mc = None
+        if self.draws:
+            mc = {"draws": len(self.draws), "seed": self.seed, "imperfection_deg": self.imperfection_deg,
+                  **self.monte_carlo,
+                  "mean_spatial_error_mm": [r.mean_error_mm for r in self.draws],
+                  "stable_throughout": [r.stable for r in self.draws],
+                  "max_twist_deg": [r.max_twist_deg for r in self.draws],
+                  "conditions": [r.condition.to_json() for r in self.draws]}
+        scen = []
+        for r, d in zip(self.scenarios, self.declared):
+            scen.append({**r.to_json(points=True), "declared": d})
+        return {"segments_per_link": self.segments_per_link,
+                "spec": {**self.spec.to_json(), "source": self.spec_source},
+                "scenarios": scen,
+                "worst_scenario": {"label": worst.condition.label, "mean_spatial_error_mm": worst.mean_error_mm,
+                                   "stable_throughout": worst.stable},
+                "stable_in_all_scenarios": all(r.stable for r in self.scenarios),
+                "monte_carlo": mc}
+
+
+def evaluate(design: ChainDesign, schedule, path_points_m, spec: RobustSpec, *, draws: int | None = None,
+             seed: int | None = None, imperfection_deg: float = DEFAULT_IMPERFECTION_DEG,
+             declared: list[RigCondition] | None = None, spec_source: str = "", segments_per_link: int = 10,
+             workers: int | None = None, progress: bool = False) -> Robustness:
+    """Replay the design under every scenario and ``draws`` Monte-Carlo draws (default
+    ``spec.monte_carlo``; seed default ``spec.seed``), all in one process pool."""
+    n = spec.monte_carlo if draws is None else int(draws)
+    seed = spec.seed if seed is None else int(seed)
+    scen = scenario_conditions(spec, imperfection_deg, seed, declared)
+    mc = draw_conditions(spec, n, seed, imperfection_deg)
+    results = run_conditions(design, schedule, path_points_m, [c for c, _ in scen] + mc, segments_per_link,
+                             workers, progress)
+    k = len(scen)
+    return Robustness(spec, spec_source, results[:k], [d for _, d in scen], results[k:], seed,
+                      float(imperfection_deg), segments_per_link, np.asarray(path_points_m, dtype=float))
