@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from mcr_opt.design import multistart as ms
-from mcr_opt.problem import load_problem
+from mcr_opt.problem_files import load_problem
 
 from common import write_result
 

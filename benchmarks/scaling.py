@@ -30,7 +30,7 @@ import numpy as np
 from mcr_opt.design import multistart as ms
 from mcr_opt.design.residual import ResidualNLP
 from mcr_opt.design.schedule import interpolated_schedule
-from mcr_opt.problem import load_problem
+from mcr_opt.problem_files import load_problem
 
 from common import write_result
 

@@ -2,9 +2,11 @@
 
 Each subcommand lives in its own module, which provides ``add_arguments(parser)`` and
 ``run(args) -> int``; only the module of the command being run is imported, so start-up
-stays fast and one room's heavy imports (cvxpy, scipy) never slow another's. Bad input (:class:`InputError`) prints one line and exits
-2 (CONTRACTS 4a); any other failure prints one line and exits 1 (set MCR_OPT_DEBUG=1 for
-the traceback).
+stays fast and one room's heavy imports (cvxpy, scipy) never slow another's. Bad input
+(:class:`InputError`) prints one line and exits 2 (CONTRACTS 4a); an output refused by its
+writer (:class:`OutputError`, e.g. a NaN bound for a JSON file) prints one line and exits 1;
+running out of memory prints one line and exits 1; any other failure prints one line and
+exits 1 (set MCR_OPT_DEBUG=1 for the traceback).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import importlib
 import os
 import sys
 
-from .errors import InputError
+from .errors import InputError, OutputError
 
 # name -> (module, one-line help)
 COMMANDS = {
@@ -65,6 +67,14 @@ def main(argv=None) -> int:
     except InputError as exc:
         print(str(exc), file=sys.stderr)
         return 2
+    except OutputError as exc:
+        print(f"mcr-opt {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except MemoryError:
+        if os.environ.get("MCR_OPT_DEBUG"):
+            raise
+        print(f"mcr-opt {args.command}: error: out of memory", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("mcr-opt: interrupted", file=sys.stderr)
         return 130

@@ -1,32 +1,97 @@
 """Problem files (CONTRACTS 4): read once, check every value at the door, freeze.
 
+This module parses and validates *text* only, and imports nothing above the core
+(fileio, robot). Two keys name other files whose resolution needs higher layers:
+``[robot] material = "file.toml"`` (calibration) and ``[path] centerline = "file.csv"``
+(path planning). :func:`parse_problem` takes them as resolvers passed in; the usual
+entry point, :func:`mcr_opt.problem_files.load_problem`, passes the toolkit's own, so
+the dependency arrows point down only.
+
 Beyond the contract's keys (all of which mean exactly what it says) a problem may hold:
 ``[base_frame] origin_mm, rotation``; ``[magnetization] directions`` (profile "fixed":
 one body-frame direction per link, normalised on reading, zero rows for unmagnetised
-links); ``[path] design_steps = "all" | "final"``; ``[path] centerline`` beside
-``joint_angles_deg`` (then the centerline is planned and must agree within
-``centerline_tolerance_deg``, default 1); ``[solver] options`` (passed to IPOPT
-unchanged, over our defaults), ``workers`` (processes; 0 = one per core) and
-``max_evaluations`` (replays per start of the continuation formulation, default 60); ``[report] compare_moduli_kPa,
-compare_core_diameter_mm, ramp_rows, perturbation_deg`` (the free-space ramp comparison:
-one [Ex, Ey, Ez] or a list of them, with one core diameter or a list).
+links); ``[robot] material_group`` (default "reinforced" with a braid core, else
+"unreinforced"); ``[field] parametrization = "steps" | "rows"`` (default "steps": one
+field per design step, rows interpolated between them; "rows": every 1-increment row's
+field is free; ``solve --field`` overrides it); ``[field] max_change_mT_per_row`` (the
+largest change of any field component from one schedule row to the next, default 2 mT
+or max_mT if smaller; used with "rows"); ``[path] design_steps = "all" | "final"``;
+``[path] centerline`` beside ``joint_angles_deg`` (then the centerline is planned and must
+agree within ``centerline_tolerance_deg``, default 1); ``[solver] options`` (passed to
+IPOPT unchanged, over our defaults; strings and numbers only, checked against IPOPT by
+:func:`mcr_opt.problem_files.load_problem`), ``workers`` (processes; 0 = one per core) and
+``max_evaluations`` (replays per start of the continuation formulation, default 60);
+``[report] compare_moduli_kPa, compare_core_diameter_mm, ramp_rows, perturbation_deg``
+(the free-space ramp comparison: one [Ex, Ey, Ez] or a list of them, with one core
+diameter or a list); ``[robust]`` (field-error scenarios to design against; its keys are
+read by :func:`mcr_opt.rig_errors.robust_spec_from_section`).
+
+Every number has a range a real robot, coil and rig can have; outside it the file is
+refused by key (exit 2). The ranges (lab units, as in the file):
+
+=============================  ==========================================
+robot.n_links                  1 .. 200 (integer)
+robot.link_length_mm           0.1 .. 1000
+robot.diameter_mm              0.05 .. 50
+robot.core_diameter_mm         0 .. < diameter_mm
+robot.magnetization_kA_per_m   > 0 .. 2000 (NdFeB itself is ~1000)
+robot.moduli_kPa, report.*     0.1 .. 1e8 (0.1 kPa gel .. 100 GPa)
+base_frame.origin_mm           within +-10000 (10 m) per axis
+field.max_mT                   > 0 .. 1000
+field.fixed_mT                 within +-max_mT per axis
+field.max_change_mT_per_row    > 0 .. max_mT
+path.joint_angles_deg          -180 .. 180
+path.centerline_tolerance_deg  > 0 .. 180
+insertion.increment_mm         0.01 .. link_length_mm, dividing it, <= 50 per link
+insertion.rate_hz              0.01 .. 100
+solver.starts                  1 .. 10000
+solver.seed                    0 .. 2^32 - 1
+solver.workers                 0 .. 256
+solver.max_evaluations         1 .. 100000
+report.ramp_rows               1 .. 10000
+report.perturbation_deg        0 .. 10
+=============================  ==========================================
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
 from .errors import InputError
-from .fileio import Section, read_toml
+from .fileio import Section, check_array, check_number, read_toml
 from .robot import Robot
 
 PROFILES = ("free", "planar", "tip_driven", "fixed")
 FORMULATIONS = ("continuation", "residual")
 DEFAULT_FORMULATION = "continuation"
 DEFAULT_STARTS = {"continuation": 8, "residual": 32}
+FIELD_PARAMETRIZATIONS = ("steps", "rows")
+DEFAULT_MAX_CHANGE_MT_PER_ROW = 2.0
+
+# bounds of the lab-unit keys (see the module docstring's table)
+N_LINKS = (1, 200)
+LINK_LENGTH_MM = (0.1, 1000.0)
+DIAMETER_MM = (0.05, 50.0)
+MAGNETIZATION_KA_PER_M = 2000.0
+MODULI_KPA = (0.1, 1e8)
+COORDINATE_MM = 10000.0
+MAX_FIELD_MT = 1000.0
+INCREMENT_MM_MIN = 0.01
+MAX_INCREMENTS_PER_LINK = 50
+RATE_HZ = (0.01, 100.0)
+STARTS = (1, 10000)
+SEED_MAX = 2**32 - 1
+WORKERS_MAX = 256
+MAX_EVALUATIONS = (1, 100000)
+
+# (material file, group, problem file, key of the reference) -> (Ex, Ey, Ez) in kPa
+MaterialResolver = Callable[[Path, str, Path, str], tuple]
+# (centerline CSV, robot) -> (joint angles (N, 3) rad, planning report dict)
+CenterlinePlanner = Callable[[Path, Robot], tuple]
 
 
 @dataclass(frozen=True)
@@ -63,6 +128,9 @@ class Problem:
     ipopt_options: dict = field(default_factory=dict)
     report: RampReport | None = None
     planning_report: dict | None = None  # set when the path came from a centerline
+    field_parametrization: str = "steps"  # "steps" | "rows" (CONTRACTS 2, design)
+    max_field_change_T: float = DEFAULT_MAX_CHANGE_MT_PER_ROW * 1e-3  # per component, per row
+    robust: Any = None  # rig_errors.RobustSpec, or None without a [robust] table
 
     @property
     def segments_per_link(self) -> int:
@@ -78,85 +146,147 @@ class Problem:
         return np.asarray(B_world, dtype=float) @ self.base_rotation  # R0^T B, row form
 
 
-def _rotation(sec: Section, name: str) -> np.ndarray:
-    if not sec.has(name):
-        return np.eye(3)
-    r = sec.array(name, (3, 3))
-    if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
-        raise sec.error(name, "must be a proper rotation matrix (orthonormal, det +1)")
-    return r
+def parse_problem(path, overrides: dict | None = None, *,
+                  resolve_material: MaterialResolver | None = None,
+                  plan_centerline: CenterlinePlanner | None = None) -> Problem:
+    """Read and validate a problem file; ``overrides`` replace ``[solver]``/``[field]`` values.
 
-
-def load_problem(path, overrides: dict | None = None) -> Problem:
-    """Read and validate a problem file; ``overrides`` replace ``[solver]`` values."""
+    ``overrides`` keys (None values are ignored): ``formulation``, ``starts``, ``seed``,
+    ``workers``, ``max_evaluations`` (over ``[solver]``) and ``field_parametrization``
+    (over ``[field] parametrization``); each is checked like the file's key and named by
+    its command-line flag. ``resolve_material`` and ``plan_centerline`` turn the file
+    references into numbers (see the module docstring); without them such a problem is
+    refused by key.
+    """
     path = Path(path)
+    overrides = {k: v for k, v in (overrides or {}).items() if v is not None}
     top = Section(path, read_toml(path))
     name = top.string("name", required=True)
     description = top.string("description", "")
+    robot = _robot(top, path, resolve_material)
+    parts: dict[str, Any] = {}
+    parts.update(_base_frame(top))
+    parts.update(_magnetization(top, robot))
+    parts.update(_field(top, overrides))
+    parts.update(_path(top, path, robot, plan_centerline))
+    parts.update(_insertion(top, robot))
+    parts.update(_solver(top, overrides))
+    parts.update(_report(top, path, robot, parts["fixed_field_T"]))
+    parts.update(_robust(top))
+    top.finish()
+    return Problem(name=name, description=description, file=str(path), robot=robot, **parts)
 
-    rsec = top.sub("robot", required=True)
-    n_links = int(rsec.number("n_links", required=True, integer=True, min=1, max=200))
-    link_mm = rsec.number("link_length_mm", required=True, min=0, min_exclusive=True)
-    d_mm = rsec.number("diameter_mm", required=True, min=0, min_exclusive=True)
-    core_mm = rsec.number("core_diameter_mm", 0.0, min=0)
+
+# ----------------------------------------------------------------------------- tables
+def _robot(top: Section, path: Path, resolve_material: MaterialResolver | None) -> Robot:
+    """[robot]: geometry, magnetization and moduli (inline, or from a material file)."""
+    sec = top.sub("robot", required=True)
+    n_links = int(sec.number("n_links", required=True, integer=True, min=N_LINKS[0], max=N_LINKS[1]))
+    link_mm = sec.number("link_length_mm", required=True, min=LINK_LENGTH_MM[0], max=LINK_LENGTH_MM[1])
+    d_mm = sec.number("diameter_mm", required=True, min=DIAMETER_MM[0], max=DIAMETER_MM[1])
+    core_mm = sec.number("core_diameter_mm", 0.0, min=0)
     if core_mm >= d_mm:
-        raise rsec.error("core_diameter_mm", f"must be smaller than diameter_mm ({d_mm})")
-    magnet = rsec.number("magnetization_kA_per_m", required=True, min=0, min_exclusive=True)
-    has_moduli, has_material = rsec.has("moduli_kPa"), rsec.has("material")
+        raise sec.error("core_diameter_mm", f"must be smaller than diameter_mm ({d_mm})")
+    magnet = sec.number("magnetization_kA_per_m", required=True, min=0, min_exclusive=True,
+                        max=MAGNETIZATION_KA_PER_M)
+    has_moduli, has_material = sec.has("moduli_kPa"), sec.has("material")
     if has_moduli == has_material:
-        raise rsec.error("moduli_kPa", "give exactly one of moduli_kPa or material")
+        raise sec.error("moduli_kPa", "give exactly one of moduli_kPa or material")
     if has_moduli:
-        moduli_kPa = tuple(rsec.array("moduli_kPa", (3,), min=1e-9))
-        if min(moduli_kPa) <= 0:
-            raise rsec.error("moduli_kPa", "must be positive")
+        moduli_kPa = tuple(check_moduli(sec.raw("moduli_kPa"), sec.file, sec.key("moduli_kPa"), (3,)))
     else:
-        moduli_kPa = _material_moduli(path, rsec, core_mm)
-    rsec.finish()
-    robot = Robot(n_links, link_mm * 1e-3, d_mm * 1e-3, core_mm * 1e-3, magnet * 1e3,
-                  tuple(float(x) * 1e3 for x in moduli_kPa))
+        material = sec.string("material")
+        group = sec.string("material_group", "reinforced" if core_mm > 0 else "unreinforced")
+        if resolve_material is None:
+            raise sec.error("material", "this reader cannot resolve material files "
+                            "(use mcr_opt.problem_files.load_problem)")
+        moduli_kPa = resolve_material(path.parent / material, group, path, sec.key("material"))
+        # a material file is input too: its moduli get the same range as inline ones
+        moduli_kPa = tuple(check_moduli(list(moduli_kPa), path, sec.key("material"), (3,)))
+    sec.finish()
+    return Robot(n_links, link_mm * 1e-3, d_mm * 1e-3, core_mm * 1e-3, magnet * 1e3,
+                 tuple(float(x) * 1e3 for x in moduli_kPa))
 
-    bsec = top.sub("base_frame")
-    origin = bsec.array("origin_mm", (3,), [0.0, 0.0, 0.0]) * 1e-3
-    rotation = _rotation(bsec, "rotation")
-    bsec.finish()
 
-    msec = top.sub("magnetization")
-    profile = msec.string("profile", "free", choices=PROFILES)
+def check_moduli(value, file, key, shape) -> np.ndarray:
+    """Pseudo-moduli [kPa] within MODULI_KPA (0.1 kPa gel .. 100 GPa steel-like)."""
+    return check_array(value, file, key, shape, min=MODULI_KPA[0], max=MODULI_KPA[1])
+
+
+def _base_frame(top: Section) -> dict:
+    """[base_frame]: where the insertion point sits in the coil frame, and how it is turned."""
+    sec = top.sub("base_frame")
+    origin = sec.array("origin_mm", (3,), [0.0, 0.0, 0.0], min=-COORDINATE_MM, max=COORDINATE_MM) * 1e-3
+    rotation = np.eye(3)
+    if sec.has("rotation"):
+        rotation = sec.array("rotation", (3, 3))
+        if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6) or np.linalg.det(rotation) < 0:
+            raise sec.error("rotation", "must be a proper rotation matrix (orthonormal, det +1)")
+    sec.finish()
+    return {"base_origin_m": origin, "base_rotation": rotation}
+
+
+def _magnetization(top: Section, robot: Robot) -> dict:
+    """[magnetization]: the profile, and for "fixed" the body-frame direction per link."""
+    sec = top.sub("magnetization")
+    profile = sec.string("profile", "free", choices=PROFILES)
     directions = None
     if profile == "fixed":
-        directions = msec.array("directions", (n_links, 3), required=True)
+        directions = sec.array("directions", (robot.n_links, 3), required=True, min=-1e6, max=1e6)
         norms = np.linalg.norm(directions, axis=1)
         nonzero = norms > 1e-12
         if not np.any(nonzero):
-            raise msec.error("directions", "at least one link must be magnetized")
+            raise sec.error("directions", "at least one link must be magnetized")
         directions = directions.copy()
         directions[nonzero] /= norms[nonzero, None]
-    elif msec.has("directions"):
-        raise msec.error("directions", 'only allowed with profile = "fixed"')
-    msec.finish()
+    elif sec.has("directions"):
+        raise sec.error("directions", 'only allowed with profile = "fixed"')
+    sec.finish()
+    return {"profile": profile, "fixed_directions": directions}
 
-    fsec = top.sub("field")
-    max_mT = fsec.number("max_mT", 30.0, min=0, min_exclusive=True, max=1000)
+
+def _field(top: Section, overrides: dict) -> dict:
+    """[field]: the coil's per-axis limit, an optional fixed field, how the schedule is free."""
+    sec = top.sub("field")
+    max_mT = sec.number("max_mT", 30.0, min=0, min_exclusive=True, max=MAX_FIELD_MT)
     fixed = None
-    if fsec.has("fixed_mT"):
-        fixed_mT = fsec.array("fixed_mT", (3,))
+    if sec.has("fixed_mT"):
+        fixed_mT = sec.array("fixed_mT", (3,))
         if np.any(np.abs(fixed_mT) > max_mT):
-            raise fsec.error("fixed_mT", f"exceeds the per-axis limit max_mT = {max_mT}")
+            raise sec.error("fixed_mT", f"exceeds the per-axis limit max_mT = {max_mT}")
         fixed = fixed_mT * 1e-3
-    fsec.finish()
+    parametrization = sec.string("parametrization", "steps", choices=FIELD_PARAMETRIZATIONS)
+    if "field_parametrization" in overrides:
+        parametrization = overrides["field_parametrization"]
+        if parametrization not in FIELD_PARAMETRIZATIONS:
+            raise InputError("--field", None, f"must be one of {', '.join(FIELD_PARAMETRIZATIONS)}; "
+                             f"got {parametrization!r}")
+    change = sec.number("max_change_mT_per_row", min(DEFAULT_MAX_CHANGE_MT_PER_ROW, max_mT),
+                        min=0, min_exclusive=True, max=max_mT)
+    sec.finish()
+    return {"max_field_T": max_mT * 1e-3, "fixed_field_T": fixed, "field_parametrization": parametrization,
+            "max_field_change_T": change * 1e-3}
 
-    psec = top.sub("path", required=True)
-    design_steps = psec.string("design_steps", "all", choices=("all", "final"))
+
+def _path(top: Section, path: Path, robot: Robot, plan_centerline: CenterlinePlanner | None) -> dict:
+    """[path]: the desired joint angles, given or planned from a centerline (or both, checked)."""
+    sec = top.sub("path", required=True)
+    design_steps = sec.string("design_steps", "all", choices=("all", "final"))
     planning_report = None
-    has_angles, has_centerline = psec.has("joint_angles_deg"), psec.has("centerline")
+    has_angles, has_centerline = sec.has("joint_angles_deg"), sec.has("centerline")
     if not (has_angles or has_centerline):
-        raise psec.error("joint_angles_deg", "give joint_angles_deg or centerline (or both)")
-    tolerance = psec.number("centerline_tolerance_deg", 1.0, min=0, min_exclusive=True)
+        raise sec.error("joint_angles_deg", "give joint_angles_deg or centerline (or both)")
+    tolerance = sec.number("centerline_tolerance_deg", 1.0, min=0, min_exclusive=True, max=180)
+    q = None
     if has_angles:
-        q = np.radians(psec.array("joint_angles_deg", (n_links, 3), min=-180, max=180))
+        q = np.radians(sec.array("joint_angles_deg", (robot.n_links, 3), min=-180, max=180))
     if has_centerline:
-        planned, planning_report = _plan_centerline(path, psec, robot)
-        if not has_angles:
+        centerline = sec.string("centerline")
+        if plan_centerline is None:
+            raise sec.error("centerline", "this reader cannot plan centerlines "
+                            "(use mcr_opt.problem_files.load_problem)")
+        planned, planning_report = plan_centerline(path.parent / centerline, robot)
+        if q is None:
             q = planned
         else:
             # both: the angles are the path, the centerline is where they came from;
@@ -164,84 +294,94 @@ def load_problem(path, overrides: dict | None = None) -> Problem:
             worst = float(np.degrees(np.max(np.abs(planned - q))))
             planning_report = {**planning_report, "max_difference_deg": worst}
             if worst > tolerance:
-                raise psec.error("centerline", f"plans to joint angles up to {worst:.2f} deg away from "
-                                 f"joint_angles_deg (centerline_tolerance_deg = {tolerance})")
-    psec.finish()
+                raise sec.error("centerline", f"plans to joint angles up to {worst:.2f} deg away from "
+                                f"joint_angles_deg (centerline_tolerance_deg = {tolerance})")
+    sec.finish()
+    return {"path_joint_angles_rad": q, "design_steps": design_steps, "planning_report": planning_report}
 
-    isec = top.sub("insertion")
-    inc_mm = isec.number("increment_mm", 1.0, min=0, min_exclusive=True)
-    rate = isec.number("rate_hz", 2.0, min=0, min_exclusive=True, max=1000)
+
+def _insertion(top: Section, robot: Robot) -> dict:
+    """[insertion]: the rig's increment (whole segments per link) and its rate."""
+    sec = top.sub("insertion")
+    link_mm = robot.link_length_m * 1e3
+    inc_mm = sec.number("increment_mm", 1.0, min=INCREMENT_MM_MIN, max=link_mm)
+    rate = sec.number("rate_hz", 2.0, min=RATE_HZ[0], max=RATE_HZ[1])
     ratio = link_mm / inc_mm
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise isec.error("increment_mm", f"must divide link_length_mm ({link_mm}) into whole segments")
-    if round(ratio) > 50:
-        raise isec.error("increment_mm", "more than 50 increments per link is not supported")
-    isec.finish()
+        raise sec.error("increment_mm", f"must divide link_length_mm ({link_mm:g}) into whole segments")
+    if round(ratio) > MAX_INCREMENTS_PER_LINK:
+        raise sec.error("increment_mm", f"more than {MAX_INCREMENTS_PER_LINK} increments per link "
+                        "is not supported")
+    sec.finish()
+    return {"increment_m": inc_mm * 1e-3, "rate_hz": rate}
 
-    ssec = top.sub("solver")
-    overrides = overrides or {}
-    file_formulation = ssec.string("formulation", DEFAULT_FORMULATION, choices=FORMULATIONS)
+
+_SOLVER_BOUNDS = {"starts": STARTS, "seed": (0, SEED_MAX), "workers": (0, WORKERS_MAX),
+                  "max_evaluations": MAX_EVALUATIONS}
+
+
+def _solver(top: Section, overrides: dict) -> dict:
+    """[solver]: formulation, multistart size, seed, processes and IPOPT options."""
+    sec = top.sub("solver")
+    file_formulation = sec.string("formulation", DEFAULT_FORMULATION, choices=FORMULATIONS)
     formulation = overrides.get("formulation") or file_formulation
     if formulation not in FORMULATIONS:
         raise InputError("--formulation", None, f"must be one of {', '.join(FORMULATIONS)}")
-    starts = int(ssec.number("starts", DEFAULT_STARTS[formulation], integer=True, min=1, max=10000))
-    seed = int(ssec.number("seed", 0, integer=True, min=0))
-    workers = int(ssec.number("workers", 0, integer=True, min=0, max=256))
-    max_evaluations = int(ssec.number("max_evaluations", 60, integer=True, min=1, max=100000))
-    options = ssec.raw("options", {})
+    defaults = {"starts": DEFAULT_STARTS[formulation], "seed": 0, "workers": 0, "max_evaluations": 60}
+    values = {}
+    for key, (lo, hi) in _SOLVER_BOUNDS.items():
+        values[key] = int(sec.number(key, defaults[key], integer=True, min=lo, max=hi))
+        if key in overrides:
+            flag = "--" + key.replace("_", "-")
+            values[key] = int(check_number(overrides[key], flag, None, integer=True, min=lo, max=hi))
+    options = sec.raw("options", {})
     if not isinstance(options, dict):
-        raise ssec.error("options", "must be a table of IPOPT options")
-    ssec.finish()
-    starts = int(overrides.get("starts") or starts)
-    seed = int(overrides["seed"]) if overrides.get("seed") is not None else seed
-    workers = int(overrides["workers"]) if overrides.get("workers") is not None else workers
-    max_evaluations = int(overrides.get("max_evaluations") or max_evaluations)
-
-    report = None
-    if top.has("report"):
-        rep = top.sub("report")
-        raw = rep.raw("compare_moduli_kPa", required=True)
-        nested = isinstance(raw, list) and bool(raw) and isinstance(raw[0], list)
-        compare = rep.array("compare_moduli_kPa", (None, 3) if nested else (3,), min=1e-9).reshape(-1, 3) * 1e3
-        core_raw = rep.raw("compare_core_diameter_mm", 0.0)
-        cores = rep.array("compare_core_diameter_mm", (len(compare),) if isinstance(core_raw, list) else (),
-                          min=0) * 1e-3
-        cores = np.broadcast_to(cores, (len(compare),))
-        if np.any(cores >= robot.diameter_m):
-            raise rep.error("compare_core_diameter_mm", "must be smaller than diameter_mm")
-        compare = tuple(tuple(float(x) for x in row) for row in compare)
-        compare_core = tuple(float(c) for c in cores)
-        rows = int(rep.number("ramp_rows", 20, integer=True, min=1, max=10000))
-        pert = np.radians(rep.number("perturbation_deg", 0.5, min=0, max=10))
-        rep.finish()
-        if fixed is None:
-            raise InputError(path, "report", "the ramp comparison needs [field] fixed_mT")
-        report = RampReport(compare, compare_core, rows, float(pert))
-    top.finish()
-
-    return Problem(name=name, description=description, file=str(path), robot=robot,
-                   base_origin_m=origin, base_rotation=rotation, profile=profile,
-                   fixed_directions=directions, max_field_T=max_mT * 1e-3, fixed_field_T=fixed,
-                   path_joint_angles_rad=q, design_steps=design_steps, increment_m=inc_mm * 1e-3,
-                   rate_hz=rate, formulation=formulation, starts=starts, seed=seed, workers=workers,
-                   max_evaluations=max_evaluations,
-                   ipopt_options=dict(options), report=report, planning_report=planning_report)
+        raise sec.error("options", "must be a table of IPOPT options")
+    for opt, value in options.items():
+        # IPOPT takes strings, integers and reals; TOML booleans, arrays and tables have no
+        # IPOPT meaning (IPOPT's switches are the strings "yes" / "no")
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            raise sec.error(f"options.{opt}", f"must be a string or a number (IPOPT switches are "
+                            f'"yes"/"no"), got {value!r}')
+        if isinstance(value, float):
+            check_number(value, sec.file, sec.key(f"options.{opt}"))
+    sec.finish()
+    return {"formulation": formulation, **values, "ipopt_options": dict(options)}
 
 
-def _material_moduli(problem_path: Path, rsec: Section, core_mm: float):
-    """Moduli from a calibration MATERIAL.toml (CONTRACTS 5), group chosen by the core."""
-    material = rsec.string("material")
-    group = rsec.string("material_group", "reinforced" if core_mm > 0 else "unreinforced")
-    from .calibration.material import load_material_moduli  # calibration room
+def _report(top: Section, path: Path, robot: Robot, fixed_field_T) -> dict:
+    """[report]: the free-space ramp comparison against other materials (paper Sec. II-D)."""
+    if not top.has("report"):
+        return {"report": None}
+    sec = top.sub("report")
+    raw = sec.raw("compare_moduli_kPa", required=True)
+    nested = isinstance(raw, list) and bool(raw) and isinstance(raw[0], list)
+    compare = check_moduli(raw, sec.file, sec.key("compare_moduli_kPa"),
+                           (None, 3) if nested else (3,)).reshape(-1, 3) * 1e3
+    if len(compare) > 20:
+        raise sec.error("compare_moduli_kPa", f"at most 20 comparison materials, got {len(compare)}")
+    core_raw = sec.raw("compare_core_diameter_mm", 0.0)
+    cores = sec.array("compare_core_diameter_mm", (len(compare),) if isinstance(core_raw, list) else (),
+                      min=0) * 1e-3
+    cores = np.broadcast_to(cores, (len(compare),))
+    if np.any(cores >= robot.diameter_m):
+        raise sec.error("compare_core_diameter_mm", "must be smaller than diameter_mm")
+    rows = int(sec.number("ramp_rows", 20, integer=True, min=1, max=10000))
+    pert = np.radians(sec.number("perturbation_deg", 0.5, min=0, max=10))
+    sec.finish()
+    if fixed_field_T is None:
+        raise InputError(path, "report", "the ramp comparison needs [field] fixed_mT")
+    return {"report": RampReport(tuple(tuple(float(x) for x in row) for row in compare),
+                                 tuple(float(c) for c in cores), rows, float(pert))}
 
-    return load_material_moduli((problem_path.parent / material), group, problem_path, rsec.key("material"))
 
+def _robust(top: Section) -> dict:
+    """[robust]: field-error scenarios to design against (read by :mod:`mcr_opt.rig_errors`)."""
+    if not top.has("robust"):
+        return {"robust": None}
+    sec = top.sub("robust")
+    # rig_errors sits beside problem in the core (it knows coil errors, not planning or
+    # calibration); imported here so that problems without the table never need it
+    from .rig_errors import robust_spec_from_section
 
-def _plan_centerline(problem_path: Path, psec: Section, robot: Robot):
-    """Joint angles from ``[path] centerline`` by the path planner (minimum strain energy)."""
-    centerline = psec.string("centerline")
-    from .planning.planner import plan_from_csv  # path-planning room
-
-    result = plan_from_csv(problem_path.parent / centerline, robot.n_links, robot.link_length_m,
-                           robot.joint_stiffness)
-    return result.joint_angles_rad, result.report()
+    return {"robust": robust_spec_from_section(sec, present=True)}  # an empty table is an error

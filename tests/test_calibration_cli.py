@@ -10,7 +10,7 @@ from mcr_opt.calibration.material import load_material_moduli
 from mcr_opt.calibration.synthetic import ramps_csv, specimens_toml, make_example, write_example
 from mcr_opt.cli import main
 from mcr_opt.errors import InputError
-from mcr_opt.problem import load_problem
+from mcr_opt.problem_files import load_problem
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +152,7 @@ SPEC_CASES = [
     ("missing-key", "magnetization_kA_per_m = 100.0\n", "",
      r"specimens.toml: R-bend-1.magnetization_kA_per_m: is required"),
     ("negative-diameter", "diameter_mm = 2.0\n", "diameter_mm = -2.0\n",
-     r"specimens.toml: R-bend-1.diameter_mm: must be > 0"),
+     r"specimens.toml: R-bend-1.diameter_mm: must be >= 0.05"),
     ("unknown-key", "group = ", "colour = \"red\"\ngroup = ", r"specimens.toml: R-bend-1.colour: unknown key"),
     ("core", "core_diameter_mm = 1.0\n", "core_diameter_mm = 2.5\n",
      r"specimens.toml: R-bend-1.core_diameter_mm: must be smaller than diameter_mm"),

@@ -11,7 +11,7 @@ from mcr_opt.cli import main
 from mcr_opt.design.continuation import ContinuationDesign
 from mcr_opt.design.multistart import multistart
 from mcr_opt.design.residual import ResidualNLP, step_diagnostics
-from mcr_opt.problem import load_problem
+from mcr_opt.problem_files import load_problem
 from problem_text import braided_problem
 
 ROOT = Path(__file__).resolve().parents[1]

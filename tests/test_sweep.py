@@ -81,3 +81,20 @@ def test_bad_base_problem_names_the_base_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1
     assert "base.toml: robot.n_links: " in err
+
+
+def test_foreign_output_folder_refused_before_the_cluster_starts(tmp_path, capsys, monkeypatch):
+    """OUT is replaced as a unit: a folder holding other files is refused at once."""
+    import distributed
+
+    def must_not_start(*args, **kwargs):
+        raise AssertionError("the cluster started before the output folder was checked")
+
+    monkeypatch.setattr(distributed, "LocalCluster", must_not_start)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    rc = main(["sweep", str(write(tmp_path)), "-o", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "notes.txt" in err[0], err
+    assert (out / "notes.txt").read_text() == "mine"

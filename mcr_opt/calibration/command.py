@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
+from ..fileio import refuse_overwrite
 from .data import read_ramps, read_specimens
 from .fit import DEFAULT_MAX_ANGLE_DEG, MODELS, calibrate
 from .figures import save_fit_figure, save_residual_figure
@@ -50,16 +51,23 @@ def run(args) -> int:
     if args.seed < 0:
         raise InputError("--seed", None, f"must be >= 0, got {args.seed}")
 
+    out = Path(args.output)
+    figures = [] if args.no_figures else [
+        (Path(args.figures) if args.figures else out.parent) / f"{out.stem}{tail}"
+        for tail in ("_fit.png", "_residuals.png")]
+    # no output may replace an input (checked before the fit, which takes seconds)
+    refuse_overwrite(out, args.ramps, args.specimens, option="-o")
+    for fig in figures:
+        refuse_overwrite(fig, args.ramps, args.specimens, out, option="--figures")
+
     specimens = read_specimens(args.specimens)
     ramps = read_ramps(args.ramps, specimens, specimens_file=args.specimens)
     cal = calibrate(ramps, specimens, model=args.model, max_angle_deg=max_angle,
                     bootstrap=args.bootstrap, seed=args.seed)
 
-    out = Path(args.output)
-    if not args.no_figures:
-        folder = Path(args.figures) if args.figures else out.parent
-        save_fit_figure(cal, folder / f"{out.stem}_fit.png")
-        save_residual_figure(cal, folder / f"{out.stem}_residuals.png")
+    if figures:
+        save_fit_figure(cal, figures[0])
+        save_residual_figure(cal, figures[1])
     base = out.parent.resolve()
     write_material(out, cal, {"ramps": _relative(args.ramps, base), "specimens": _relative(args.specimens, base)})
 

@@ -15,6 +15,14 @@ from ..fileio import Section, check_number, data_lines, read_text, read_toml
 MODES = ("bending", "twisting")
 COLUMNS = ("specimen", "mode", "repetition", "field_mT", "angle_deg")
 MAX_FIELD_MT = 1000.0  # far beyond any coil; a larger value is a unit slip (T vs mT)
+# Specimen ranges (the problem file's, mcr_opt.problem, for the same quantities; a
+# specimen may be longer than a link, up to a metre):
+LENGTH_MM = (0.1, 1000.0)
+DIAMETER_MM = (0.05, 50.0)
+MAGNETIZATION_KA_PER_M = 2000.0
+MAX_SPECIMENS = 1000
+MAX_READINGS = 100_000  # rows of RAMPS.csv: a ramp is tens of readings; the bootstrap refits all
+MAX_REPETITION = 10_000
 
 
 @dataclass(frozen=True)
@@ -52,17 +60,20 @@ def read_specimens(path) -> dict[str, Specimen]:
     table = read_toml(path)
     if not table:
         raise InputError(path, None, "holds no specimen tables")
+    if len(table) > MAX_SPECIMENS:
+        raise InputError(path, None, f"{len(table)} specimens; at most {MAX_SPECIMENS}")
     specimens = {}
     for name, value in table.items():
         if not isinstance(value, dict):
             raise InputError(path, name, "must be a table of one specimen ([name] with length_mm, ...)")
         sec = Section(path, value, f"{name}.")
-        length = sec.number("length_mm", required=True, min=0, min_exclusive=True)
-        diameter = sec.number("diameter_mm", required=True, min=0, min_exclusive=True)
+        length = sec.number("length_mm", required=True, min=LENGTH_MM[0], max=LENGTH_MM[1])
+        diameter = sec.number("diameter_mm", required=True, min=DIAMETER_MM[0], max=DIAMETER_MM[1])
         core = sec.number("core_diameter_mm", required=True, min=0)
         if core >= diameter:
             raise sec.error("core_diameter_mm", f"must be smaller than diameter_mm ({diameter})")
-        magnet = sec.number("magnetization_kA_per_m", required=True, min=0, min_exclusive=True)
+        magnet = sec.number("magnetization_kA_per_m", required=True, min=0, min_exclusive=True,
+                            max=MAGNETIZATION_KA_PER_M)
         group = sec.string("group", required=True)
         if not group.strip():
             raise sec.error("group", "must not be empty")
@@ -93,6 +104,8 @@ def read_ramps(path, specimens: dict[str, Specimen], specimens_file="SPECIMENS.t
     index = {col: header.index(col) for col in COLUMNS}
     if len(rows) == 1:
         raise InputError(path, None, "has a header but no readings")
+    if len(rows) - 1 > MAX_READINGS:
+        raise InputError(path, None, f"{len(rows) - 1} readings; at most {MAX_READINGS}")
 
     out = {c: [] for c in COLUMNS}
     line_numbers = []
@@ -118,7 +131,7 @@ def read_ramps(path, specimens: dict[str, Specimen], specimens_file="SPECIMENS.t
         if mode_of.setdefault(name, mode) != mode:
             raise InputError(path, where("mode"), f"specimen {name!r} was {mode_of[name]} on an earlier line; "
                              "one specimen, one magnetization, one mode")
-        rep = _number(cell("repetition"), path, where("repetition"), integer=True, min=0)
+        rep = _number(cell("repetition"), path, where("repetition"), integer=True, min=0, max=MAX_REPETITION)
         field = _number(cell("field_mT"), path, where("field_mT"), min=-MAX_FIELD_MT)
         if field > MAX_FIELD_MT:
             raise InputError(path, where("field_mT"), f"must be <= {MAX_FIELD_MT} mT, got {field!r}")

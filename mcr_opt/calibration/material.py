@@ -23,6 +23,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..fileio import Section, atomic_write_text, read_toml, toml_value
+from ..problem import MODULI_KPA
 from .fit import Calibration, ModeFit
 
 FORMAT = "mcr-opt/material"
@@ -113,7 +114,6 @@ def load_material_moduli(material_path, group: str, problem_path, key: str):
         if lacking:
             raise gsec.error("moduli_kPa", f"group {group!r} lacks {', '.join(lacking)} (no "
                              f"{'twisting' if 'Ez' in lacking else 'bending'} data in the calibration)")
-    moduli = gsec.array("moduli_kPa", (3,), min=0)
-    if moduli.min() <= 0:
-        raise gsec.error("moduli_kPa", "must be positive")
+    # the problem file's range for moduli (0.1 kPa .. 100 GPa)
+    moduli = gsec.array("moduli_kPa", (3,), min=MODULI_KPA[0], max=MODULI_KPA[1])
     return tuple(float(v) for v in moduli)

@@ -5,8 +5,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..fileio import atomic_write_json, atomic_write_text
-from ..problem import FORMULATIONS, load_problem
+from ..fileio import OutputFolder, atomic_write_json, atomic_write_text
+from ..problem import FIELD_PARAMETRIZATIONS, FORMULATIONS
+from ..problem_files import load_problem
+
+# what OUTDIR may hold: a folder of these only is replaced as a whole by the next solve
+OUTPUT_FILES = ("solution.json", "report.txt", "*.png")
 
 
 def add_arguments(p):
@@ -14,6 +18,9 @@ def add_arguments(p):
     p.add_argument("-o", "--out", metavar="OUTDIR", required=True,
                    help="folder for solution.json, the figures and report.txt")
     p.add_argument("--formulation", choices=FORMULATIONS, help="override [solver] formulation")
+    p.add_argument("--field", choices=FIELD_PARAMETRIZATIONS, dest="field_parametrization",
+                   help="override [field] parametrization: one field per design step (steps) "
+                        "or every schedule row free (rows)")
     p.add_argument("--starts", type=int, help="override [solver] starts")
     p.add_argument("--seed", type=int, help="override [solver] seed")
     p.add_argument("--max-evaluations", type=int,
@@ -34,10 +41,12 @@ def run(args) -> int:
         raise InputError("--seed", None, f"must be >= 0, got {args.seed}")
     problem = load_problem(args.problem, {"formulation": args.formulation, "starts": args.starts,
                                           "seed": args.seed, "workers": args.workers,
-                                          "max_evaluations": args.max_evaluations})
+                                          "max_evaluations": args.max_evaluations,
+                                          "field_parametrization": args.field_parametrization})
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(out, None, "output path exists and is not a folder")
+    # checked now, before the long computation: a file in the way, foreign files in
+    # the folder or an unwritable parent are refused at once (exit 2)
+    folder = OutputFolder(out, owned=OUTPUT_FILES)
 
     from . import figures
     from .multistart import multistart
@@ -56,20 +65,22 @@ def run(args) -> int:
     if problem.planning_report is not None:
         extra["planning"] = problem.planning_report
     solution = build_solution(problem, best, results, seconds, steps, extra)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "solution.json", solution)
-    atomic_write_text(out / "report.txt", text + "\n")
-    if not args.no_figures:
-        robot = problem.robot
-        figures.shapes_figure(path_points_world(problem), best.replay, robot.link_length_m, robot.n_links,
-                              out / "shapes.png", f"{problem.name} ({problem.formulation}): "
-                              f"mean error {best.replay.mean_spatial_error_mm:.2f} mm")
-        figures.magnetization_figure(best.directions, robot.link_length_m, out / "magnetization.png",
-                                     f"{problem.name}: magnetization ({problem.profile})")
-        figures.fields_figure(best.schedule, robot.link_length_m, problem.max_field_T, out / "fields.png",
-                              f"{problem.name}: schedule")
-        if problem.report is not None:
-            figures.ramp_figure(extra["ramp_report"], out / "ramp.png")
+    # every file goes into a hidden staging folder that replaces OUTDIR only when all are
+    # written: a failure (or a kill) part-way leaves the previous solution intact
+    with folder.staging() as tmp:
+        atomic_write_json(tmp / "solution.json", solution)
+        atomic_write_text(tmp / "report.txt", text + "\n")
+        if not args.no_figures:
+            robot = problem.robot
+            figures.shapes_figure(path_points_world(problem), best.replay, robot.link_length_m, robot.n_links,
+                                  tmp / "shapes.png", f"{problem.name} ({problem.formulation}): "
+                                  f"mean error {best.replay.mean_spatial_error_mm:.2f} mm")
+            figures.magnetization_figure(best.directions, robot.link_length_m, tmp / "magnetization.png",
+                                         f"{problem.name}: magnetization ({problem.profile})")
+            figures.fields_figure(best.schedule, robot.link_length_m, problem.max_field_T, tmp / "fields.png",
+                                  f"{problem.name}: schedule")
+            if problem.report is not None:
+                figures.ramp_figure(extra["ramp_report"], tmp / "ramp.png")
     print(text)
     print(f"wrote {out / 'solution.json'}")
     return 0

@@ -16,6 +16,10 @@ from ..fileio import data_lines, read_text
 
 COLUMNS = ("x_mm", "y_mm", "z_mm")
 MIN_POINTS = 4  # a cubic curve needs four points; fewer cannot say where a bend is
+MAX_POINTS = 50_000  # a CT centerline at 0.01 mm over 500 mm; memory stays < ~300 MB
+MAX_COORDINATE_MM = 10_000.0  # +-10 m from the insertion point: beyond any rig
+SMALL_COMPONENT = 256  # see _spanning_tree
+DISTINCT_MM = 1e-3  # points closer than 1 um are one point (CT and EM resolution is ~0.1 mm)
 
 
 def read_centerline_csv(path) -> np.ndarray:
@@ -39,6 +43,8 @@ def read_centerline_csv(path) -> np.ndarray:
                          f"header lacks column {', '.join(missing)} (need {','.join(COLUMNS)}, got {','.join(header)})")
     index = [header.index(c) for c in COLUMNS]
 
+    if len(rows) - 1 > MAX_POINTS:
+        raise InputError(path, "rows", f"{len(rows) - 1} data rows; at most {MAX_POINTS} (resample the centerline)")
     points = np.empty((len(rows) - 1, 3))
     for r, (line_no, line) in enumerate(rows[1:]):
         fields = next(csv.reader([line]))
@@ -53,10 +59,18 @@ def read_centerline_csv(path) -> np.ndarray:
                                  f"not a number: {cell!r}" if cell else "empty") from None
             if not math.isfinite(value):
                 raise InputError(path, f"line {line_no}, column {col}", f"not a finite number: {cell!r}")
+            if abs(value) > MAX_COORDINATE_MM:
+                raise InputError(path, f"line {line_no}, column {col}",
+                                 f"{value:g} mm is beyond +-{MAX_COORDINATE_MM:g} mm (10 m) of the insertion point")
             points[r, a] = value
     if len(points) < MIN_POINTS:
         raise InputError(path, "rows", f"{len(points)} data rows; a centerline needs at least {MIN_POINTS}")
     return points
+
+
+def distinct_points(points: np.ndarray) -> int:
+    """How many points differ by at least DISTINCT_MM (on a 1 um grid)."""
+    return len(np.unique(np.round(np.asarray(points, dtype=float) / DISTINCT_MM), axis=0))
 
 
 def order_cloud(points: np.ndarray, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -105,14 +119,28 @@ def _spanning_tree(pts: np.ndarray):
     graph = coo_matrix((weights, (rows, cols)), shape=(m, m)).tocsr()
     n_comp, labels = connected_components(graph, directed=False)
     while n_comp > 1:  # sparse, uneven sampling: join each component to its nearest other
+        # (Boruvka: the number of components at least halves per pass.) A component of s
+        # points finds its nearest outside point among the s + 1 nearest neighbours of
+        # its points in the whole cloud's tree (at most s - 1 others are inside), so
+        # small components, however many, cost no tree of their own; only components
+        # over SMALL_COMPONENT points (at most m / SMALL_COMPONENT of them) build one.
         for c in range(n_comp):
             inside = np.flatnonzero(labels == c)
-            outside = np.flatnonzero(labels != c)
-            d, j = cKDTree(pts[outside]).query(pts[inside])
-            best = int(np.argmin(d))
-            rows.append(int(inside[best]))
-            cols.append(int(outside[j[best]]))
-            weights.append(float(d[best]) + 1e-12)
+            if len(inside) <= SMALL_COMPONENT:
+                d, j = kd.query(pts[inside], k=min(len(inside) + 1, m))
+                d, j = d.reshape(len(inside), -1), j.reshape(len(inside), -1)
+                d = np.where(labels[j] != c, d, np.inf)
+                flat = int(np.argmin(d))
+                a, b = divmod(flat, d.shape[1])
+                i_in, i_out, dist_ab = int(inside[a]), int(j[a, b]), float(d[a, b])
+            else:
+                outside = np.flatnonzero(labels != c)
+                d, j = cKDTree(pts[outside]).query(pts[inside])
+                best = int(np.argmin(d))
+                i_in, i_out, dist_ab = int(inside[best]), int(outside[j[best]]), float(d[best])
+            rows.append(i_in)
+            cols.append(i_out)
+            weights.append(dist_ab + 1e-12)
         graph = coo_matrix((weights, (rows, cols)), shape=(m, m)).tocsr()
         n_comp, labels = connected_components(graph, directed=False)
     return minimum_spanning_tree(graph)

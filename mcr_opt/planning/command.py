@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import atomic_write_text, toml_value
+from ..fileio import atomic_write_text, refuse_overwrite, toml_value
+from ..problem import DIAMETER_MM, LINK_LENGTH_MM, MODULI_KPA, N_LINKS
 from ..robot import Robot
 
 
@@ -30,14 +31,17 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    out = Path(args.output)
+    figure = Path(args.figure) if args.figure else out.parent / "path.png"
+    # neither output may replace an input (or the other output), checked before planning
+    refuse_overwrite(out, args.centerline, args.problem, option="-o")
+    refuse_overwrite(figure, args.centerline, args.problem, out, option="--figure")
     robot = _robot(args)
     from .figure import plot_plan
     from .planner import plan_from_csv
 
     result = plan_from_csv(args.centerline, robot.n_links, robot.link_length_m, robot.joint_stiffness)
-    out = Path(args.output)
     atomic_write_text(out, path_toml(result, robot))
-    figure = Path(args.figure) if args.figure else out.parent / "path.png"
     plot_plan(result, figure)
     print(report_table(result))
     print(f"wrote {out} and {figure}")
@@ -47,7 +51,7 @@ def run(args) -> int:
 def _robot(args) -> Robot:
     """The robot from --problem, or from --links/--link-length-mm/--moduli-kPa."""
     if args.problem:
-        from ..problem import load_problem
+        from ..problem_files import load_problem
 
         base = load_problem(args.problem).robot
         if args.diameter_mm is not None:
@@ -62,14 +66,20 @@ def _robot(args) -> Robot:
         n, l_mm = args.links, args.link_length_mm
         d_mm = 2.0 if args.diameter_mm is None else args.diameter_mm
         moduli = [x * 1e3 for x in args.moduli_kPa]
-        for name, value in (("--moduli-kPa", min(moduli)), ("--diameter-mm", d_mm)):
-            if not (math.isfinite(value) and value > 0):
-                raise InputError(name, None, f"must be positive, got {value:g}")
-    if not 1 <= n <= 200:
-        raise InputError("--links", None, f"must be an integer 1..200, got {n}")
-    if not (math.isfinite(l_mm) and l_mm > 0):
-        raise InputError("--link-length-mm", None, f"must be positive, got {l_mm:g}")
+        for x in args.moduli_kPa:
+            _in_range("--moduli-kPa", x, MODULI_KPA)
+        _in_range("--diameter-mm", d_mm, DIAMETER_MM)
+    if not N_LINKS[0] <= n <= N_LINKS[1]:
+        raise InputError("--links", None, f"must be an integer {N_LINKS[0]}..{N_LINKS[1]}, got {n}")
+    _in_range("--link-length-mm", l_mm, LINK_LENGTH_MM)
     return Robot(int(n), l_mm * 1e-3, d_mm * 1e-3, 0.0, 1.0, tuple(float(x) for x in moduli))
+
+
+def _in_range(flag: str, value: float, bounds) -> None:
+    """The problem file's range for the same quantity (mcr_opt.problem), by flag."""
+    lo, hi = bounds
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise InputError(flag, None, f"must be {lo:g} .. {hi:g}, got {value:g}")
 
 
 def report_table(result) -> str:

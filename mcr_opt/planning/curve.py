@@ -24,6 +24,8 @@ from .cloud import project_onto_polyline
 KNOT_SPACING_MM = 1.0  # finer than any duct bend of interest (radius >> 1 mm)
 MAX_INTERVALS = 120  # coarser knots on paths longer than 120 mm
 SAMPLE_STEP_MM = 0.02  # dense sampling for projection, arc length and root brackets
+MAX_SAMPLES = 200_000  # at most this many dense samples (coarser than 0.02 mm past 4 m of path)
+MAX_RUN_OUT_SAMPLES = 10_000  # per run-out
 REFITS = 4  # principal-curve iterations after the first fit
 PRESMOOTH = (1e4, 1e2)  # fixed relative penalty weights of the first fits (then GCV)
 PENALTY_ORDER = 4  # penalise the 4th difference: bends (even changing ones) are not shrunk
@@ -73,8 +75,12 @@ class FittedCurve:
         lo, hi = self.spline.t[3], self.spline.t[-4]
         keep = (self.u >= lo) & (self.u <= hi)
         grid = self.u[keep]
-        step = grid[1] - grid[0]
-        n_out = int(np.ceil(max(run_out_mm, 0.0) / step))
+        run_out_mm = max(run_out_mm, 0.0)
+        # The run-outs are sampled at least as coarsely as SAMPLE_STEP_MM / 2, whatever the
+        # grid: on a degenerate cloud (all points nearly equal) the grid step is ~1e-9 mm
+        # and the run-outs at that step took 24 GB. Past the fit, u is arc length [mm].
+        step = max(grid[1] - grid[0], SAMPLE_STEP_MM / 2, run_out_mm / MAX_RUN_OUT_SAMPLES)
+        n_out = int(np.ceil(run_out_mm / step))
         self.u = np.concatenate([lo - step * np.arange(n_out, 0, -1), grid, hi + step * np.arange(1, n_out + 1)])
         self.points = self.at(self.u)
         self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.points, axis=0), axis=1))])
@@ -123,7 +129,8 @@ def fit_curve(points: np.ndarray, u0: np.ndarray, knot_spacing=KNOT_SPACING_MM,
 
 
 def _grid(a: float, b: float) -> np.ndarray:
-    return np.linspace(a, b, max(int(np.ceil((b - a) / SAMPLE_STEP_MM)) + 1, 2))
+    """Dense samples of [a, b] every SAMPLE_STEP_MM (at most MAX_SAMPLES of them)."""
+    return np.linspace(a, b, int(np.clip(np.ceil((b - a) / SAMPLE_STEP_MM) + 1, 2, MAX_SAMPLES)))
 
 
 def _pspline_gcv(u: np.ndarray, y: np.ndarray, spacing: float, fixed=None):

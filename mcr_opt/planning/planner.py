@@ -11,7 +11,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..model import chain_points
-from .cloud import order_cloud, read_centerline_csv
+from .cloud import MAX_COORDINATE_MM, MAX_POINTS, MIN_POINTS, distinct_points, order_cloud, read_centerline_csv
 from .curve import END_EXTENSION, END_EXTENSION_RMS, FittedCurve, PathTooShort, fit_curve, place_link_ends
 from .twist import min_energy_joint_angles
 
@@ -101,6 +101,7 @@ def plan_points(points_mm, n_links: int, link_length_m: float, joint_stiffness,
     cloud = np.asarray(points_mm, dtype=float)
     link_mm = float(link_length_m) * 1e3
     k = np.asarray(joint_stiffness, dtype=float).reshape(3)
+    _check_cloud(cloud, file, n_links, link_mm)
 
     order, u0 = order_cloud(cloud)
     curve = fit_curve(cloud[order], u0)
@@ -123,6 +124,33 @@ def plan_points(points_mm, n_links: int, link_length_m: float, joint_stiffness,
     result.link_ends = _link_end_errors(cloud, curve, ends, ends_u, start_d[0], link_mm)
     result.time_s = time.perf_counter() - t0
     return result
+
+
+def _check_cloud(cloud: np.ndarray, file, n_links: int, link_mm: float) -> None:
+    """Refuse, at once, clouds no curve can be fitted to or no link placed on.
+
+    Readers check the file; this checks the numbers (also for callers of plan_points
+    with an array): the size and coordinate bounds of the CSV reader, enough distinct
+    points for a cubic curve, and a cloud reaching at least half a link from the
+    insertion origin (the first link end lies one link from it, and the curve may only
+    run straight a little past the cloud's ends). Degenerate clouds (all points equal or
+    nearly so) end here, in microseconds, instead of in the curve fit.
+    """
+    if cloud.ndim != 2 or cloud.shape[1] != 3:
+        raise InputError(file, "rows", f"points must have shape (m, 3), got {cloud.shape}")
+    if len(cloud) > MAX_POINTS:
+        raise InputError(file, "rows", f"{len(cloud)} points; at most {MAX_POINTS} (resample the centerline)")
+    if not np.all(np.isfinite(cloud)) or np.any(np.abs(cloud) > MAX_COORDINATE_MM):
+        raise InputError(file, "rows", f"coordinates must be finite and within +-{MAX_COORDINATE_MM:g} mm")
+    distinct = distinct_points(cloud)
+    if distinct < MIN_POINTS:
+        raise InputError(file, "rows", f"only {distinct} distinct points (1 um apart); a centerline needs "
+                         f"at least {MIN_POINTS}")
+    reach = float(np.max(np.linalg.norm(cloud, axis=1)))
+    if reach < MAX_START_OFFSET * link_mm:
+        raise InputError(file, "rows", f"every point lies within {reach:.3g} mm of the insertion origin; "
+                         f"the path is shorter than the robot's first link ({link_mm:g} mm of "
+                         f"N*L = {n_links * link_mm:g} mm)")
 
 
 def plan_from_csv(csv_path, n_links: int, link_length_m: float, joint_stiffness) -> PlanResult:

@@ -12,12 +12,15 @@ from __future__ import annotations
 import csv
 import io
 import logging
+import math
 import os
 import time
 from pathlib import Path
 
 from ..errors import InputError
-from ..fileio import atomic_write_json, atomic_write_text
+from ..fileio import OutputFolder, atomic_write_json, atomic_write_text
+
+OUTPUT_FILES = ("sweep.csv", "sweep.json", "heatmap.png")  # what OUT may hold
 
 
 def add_arguments(p):
@@ -38,6 +41,12 @@ def csv_text(rows) -> str:
     return buf.getvalue()
 
 
+def _json_row(row: dict) -> dict:
+    """A row for sweep.json: a metric a failed point could not give (NaN) is null there,
+    since JSON has no NaN (and the writer refuses one); the CSV keeps "nan"."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+
+
 def run(args) -> int:
     from .spec import load_sweep
 
@@ -47,8 +56,9 @@ def run(args) -> int:
         raise InputError("--workers", None, "only for the local cluster, not with --scheduler")
     spec = load_sweep(args.sweep)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(out, None, "output path exists and is not a folder")
+    # before the study: a sweep's hours must not end in "cannot write"; OUT is then
+    # replaced as a unit, so a failed or killed sweep leaves the previous one intact
+    folder = OutputFolder(out, owned=OUTPUT_FILES)
 
     from distributed import Client, LocalCluster
 
@@ -79,13 +89,13 @@ def run(args) -> int:
         if cluster is not None:
             cluster.close()
     seconds = time.perf_counter() - t0
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "sweep.csv", csv_text(rows))
-    atomic_write_json(out / "sweep.json", {
-        "format": "mcr-opt/sweep", "version": 1, "name": spec.name, "sweep_file": spec.file,
-        "problem": spec.problem.name, "formulation": spec.problem.formulation, "starts": spec.problem.starts,
-        "seed": spec.problem.seed, "ez_over_ex": spec.ez_over_ex, "max_field_mT": spec.max_field_mT,
-        "wall_time_s": seconds, "cluster": where, "rows": rows})
-    heatmap(spec, rows, out / "heatmap.png")
+    with folder.staging() as tmp:
+        atomic_write_text(tmp / "sweep.csv", csv_text(rows))
+        atomic_write_json(tmp / "sweep.json", {
+            "format": "mcr-opt/sweep", "version": 1, "name": spec.name, "sweep_file": spec.file,
+            "problem": spec.problem.name, "formulation": spec.problem.formulation, "starts": spec.problem.starts,
+            "seed": spec.problem.seed, "ez_over_ex": spec.ez_over_ex, "max_field_mT": spec.max_field_mT,
+            "wall_time_s": seconds, "cluster": where, "rows": [_json_row(r) for r in rows]})
+        heatmap(spec, rows, tmp / "heatmap.png")
     print(f"{len(rows)} points in {seconds:.1f} s; wrote {out / 'sweep.csv'}, {out / 'heatmap.png'}")
     return 0

@@ -25,7 +25,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import Section, check_number, read_toml
-from ..problem import DEFAULT_STARTS, FORMULATIONS, Problem, load_problem
+from ..problem import DEFAULT_STARTS, FORMULATIONS, MAX_FIELD_MT, MODULI_KPA, STARTS, Problem
+from ..problem_files import load_problem
 
 # every metric is written to the CSV; these names can be mapped
 METRICS = {
@@ -50,11 +51,19 @@ class SweepSpec:
         return [(r, b) for r in self.ez_over_ex for b in self.max_field_mT]
 
 
-def _axis(sec: Section, name: str, *, max_value=None) -> tuple[float, ...]:
+MAX_AXIS = 100  # values per grid axis
+MAX_POINTS = 1000  # grid points: each is a whole multistart
+EZ_OVER_EX = (1e-3, 1e3)  # braid torsion ratio: from torsion-free to a rigid tube
+
+
+def _axis(sec: Section, name: str, *, min_value=0.0, max_value=None) -> tuple[float, ...]:
     values = sec.raw(name, required=True)
     if not isinstance(values, list) or not values:
         raise sec.error(name, "must be a non-empty list of numbers")
-    out = tuple(check_number(v, sec.file, f"{sec.key(name)}[{i}]", min=0, min_exclusive=True, max=max_value)
+    if len(values) > MAX_AXIS:
+        raise sec.error(name, f"at most {MAX_AXIS} values, got {len(values)}")
+    out = tuple(check_number(v, sec.file, f"{sec.key(name)}[{i}]", min=min_value, min_exclusive=min_value == 0,
+                             max=max_value)
                 for i, v in enumerate(values))
     if len(set(out)) != len(out):
         raise sec.error(name, "values must be distinct")
@@ -72,14 +81,16 @@ def load_sweep(path) -> SweepSpec:
         raise top.error("problem", f"base problem file not found: {base_path}")
 
     grid = top.sub("grid", required=True)
-    ratios = _axis(grid, "ez_over_ex", max_value=1e6)
-    fields = _axis(grid, "max_field_mT", max_value=1000)
+    ratios = _axis(grid, "ez_over_ex", min_value=EZ_OVER_EX[0], max_value=EZ_OVER_EX[1])
+    fields = _axis(grid, "max_field_mT", max_value=MAX_FIELD_MT)
     grid.finish()
+    if len(ratios) * len(fields) > MAX_POINTS:
+        raise InputError(path, "grid", f"{len(ratios) * len(fields)} points; at most {MAX_POINTS}")
 
     ssec = top.sub("solver")
     formulation = ssec.string("formulation", None, choices=FORMULATIONS) if ssec.has("formulation") else None
-    starts = int(ssec.number("starts", integer=True, min=1, max=10000)) if ssec.has("starts") else None
-    seed = int(ssec.number("seed", integer=True, min=0)) if ssec.has("seed") else None
+    starts = int(ssec.number("starts", integer=True, min=STARTS[0], max=STARTS[1])) if ssec.has("starts") else None
+    seed = int(ssec.number("seed", integer=True, min=0, max=2**32 - 1)) if ssec.has("seed") else None
     ssec.finish()
 
     osec = top.sub("output")
@@ -106,6 +117,11 @@ def load_sweep(path) -> SweepSpec:
     if seed is not None:
         changes["seed"] = seed
     problem = dataclasses.replace(problem, **changes)
+    ex_kPa = problem.robot.moduli_Pa[0] * 1e-3
+    for i, r in enumerate(ratios):
+        if not MODULI_KPA[0] <= r * ex_kPa <= MODULI_KPA[1]:
+            raise InputError(path, f"grid.ez_over_ex[{i}]", f"gives Ez = {r * ex_kPa:g} kPa, outside "
+                             f"{MODULI_KPA[0]:g} .. {MODULI_KPA[1]:g} kPa")
     if problem.fixed_field_T is not None:
         worst = float(np.max(np.abs(problem.fixed_field_T))) * 1e3
         if worst > min(fields) + 1e-9:
