@@ -58,7 +58,8 @@ def _check_args(args) -> None:
 
     if args.imperfection_deg is not None and not (np.isfinite(args.imperfection_deg)
                                                   and 0 <= args.imperfection_deg <= Imperfection.max_size):
-        raise InputError("--imperfection-deg", None, f"must be 0..{Imperfection.max_size:g}, got {args.imperfection_deg}")
+        raise InputError("--imperfection-deg", None,
+                         f"must be 0..{Imperfection.max_size:g}, got {args.imperfection_deg}")
     if not 1 <= args.segments_per_link <= 200:
         raise InputError("--segments-per-link", None, f"must be 1..200, got {args.segments_per_link}")
     if args.workers is not None and args.workers < 1:

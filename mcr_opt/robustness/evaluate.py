@@ -146,7 +146,10 @@ def run_conditions(design: ChainDesign, schedule, path_points_m, conditions: lis
         bar = tqdm(total=len(conditions), desc=desc, unit="replay", dynamic_ncols=True, leave=False,
                    file=sys.stderr)
     try:
-        if workers <= 1 or len(conditions) < SERIAL_BELOW or os.name != "posix":
+        # a daemonic process (a Dask or multiprocessing worker calling solve) may not
+        # have children: there, as on one core, the replays run in this process
+        if (workers <= 1 or len(conditions) < SERIAL_BELOW or os.name != "posix"
+                or multiprocessing.current_process().daemon):
             results = []
             for c in conditions:
                 results.append(replay_condition(design, schedule, path_points_m, c, segments_per_link))

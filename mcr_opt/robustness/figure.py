@@ -69,7 +69,7 @@ def _shapes(ax, rb: Robustness, fig):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     n = len(rb.draws)
-    ax.set_title(f"shape at full insertion, x-z view [mm]" + (f" ({n} draws)" if n else ""), fontsize=9)
+    ax.set_title("shape at full insertion, x-z view [mm]" + (f" ({n} draws)" if n else ""), fontsize=9)
 
 
 def _histogram(hx, rb: Robustness):
