@@ -29,6 +29,9 @@ def add_arguments(parser) -> None:
                         help="JSON Lines run log, appended (default: <solution stem>.run.jsonl beside it)")
     parser.add_argument("--dry-run", action="store_true",
                         help="check the limits and print the exact command stream; open no port")
+    parser.add_argument("--closed-loop", action="store_true",
+                        help="correct every row's field from the tracker's measured shape (needs [tracker]; "
+                             "docs/closed_loop.md)")
 
 
 def default_log_path(solution) -> Path:
@@ -44,11 +47,12 @@ def run(args) -> int:
     summary = (f"{len(rows)} rows at {rig.rate_hz:g} Hz ({len(rows) / rig.rate_hz:.1f} s); limits OK: "
                f"max |B| {np.round(fields, 3).tolist()} mT of {rig.max_field_mT.tolist()}, "
                f"max |I| {np.round(currents, 3).tolist()} A of {rig.max_current_A.tolist()}")
+    controller = closed_loop_controller(args.solution, rig, rows) if args.closed_loop else None
     if args.dry_run:
         print(f"# mcr-opt run --dry-run {args.solution} --rig {args.rig}")
         print(f"# {summary}")
         print("# nothing is sent and no port is opened; replies come from simulated instruments")
-        outcome = dry_run(rig, rows, sys.stdout)
+        outcome = dry_run(rig, rows, sys.stdout, controller)
         if outcome.status != "completed":
             print(f"mcr-opt run: dry run failed: {outcome.reason}", file=sys.stderr)
         return outcome.exit_code
@@ -64,8 +68,9 @@ def run(args) -> int:
         raise InputError(log_path, None, f"cannot open the run log: {exc.strerror or exc}") from None
     _say(f"mcr-opt run: {summary}; log {log_path}", sys.stdout)
     try:
-        outcome = Runner(rig, rows, serial_links(rig), log=log,
-                         meta={"solution": str(args.solution), "rig": str(args.rig)}).run()
+        outcome = Runner(rig, rows, serial_links(rig), log=log, controller=controller,
+                         meta={"solution": str(args.solution), "rig": str(args.rig),
+                               "closed_loop": bool(args.closed_loop)}).run()
     finally:
         log.close()
     coils = shutdown_summary(outcome.shutdown)
@@ -80,6 +85,31 @@ def run(args) -> int:
         if outcome.status == "completed":  # every row ran, but the log lost its tail
             return 1
     return outcome.exit_code
+
+
+def closed_loop_controller(solution_path, rig, rows):
+    """The estimator/controller of ``--closed-loop`` for this solution and rig, built
+    before any port opens (it replays the schedule once for its reference shapes)."""
+    from ..simulate.replay import ChainDesign
+    from ..solution import load_solution
+    from .closed_loop import ClosedLoopController
+    from .config import check_currents, check_field
+
+    if rig.tracker is None:
+        raise InputError(rig.file, "tracker", "--closed-loop needs a [tracker] table (CONTRACTS 6b)")
+    sol = load_solution(solution_path)
+    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation,
+                         sol.base_origin_m)
+
+    def allowed(field_T) -> bool:  # the same checks the runner applies before the wire
+        field_mT = np.asarray(field_T, dtype=float) * 1e3
+        if not np.all(np.isfinite(field_mT)) or check_field(field_mT, rig):
+            return False
+        return check_currents(rig.coil.currents_A(field_mT), rig) is None
+
+    return ClosedLoopController(design, [(r.insertion_m, r.field_T) for r in rows],
+                                max_field_T=rig.max_field_mT * 1e-3, allowed=allowed,
+                                max_step_T=rig.max_correction_step_mT * 1e-3)
 
 
 def shutdown_summary(shutdown: dict) -> str:

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import Section, check_array, check_number, read_json, read_toml
 from .coil import CoilModel, read_coil_file, read_coil_table
-from .protocols import Inserter, Supply, format_current, protocol_class
+from .protocols import Inserter, Supply, Tracker, format_current, protocol_class
 
 AXES = ("x", "y", "z")
 # A nanotesla of slack, so that a field written exactly at the limit (0.03 T against
@@ -48,11 +48,14 @@ class RigConfig:
     reply_timeout_s: float
     readback: bool
     readback_tolerance_A: float | None
+    tracker: DeviceConfig | None = None  # [tracker] (CONTRACTS 6b), optional
+    max_correction_step_mT: float = 2.0  # [closed_loop]: largest change of the correction per row
+    correction_deadline: float = 0.5  # [closed_loop]: fraction of the period a correction may take
 
     @property
     def devices(self) -> tuple[DeviceConfig, ...]:
         """Every device of the rig, in the order the runner opens them."""
-        return (*self.supplies, self.inserter)
+        return (*self.supplies, self.inserter) + ((self.tracker,) if self.tracker else ())
 
 
 @dataclass(frozen=True)
@@ -134,6 +137,16 @@ def read_rig(path) -> RigConfig:
     timeout = timing.number("reply_timeout_s", 1.0, min=0, min_exclusive=True, max=60)
     timing.finish()
 
+    tracker = None
+    if top.has("tracker"):
+        tr = top.sub("tracker", required=True)
+        tracker = _device(tr, "tracker", Tracker, "points-v1", 115200)
+        tr.finish()
+    cl = top.sub("closed_loop")
+    max_step = cl.number("max_correction_step_mT", 2.0, min=0, min_exclusive=True, max=30)
+    deadline = cl.number("deadline_fraction", 0.5, min=0, min_exclusive=True, max=0.9)
+    cl.finish()
+
     rb = top.sub("readback")
     readback = rb.boolean("enabled", False)
     tol = rb.raw("tolerance_A", default=None)
@@ -145,7 +158,8 @@ def read_rig(path) -> RigConfig:
     return RigConfig(file=str(path), coil=coil, coil_file=coil_file, max_current_A=max_current,
                      max_field_mT=max_field, supplies=tuple(supplies), inserter=inserter,
                      steps_per_mm=steps_per_mm, max_increment_mm=max_inc, rate_hz=rate_hz,
-                     reply_timeout_s=timeout, readback=readback, readback_tolerance_A=tol)
+                     reply_timeout_s=timeout, readback=readback, readback_tolerance_A=tol,
+                     tracker=tracker, max_correction_step_mT=max_step, correction_deadline=deadline)
 
 
 def check_currents(currents, rig: RigConfig) -> str | None:

@@ -32,7 +32,7 @@ import math
 from abc import ABC, abstractmethod
 
 from ..errors import InputError
-from .simulator import ScpiSupplySim, UStepperSim
+from .simulator import PointsTrackerSim, ScpiSupplySim, UStepperSim
 from .transport import BadReply
 
 
@@ -88,22 +88,39 @@ class Inserter(Instrument):
         """Stop any motion (last step of every shutdown)."""
 
 
+class Tracker(Instrument):
+    """A shape tracker (camera or EM): the robot's centreline in the base frame."""
+
+    @abstractmethod
+    def read_points(self):
+        """One measurement: ``(points, None)`` with points an (n, 3) array in mm (base
+        frame, every 1 mm of arc from the insertion point), or ``(None, reason)`` when
+        the tracker says it cannot see the robot. Anything else raises BadReply."""
+
+
 SUPPLY_PROTOCOLS: dict[str, type[Supply]] = {}
 INSERTER_PROTOCOLS: dict[str, type[Inserter]] = {}
+TRACKER_PROTOCOLS: dict[str, type[Tracker]] = {}
+
+
+def _table(kind: type) -> dict:
+    for base, table in ((Supply, SUPPLY_PROTOCOLS), (Inserter, INSERTER_PROTOCOLS), (Tracker, TRACKER_PROTOCOLS)):
+        if issubclass(kind, base):
+            return table
+    raise ValueError(f"{kind.__name__} is not a Supply, Inserter or Tracker")
 
 
 def register(cls):
-    """Class decorator: make a Supply or Inserter subclass known by its ``protocol`` name."""
+    """Class decorator: make a Supply, Inserter or Tracker subclass known by its ``protocol`` name."""
     if not cls.protocol:
         raise ValueError(f"{cls.__name__}.protocol must name the protocol")
-    table = SUPPLY_PROTOCOLS if issubclass(cls, Supply) else INSERTER_PROTOCOLS
-    table[cls.protocol] = cls
+    _table(cls)[cls.protocol] = cls
     return cls
 
 
 def protocol_class(kind: type, name: str, file, key):
     """The class for ``name``: a registered name or an importable ``module:Class``."""
-    table = SUPPLY_PROTOCOLS if kind is Supply else INSERTER_PROTOCOLS
+    table = _table(kind)
     if name in table:
         return table[name]
     if ":" in name:
@@ -176,3 +193,40 @@ class UStepperGcode(Inserter):
 
     def stop(self) -> None:
         self.link.send("M0")
+
+
+# A centreline longer than this is not a 5-link robot at 1 mm (nor any robot of ours): a
+# garbled count must not make the runner parse megabytes.
+MAX_TRACKER_POINTS = 2000
+
+
+@register
+class PointsV1Tracker(Tracker):
+    """``points-v1`` (CONTRACTS 6b): ``POINTS?`` answers ``OK <n> x,y,z ...`` (mm, base
+    frame, n points every 1 mm of arc from the insertion point) or ``ERR <reason>``."""
+
+    protocol = "points-v1"
+    responder = PointsTrackerSim
+
+    def read_points(self):
+        reply = self.link.query("POINTS?").strip()
+        if reply.startswith("ERR"):
+            return None, reply[3:].strip() or "no reason given"
+        parts = reply.split()
+        if len(parts) < 2 or parts[0] != "OK":
+            raise BadReply(f"{self.link.name}: POINTS? answered {reply[:80]!r}, expected 'OK <n> ...' or 'ERR ...'")
+        try:
+            n = int(parts[1])
+        except ValueError:
+            raise BadReply(f"{self.link.name}: POINTS? count {parts[1]!r} is not an integer") from None
+        if not 0 <= n <= MAX_TRACKER_POINTS or len(parts) != n + 2:
+            raise BadReply(f"{self.link.name}: POINTS? announced {parts[1]} points and sent {len(parts) - 2}")
+        try:
+            pts = [[float(v) for v in p.split(",")] for p in parts[2:]]
+        except ValueError:
+            raise BadReply(f"{self.link.name}: POINTS? sent a point that is not x,y,z numbers") from None
+        if any(len(p) != 3 for p in pts) or not all(math.isfinite(v) for p in pts for v in p):
+            raise BadReply(f"{self.link.name}: POINTS? sent a point that is not three finite numbers")
+        import numpy as np
+
+        return np.array(pts, dtype=float).reshape(-1, 3), None

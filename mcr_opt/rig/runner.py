@@ -22,7 +22,9 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from .config import AXES, RigConfig, Row, check_currents
+import numpy as np
+
+from .config import AXES, RigConfig, Row, check_currents, check_field
 from .transport import BadReply, DryLink, RigFault, SerialLink, Stopped
 
 
@@ -155,8 +157,15 @@ class Runner:
     ``clock``/``sleep`` are swappable so a dry run can pass time without waiting."""
 
     def __init__(self, rig: RigConfig, rows: tuple[Row, ...], link_factory, *, log: RunLog | None = None,
-                 meta: dict | None = None, clock=time.monotonic, sleep=time.sleep):
+                 meta: dict | None = None, clock=time.monotonic, sleep=time.sleep, controller=None):
+        """``controller``: a :class:`~mcr_opt.rig.closed_loop.ClosedLoopController` for
+        ``--closed-loop`` (needs a tracker), or None to run the schedule as it is."""
         self.rig = rig
+        self.controller = controller
+        if controller is not None and rig.tracker is None:
+            raise ValueError("a closed-loop run needs a [tracker] in the rig file")
+        self.tracker = None
+        self._tracker_errors = 0
         self.rows = rows
         self.link_factory = link_factory
         self.log = log
@@ -226,9 +235,15 @@ class Runner:
         dev = rig.inserter
         self.links[dev.name] = self.link_factory(dev)
         self.inserter = dev.protocol(self.links[dev.name], dev.options)
+        if rig.tracker is not None:
+            dev = rig.tracker
+            self.links[dev.name] = self.link_factory(dev)
+            self.tracker = dev.protocol(self.links[dev.name], dev.options)
         for axis, supply in zip(AXES, self.supplies):
             out.idn[axis] = supply.identify()
         self.inserter.probe()
+        if self.tracker is not None:
+            self._read_tracker()  # a dead tracker is found before any current flows
         for supply in self.supplies:
             supply.zero()
             supply.output(True)
@@ -251,26 +266,75 @@ class Runner:
                                f"{period:.3f} s): the run was suspended or stalled; stopping "
                                "instead of sending overdue rows")
             t_s, wall = self._elapsed(), time.time()
-            why = check_currents(row.currents_A, rig)  # last guard before the wire
+            entry = dict(row=row.index, time=wall, t_s=t_s, insertion_m=row.insertion_m)
+            field_T, currents = row.field_T, row.currents_A
+            if self.tracker is not None:
+                # CONTRACTS 6b: read before the row's currents are set
+                points = self._read_tracker()
+                entry["measured_points_mm"] = None if points is None else points.tolist()
+                if self.controller is not None:
+                    field_T, currents, entry["closed_loop"] = self._correct(row, points, deadline + period *
+                                                                            rig.correction_deadline)
+            why = check_currents(currents, rig)  # last guard before the wire
             if why:
                 raise RigFault(f"row {row.index}: refusing to send: {why}")
-            for supply, amps in zip(self.supplies, row.currents_A):
+            for supply, amps in zip(self.supplies, currents):
                 supply.set_current(amps)
-            entry = dict(row=row.index, time=wall, t_s=t_s, insertion_m=row.insertion_m,
-                         field_T=list(row.field_T), currents_A=list(row.currents_A), steps=row.steps)
+            if self.controller is not None:
+                self.controller.sent(row.index, field_T)
+            entry.update(field_T=list(field_T), currents_A=list(currents), steps=row.steps)
             if rig.readback:
-                entry["readback_A"] = self._read_back(row)
+                entry["readback_A"] = self._read_back(currents)
             self.inserter.move(row.steps)
             self._write("row", **entry)
             out.rows_done += 1
         out.row_in_progress = None
         self._wait(self._t0 + len(self.rows) * period)  # the last field holds one period too
 
-    def _read_back(self, row: Row) -> list[float]:
+    def _read_tracker(self):
+        """One tracker reading: the points (mm) or None for an ``ERR``; the second
+        ``ERR`` in a row is a fault (CONTRACTS 6b), as is a late or malformed answer."""
+        points, reason = self.tracker.read_points()
+        if points is None:
+            self._tracker_errors += 1
+            if self._tracker_errors >= 2:
+                raise BadReply(f"tracker: answered ERR twice in a row ({reason})")
+            return None
+        self._tracker_errors = 0
+        return points
+
+    def _correct(self, row: Row, points, compute_deadline: float):
+        """The closed-loop field of a row, checked against every coil limit; the
+        scheduled field (checked at the door) when the correction is late or refused."""
+        t_start = self.clock()
+        info = {}
+        try:
+            proposal = self.controller.step(row.index, points if points is not None else np.zeros((0, 3)))
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+            # a numerical failure of the estimator is not a rig fault: run the schedule
+            return row.field_T, row.currents_A, {"status": "failed", "reason": f"{type(exc).__name__}: {exc}",
+                                                 "compute_s": self.clock() - t_start}
+        info.update(proposal.to_log())
+        info["compute_s"] = self.clock() - t_start
+        field_T = np.asarray(proposal.field_T, dtype=float)
+        if self.clock() > compute_deadline:
+            info["status"] = "late: scheduled field sent"
+            return row.field_T, row.currents_A, info
+        bad = None if np.all(np.isfinite(field_T)) else (0, "not finite")
+        bad = bad or check_field(field_T * 1e3, self.rig)
+        currents = self.rig.coil.currents_A(field_T * 1e3)
+        why = (bad[1] if bad else None) or check_currents(currents, self.rig)
+        if why:
+            info["status"] = f"refused ({why}): scheduled field sent"
+            return row.field_T, row.currents_A, info
+        info["status"] = "corrected"
+        return tuple(float(b) for b in field_T), tuple(float(c) for c in currents), info
+
+    def _read_back(self, currents) -> list[float]:
         values = [supply.read_current() for supply in self.supplies]
         tol = self.rig.readback_tolerance_A
         if tol is not None:
-            for axis, got, want in zip(AXES, values, row.currents_A):
+            for axis, got, want in zip(AXES, values, currents):
                 if abs(got - want) > tol:
                     raise BadReply(f"{axis}: reads {got:.4f} A, set {want:.4f} A "
                                    f"(beyond tolerance_A {tol:g})")
@@ -325,7 +389,7 @@ class VirtualClock:
         self.now += seconds
 
 
-def dry_run(rig: RigConfig, rows, out) -> Outcome:
+def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
     """Walk the real loop with printing links and simulated answers; open no port."""
     clock = VirtualClock()
 
@@ -337,4 +401,4 @@ def dry_run(rig: RigConfig, rows, out) -> Outcome:
         return DryLink(dev.name, responder(dev.name), clock, out)
 
     print(f"# {'t_s':>7}  {'device':<9}command", file=out)
-    return Runner(rig, rows, links, clock=clock, sleep=clock.sleep).run()
+    return Runner(rig, rows, links, clock=clock, sleep=clock.sleep, controller=controller).run()

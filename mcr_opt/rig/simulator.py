@@ -27,13 +27,20 @@ import numpy as np
 
 
 class ScpiSupplySim:
-    """A bipolar SCPI supply: remembers its current setting and output state."""
+    """A bipolar SCPI supply: remembers its current setting and output state.
+    ``on_change(name, amps_flowing)`` (optional) hears every change of the current that
+    flows (the setpoint with the output on, else 0): a simulated plant's coil drive."""
 
-    def __init__(self, name: str = "x"):
+    def __init__(self, name: str = "x", on_change=None):
         self.name = name
         self.current_A = 0.0
         self.output_on = False
         self.errors: list[str] = []  # commands it did not understand
+        self.on_change = on_change
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change(self.name, self.current_A if self.output_on else 0.0)
 
     def respond(self, line: str) -> str | None:
         cmd = line.strip()
@@ -41,12 +48,14 @@ class ScpiSupplySim:
             return f"mcr-opt,simulated-supply-{self.name},0,1.0"
         if cmd in ("OUTP ON", "OUTP OFF"):
             self.output_on = cmd == "OUTP ON"
+            self._changed()
             return None
         if cmd.startswith("CURR "):
             try:
                 self.current_A = float(cmd[5:])
             except ValueError:
                 self.errors.append(cmd)
+            self._changed()
             return None
         if cmd == "MEAS:CURR?":
             # The current flows only with the output on.
@@ -56,13 +65,16 @@ class ScpiSupplySim:
 
 
 class UStepperSim:
-    """A uStepper S with G-code firmware: counts its position in steps."""
+    """A uStepper S with G-code firmware: counts its position in steps.
+    ``on_move(position_steps)`` (optional) is called before the ``OK``: the move is
+    done when it answers, as with the real firmware (a plant advances the robot there)."""
 
-    def __init__(self, name: str = "inserter"):
+    def __init__(self, name: str = "inserter", on_move=None):
         self.name = name
         self.position_steps = 0
         self.stopped = False
         self.errors: list[str] = []
+        self.on_move = on_move
 
     def respond(self, line: str) -> str | None:
         cmd = line.strip()
@@ -73,12 +85,109 @@ class UStepperSim:
                 self.errors.append(cmd)
                 return "ERR"
             self.stopped = False
+            if self.on_move is not None:
+                self.on_move(self.position_steps)
             return "OK"
         if cmd == "M0":
             self.stopped = True
             return None
         self.errors.append(cmd)
         return "ERR"
+
+
+class PointsTrackerSim:
+    """A ``points-v1`` tracker: answers ``POINTS?`` from a plant's current shape (see
+    :class:`Plant`), with seeded Gaussian noise of ``noise_mm`` on every coordinate.
+    Without a plant (``--dry-run``) it sees no robot inserted: ``OK 0``."""
+
+    def __init__(self, name: str = "tracker", plant=None, noise_mm: float = 0.0, seed: int = 0):
+        self.name = name
+        self.plant = plant
+        self.noise_mm = float(noise_mm)
+        self.rng = np.random.default_rng(seed)
+        self.errors: list[str] = []
+        self.answered = 0
+
+    def respond(self, line: str) -> str | None:
+        cmd = line.strip()
+        if cmd != "POINTS?":
+            self.errors.append(cmd)
+            return "ERR unknown command"
+        pts = np.zeros((0, 3)) if self.plant is None else self.plant.points_base_mm()
+        if self.noise_mm and len(pts):
+            pts = pts + self.rng.normal(0.0, self.noise_mm, pts.shape)
+        self.answered += 1
+        return f"OK {len(pts)}" + "".join(f" {x:.4f},{y:.4f},{z:.4f}" for x, y, z in pts)
+
+
+class Plant:
+    """The simulated robot behind a simulated rig: the quasi-static replay
+    (:class:`mcr_opt.simulate.replay.Replayer`, under a :class:`~mcr_opt.rig_errors.RigCondition`)
+    driven by what the instruments actually received, in the rig's real order: the
+    field changes when the currents do (through the coil model ``B_mT = mT_per_A @ I +
+    offset_mT``; a supply with its output off drives 0 A), the robot advances when the
+    inserter moves. The three supplies of a row change one after the other within a few
+    milliseconds; the field is applied once they are all in, at the next move or
+    measurement (a real supply's current slews far slower than that anyway).
+    Thread-safe: each instrument answers from its own thread."""
+
+    def __init__(self, design, coil_mT_per_A, coil_offset_mT, steps_per_mm: float, condition=None,
+                 segments_per_link: int = 10):
+        from ..simulate.replay import Replayer
+
+        self.design = design
+        self.replayer = Replayer(design, segments_per_link, condition=condition)
+        self.S = segments_per_link
+        self.M = np.asarray(coil_mT_per_A, dtype=float)
+        self.offset_mT = np.asarray(coil_offset_mT, dtype=float)
+        self.steps_per_mm = float(steps_per_mm)
+        self.length_m = design.n_links * design.link_length_m
+        self.amps = {"x": 0.0, "y": 0.0, "z": 0.0}
+        self.insertion_m = 0.0
+        self.field_T = self._field()
+        self._applied_T = self.field_T.copy()
+        self.frame = None  # the last replay Frame (world points)
+        self.frames = []  # one per move: the shape after each row, as the rig left it
+        self.errors: list[str] = []
+        self._lock = threading.RLock()
+
+    def _field(self) -> np.ndarray:
+        amps = np.array([self.amps[a] for a in "xyz"])
+        return (self.M @ amps + self.offset_mT) * 1e-3
+
+    def _apply_field(self) -> None:
+        """Settle the robot in the field the supplies now drive (at the same insertion)."""
+        B = self._field()
+        if not np.array_equal(B, self._applied_T):
+            self.frame = self.replayer.row(self.insertion_m, B)
+            self._applied_T = B
+
+    def current_changed(self, axis: str, amps: float) -> None:
+        with self._lock:
+            self.amps[axis] = float(amps)
+
+    def moved(self, position_steps: int) -> None:
+        with self._lock:
+            self._apply_field()
+            target = position_steps / self.steps_per_mm * 1e-3
+            if not 0.0 <= target <= self.length_m + 1e-9:
+                self.errors.append(f"moved to {target * 1e3:.3f} mm, outside the robot's 0..{self.length_m * 1e3:g} mm")
+                target = min(max(target, 0.0), self.length_m)
+            self.frame = self.replayer.row(target, self._applied_T)
+            self.insertion_m = target
+            self.frames.append(self.frame)
+
+    def points_base_mm(self) -> np.ndarray:
+        """The centreline every 1 mm of arc from the insertion point, base frame, mm."""
+        from .closed_loop import resample_arcs
+
+        with self._lock:
+            self._apply_field()
+            if self.frame is None or self.insertion_m <= 0:
+                return np.zeros((0, 3))
+            R0 = np.asarray(self.design.base_rotation, dtype=float)
+            base = (self.frame.points_m - np.asarray(self.design.base_origin_m)) @ R0  # R0^T (p - o)
+            return resample_arcs(base, 1e-3, self.insertion_m) * 1e3
 
 
 @dataclass
@@ -207,16 +316,30 @@ class PtyInstrument(threading.Thread):
 
 
 class SimulatedRig:
-    """Three simulated SCPI supplies (x, y, z) and a uStepper, each on its own pty."""
+    """Three simulated SCPI supplies (x, y, z) and a uStepper, each on its own pty; with
+    a ``plant`` (:class:`Plant`) also a ``points-v1`` tracker that sees it, and the
+    supplies and inserter drive it. Without a plant, ``tracker=True`` adds a tracker
+    that sees nothing (``OK 0``)."""
 
-    def __init__(self, on_command=None):
-        self.supplies = {axis: PtyInstrument(axis, ScpiSupplySim(axis), on_command)
+    def __init__(self, on_command=None, plant=None, tracker=False, tracker_noise_mm: float = 0.2,
+                 tracker_seed: int = 0):
+        on_change = plant.current_changed if plant is not None else None
+        on_move = plant.moved if plant is not None else None
+        self.plant = plant
+        self.supplies = {axis: PtyInstrument(axis, ScpiSupplySim(axis, on_change), on_command)
                          for axis in ("x", "y", "z")}
-        self.inserter = PtyInstrument("inserter", UStepperSim(), on_command)
+        self.inserter = PtyInstrument("inserter", UStepperSim(on_move=on_move), on_command)
+        self.tracker = None
+        if plant is not None or tracker:
+            self.tracker = PtyInstrument("tracker", PointsTrackerSim("tracker", plant, tracker_noise_mm,
+                                                                     tracker_seed), on_command)
 
     @property
     def instruments(self) -> dict[str, PtyInstrument]:
-        return {**self.supplies, "inserter": self.inserter}
+        out = {**self.supplies, "inserter": self.inserter}
+        if self.tracker is not None:
+            out["tracker"] = self.tracker
+        return out
 
     def start(self) -> "SimulatedRig":
         for inst in self.instruments.values():
@@ -266,6 +389,9 @@ class SimulatedRig:
                   'protocol = "ustepper-gcode"', f"steps_per_mm = {toml_value(steps_per_mm)}",
                   "", "[timing]", f"rate_hz = {toml_value(rate_hz)}",
                   f"reply_timeout_s = {toml_value(reply_timeout_s)}"]
+        if self.tracker is not None:
+            lines += ["", "[tracker]", f"port = {toml_value(self.tracker.path)}", "baudrate = 115200",
+                      'protocol = "points-v1"']
         if readback:
             lines += ["", "[readback]", "enabled = true"]
             if readback_tolerance_A is not None:

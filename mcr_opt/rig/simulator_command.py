@@ -13,7 +13,7 @@ import time
 
 from ..errors import InputError
 from ..fileio import atomic_write_text
-from .simulator import SimulatedRig
+from .simulator import Plant, SimulatedRig
 
 
 def add_arguments(parser) -> None:
@@ -25,6 +25,19 @@ def add_arguments(parser) -> None:
     parser.add_argument("--reply-timeout-s", type=float, default=1.0,
                         help="reply_timeout_s of the rig file (default 1.0)")
     parser.add_argument("--echo", action="store_true", help="print every command as it arrives")
+    parser.add_argument("--plant", metavar="SOLUTION.json",
+                        help="simulate this solution's robot, driven by what the instruments receive, "
+                             "and add a points-v1 tracker that sees it")
+    parser.add_argument("--plant-field-offset-mT", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                        metavar=("X", "Y", "Z"), help="stray field the plant feels on top of the coil's [mT]")
+    parser.add_argument("--plant-gain", type=float, default=1.0, help="coil gain error of the plant (default 1)")
+    parser.add_argument("--plant-stiffness-scale", type=float, default=1.0,
+                        help="the plant robot's moduli / the design's (default 1)")
+    parser.add_argument("--plant-misalignment-deg", type=float, default=0.0,
+                        help="coil frame rotated about world x by this angle [deg]")
+    parser.add_argument("--tracker-noise-mm", type=float, default=0.2,
+                        help="Gaussian noise of every tracker coordinate [mm] (default 0.2)")
+    parser.add_argument("--tracker-seed", type=int, default=0, help="seed of the tracker noise (default 0)")
 
 
 def write_checked_rig(path, text: str) -> None:
@@ -64,9 +77,11 @@ def run(args) -> int:
     def echo(name, t, line):
         print(f"{t - start:9.3f}  {name:<9}{line}", flush=True)
 
+    plant = make_plant(args)
     done = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
-    rig = SimulatedRig(on_command=echo if args.echo else None)
+    rig = SimulatedRig(on_command=echo if args.echo else None, plant=plant, tracker_noise_mm=args.tracker_noise_mm,
+                       tracker_seed=args.tracker_seed)
     try:
         start = time.monotonic()
         rig.start()
@@ -88,4 +103,47 @@ def run(args) -> int:
     ins = rig.inserter.responder
     print(f"inserter: {len(rig.inserter.received)} commands, position {ins.position_steps} steps, "
           f"{'stopped' if ins.stopped else 'not stopped'}")
+    if plant is not None:
+        print(f"tracker: {len(rig.tracker.received)} commands; {plant_summary(plant, args.plant)}")
     return 0
+
+
+def make_plant(args):
+    """The simulated robot of ``--plant`` under the declared rig errors, or None."""
+    if args.plant is None:
+        return None
+    import numpy as np
+
+    from ..rig_errors import RigCondition
+    from ..simulate.replay import ChainDesign
+    from ..solution import load_solution
+
+    for name, low, high in (("plant_gain", 0.5, 1.5), ("plant_stiffness_scale", 0.5, 2.0),
+                            ("plant_misalignment_deg", -20.0, 20.0), ("tracker_noise_mm", 0.0, 5.0)):
+        value = getattr(args, name)
+        if not (np.isfinite(value) and low <= value <= high):
+            raise InputError("command line", f"--{name.replace('_', '-')}", f"must be in [{low:g}, {high:g}], got {value}")
+    offset = np.asarray(args.plant_field_offset_mT, dtype=float)
+    if not np.all(np.isfinite(offset)) or np.any(np.abs(offset) > 50):
+        raise InputError("command line", "--plant-field-offset-mT", "must be three numbers within +-50 mT")
+    sol = load_solution(args.plant)
+    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation,
+                         sol.base_origin_m)
+    condition = RigCondition(label="rig-sim plant", field_offset_T=tuple(offset * 1e-3), gain=args.plant_gain,
+                             misalignment_rad=(float(np.radians(args.plant_misalignment_deg)), 0.0),
+                             stiffness_scale=args.plant_stiffness_scale)
+    # The same coil as the rig file rig-sim writes (inline 2 mT/A, no offset).
+    return Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)
+
+
+def plant_summary(plant, solution_path) -> str:
+    """The plant's path error (CONTRACTS 2 metric) over the rows it executed."""
+    from ..simulate.replay import path_errors
+    from ..solution import load_solution
+
+    sol = load_solution(solution_path)
+    steps, mean = path_errors(plant.frames, plant.design, plant.S, sol.path_points_m)
+    if not steps:
+        return f"plant: {len(plant.frames)} moves, no whole-link insertion reached"
+    return (f"plant: {len(plant.frames)} moves, mean error {mean:.2f} mm over {len(steps)} steps "
+            f"({', '.join(f'{e:.2f}' for e in steps)})")

@@ -14,6 +14,9 @@ import time
 # The slice by which a reply's deadline is checked; a byte that arrives wakes the
 # read at once, so this bounds only the timeout's overshoot, never adds latency.
 _POLL_S = 0.02
+# Longest reply line accepted: a tracker's centreline of a few hundred points fits; a
+# device streaming garbage without a newline does not keep the loop reading for ever.
+MAX_REPLY_BYTES = 65536
 
 
 class RigFault(Exception):
@@ -88,8 +91,8 @@ class SerialLink:
                     raise DeviceTimeout(f"{self.name}: no reply to {line!r} within {self.timeout_s} s"
                                         + (f" (partial {bytes(buf)!r})" if buf else ""))
                 buf += self.port.read(max(1, self.port.in_waiting))
-                if len(buf) > 4096:
-                    raise BadReply(f"{self.name}: reply to {line!r} longer than 4096 bytes")
+                if len(buf) > MAX_REPLY_BYTES:
+                    raise BadReply(f"{self.name}: reply to {line!r} longer than {MAX_REPLY_BYTES} bytes")
         except RigFault:
             raise
         except Exception as exc:  # noqa: BLE001

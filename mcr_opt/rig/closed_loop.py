@@ -1,0 +1,358 @@
+"""Closed-loop field correction from the measured centreline (issue 11, CONTRACTS 6b).
+
+The robot model here is the replay's segmented chain (S segments per link, the same
+physics as :mod:`mcr_opt.simulate.replay`) run as a *twin* of the real robot inside the
+controller. At every row the controller
+
+1. **measures**: the tracker's points (base frame, every ``spacing`` of arc from the
+   insertion point) are compared with the twin's chain at the same arc lengths;
+2. **estimates the rig's error** with an extended information filter on four constant
+   parameters ``theta = (d_x, d_y, d_z, s)``: the field the robot really feels is taken
+   as ``B_eff = s * B_sent + d`` (world frame). ``d`` is a stray field / coil offset;
+   ``s`` a gain, and, since only M/E matters (FINDINGS 4), also a stiffness error (a
+   robot 10 % stiffer behaves exactly as one in a field 1/1.1 as strong). The Jacobian of
+   the measured points w.r.t. theta is the model's exact one at the twin's equilibrium:
+   ``dq/dB = -H^-1 dg/dB`` and the point Jacobians ``dP/dq``
+   (:func:`mcr_opt.model.equilibrium_sensitivities`). The estimate accumulates over
+   the run, so errors that are constant (FINDINGS 12) are known before they snap the robot;
+3. **estimates the state**: if the twin's shape does not explain the points (the robot
+   took another branch, or the twin drifted), a few Gauss-Newton iterations fit the joint
+   angles to the points from the twin's state, and the twin is re-seated on the
+   equilibrium nearest to that fit;
+4. **corrects the field**: feed-forward, the field that makes ``B_eff`` equal to the
+   scheduled field (``(B_sched - d) / s``), plus a damped Gauss-Newton step on the
+   remaining error between the twin's predicted shape after this row and the reference
+   (the design's own nominal replay at this row, and at the next rows' targets that this
+   row's field moves), using the same sensitivities. The correction's change per row is
+   limited (``max_step_T``), every field component is clipped to the coil limit, and the
+   caller's current check must accept the result; otherwise the correction shrinks.
+
+The insertion is never changed. Units inside: SI (m, T, rad); log values in mm and mT.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import model
+from ..simulate.replay import ChainDesign, Replayer, equilibrium
+
+MM = 1e-3
+
+
+def resample_arcs(points, spacing: float, length: float | None = None) -> np.ndarray:
+    """Points every ``spacing`` of arc along a polyline (first point = arc 0), from arc
+    ``spacing`` up to ``length`` (default: the polyline's own length), end excluded if it
+    is not reached. Shape (n, 3), n = floor(length / spacing) (with a 1e-9 slack)."""
+    pts = np.asarray(points, dtype=float)
+    if len(pts) < 2:
+        return np.zeros((0, 3))
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    total = arc[-1] if length is None else float(length)
+    n = int(np.floor(total / spacing + 1e-9))
+    a = np.clip(spacing * np.arange(1, n + 1), 0.0, arc[-1])
+    return np.column_stack([np.interp(a, arc, pts[:, k]) for k in range(3)])
+
+
+def _arc_weights(lengths, spacing: float) -> np.ndarray:
+    """W (n, n_points) with ``W @ chain_points`` the chain's points at arcs spacing, 2
+    spacing, ... (linear along the straight segments, so exact)."""
+    arc = np.concatenate([[0.0], np.cumsum(lengths)])
+    n = int(np.floor(arc[-1] / spacing + 1e-9))
+    W = np.zeros((n, len(arc)))
+    for i in range(n):
+        a = min(spacing * (i + 1), arc[-1])
+        j = min(int(np.searchsorted(arc, a, side="right")) - 1, len(arc) - 2)
+        t = (a - arc[j]) / (arc[j + 1] - arc[j])
+        W[i, j], W[i, j + 1] = 1.0 - t, t
+    return W
+
+
+class _Twin:
+    """The free part of the segmented chain (base first) at one insertion; the same
+    segmentation as the replay (moment m/S, stiffness S k, partial base segment)."""
+
+    def __init__(self, design: ChainDesign, S: int):
+        self.S = S
+        self.n_total = design.n_links * S
+        self.seg = design.link_length_m / S
+        link_of = np.arange(self.n_total) // S
+        self.k_seg = design.joint_stiffness[link_of] * S
+        self.m_seg = design.moments_body_Am2[link_of] / S
+        self.k_bar = design.k_bar
+
+    def layout(self, insertion: float):
+        """(n_free, f) for an insertion: segments out and the base segment's fraction."""
+        x = insertion / self.seg
+        n = int(np.ceil(x - 1e-9))
+        if n <= 0:
+            return 0, 1.0
+        n = min(n, self.n_total)
+        return n, float(np.clip(x - (n - 1), 1e-6, 1.0))
+
+    def arrays(self, n: int, f: float):
+        idx = np.arange(self.n_total - n, self.n_total)
+        k, m = self.k_seg[idx].copy(), self.m_seg[idx].copy()
+        lengths = np.full(n, self.seg)
+        if n:
+            k[0] /= f
+            m[0] *= f
+            lengths[0] *= f
+        return k, m, lengths
+
+    def grow(self, q, n: int) -> np.ndarray:
+        """q with straight new segments prepended at the base (emerging), or trimmed."""
+        q = np.asarray(q, dtype=float).reshape(-1, 3)
+        if n > len(q):
+            return np.vstack([np.zeros((n - len(q), 3)), q])
+        return q[len(q) - n:]
+
+
+@dataclass
+class Correction:
+    """What the controller proposes for one row (all fields world frame, T)."""
+
+    field_T: np.ndarray  # to send
+    scheduled_T: np.ndarray
+    fit_error_mm: float  # rms distance of the state estimate's points to the measured ones
+    twin_error_mm: float  # the same for the twin before the update (the innovation)
+    resynced: bool  # the twin was re-seated on the measured shape
+    offset_T: np.ndarray  # current estimate of d
+    scale: float  # current estimate of s
+    predicted_error_mm: float  # predicted rms error to the reference after this row
+    limited: list = field(default_factory=list)  # which limits acted
+    compute_s: float = 0.0
+
+    def to_log(self) -> dict:
+        return {"scheduled_field_T": self.scheduled_T.tolist(),
+                "correction_T": (self.field_T - self.scheduled_T).tolist(),
+                "fit_error_mm": self.fit_error_mm, "twin_error_mm": self.twin_error_mm,
+                "resynced": self.resynced, "offset_estimate_mT": (self.offset_T * 1e3).tolist(),
+                "scale_estimate": self.scale, "predicted_error_mm": self.predicted_error_mm,
+                "limited": self.limited, "compute_s": self.compute_s}
+
+
+class ClosedLoopController:
+    """Estimator and controller for one run (see the module docstring).
+
+    ``schedule``: rows (insertion_m, field_T world). ``max_field_T``: per-axis coil limit.
+    ``allowed(field_T) -> bool``: the rig's current check (the currents as they will be
+    sent); ``max_step_T``: largest change of the correction per row and axis.
+    """
+
+    def __init__(self, design: ChainDesign, schedule, *, max_field_T, allowed=None, segments_per_link: int = 10,
+                 spacing_m: float = 1e-3, noise_m: float = 0.2e-3, max_step_T: float = 2e-3,
+                 offset_prior_T: float = 1e-3, scale_prior: float = 0.15, damping: float = 0.3,
+                 horizon: int = 3, resync_factor: float = 4.0):
+        self.design = design
+        self.schedule = [(float(s), np.asarray(B, dtype=float)) for s, B in schedule]
+        self.max_field_T = np.broadcast_to(np.asarray(max_field_T, dtype=float), (3,)).copy()
+        self.allowed = allowed or (lambda B: True)
+        self.S = segments_per_link
+        self.spacing = spacing_m
+        # The measurement noise the filter assumes: the tracker's, plus a floor for what
+        # the four-parameter model cannot explain (misalignment, unmodelled physics).
+        self.sigma = float(np.hypot(noise_m, 0.1e-3))
+        self.max_step_T = float(max_step_T)
+        self.damping = float(damping)
+        self.horizon = int(horizon)
+        self.resync_factor = float(resync_factor)
+        self.twin = _Twin(design, self.S)
+        self.R0 = np.asarray(design.base_rotation, dtype=float)
+        # theta = (d_x, d_y, d_z [T], s); information form of its Gaussian estimate
+        self.theta = np.array([0.0, 0.0, 0.0, 1.0])
+        self.info = np.diag(1.0 / np.array([offset_prior_T] * 3 + [scale_prior]) ** 2)
+        # Process noise per row: lets the estimate follow slow changes (a misaligned
+        # coil makes an "offset" that moves with the field).
+        self.process = np.diag(np.array([0.03e-3] * 3 + [0.003]) ** 2)
+        self.q = np.zeros((0, 3))  # the twin's joint angles at the current insertion
+        self.insertion = 0.0
+        self.B_sent = np.zeros(3)
+        self.correction = np.zeros(3)
+        self.reference = self._reference()
+        self._pending = None
+
+    # ------------------------------------------------------------------ reference
+    def _reference(self) -> list[np.ndarray]:
+        """The design's nominal shape after every row (base frame, at the tracker's arcs):
+        what the schedule achieves on the model, i.e. the path as closely as the design
+        follows it."""
+        plant = Replayer(self.design, self.S)
+        out = []
+        for s, B in self.schedule:
+            frame = plant.row(s, B)
+            base = (frame.points_m - self.design.base_origin_m) @ self.R0
+            out.append(resample_arcs(base, self.spacing, frame.insertion_m))
+        return out
+
+    # ------------------------------------------------------------------ model pieces
+    def _B_eff_base(self, B_world, theta=None) -> np.ndarray:
+        th = self.theta if theta is None else theta
+        return self.R0.T @ (th[3] * np.asarray(B_world) + th[:3])
+
+    def _settle(self, q, insertion, B_world, theta=None):
+        n, f = self.twin.layout(insertion)
+        q = self.twin.grow(q, n)
+        if n == 0:
+            return q, np.zeros((0, 0))
+        k, m, _ = self.twin.arrays(n, f)
+        q, H, _ = equilibrium(q, k, m, self._B_eff_base(B_world, theta), self.twin.k_bar, max_iter=30)
+        return q, H
+
+    def _advance(self, q, insertion_from, insertion_to, B_world):
+        """The rig's order within a row: the new field at the old insertion, then the advance."""
+        q, _ = self._settle(q, insertion_from, B_world)
+        return self._settle(q, insertion_to, B_world)
+
+    def _points(self, q, insertion):
+        n, f = self.twin.layout(insertion)
+        _, _, lengths = self.twin.arrays(n, f)
+        W = _arc_weights(lengths, self.spacing)
+        return W, W @ model.chain_points(q, lengths) if n else np.zeros((0, 3))
+
+    def _sensitivities(self, q, insertion, B_world):
+        """W, predicted arc points, d(points)/dq (3n_pts, 3n) and d(points)/dB_eff_world."""
+        n, f = self.twin.layout(insertion)
+        k, m, lengths = self.twin.arrays(n, f)
+        H, _, dg_dB, dP = model.equilibrium_sensitivities(q, k, m, self._B_eff_base(B_world), lengths)
+        W = _arc_weights(lengths, self.spacing)
+        pts = W @ model.chain_points(q, lengths)
+        dPq = np.einsum("ip,pkj->ikj", W, dP).reshape(-1, 3 * n)  # (3 n_pts, 3n)
+        try:
+            dq_dB = -np.linalg.solve(H, dg_dB @ self.R0.T)  # (3n, 3) per world tesla
+        except np.linalg.LinAlgError:
+            dq_dB = -np.linalg.lstsq(H, dg_dB @ self.R0.T, rcond=None)[0]
+        return pts, dPq, dPq @ dq_dB
+
+    # ------------------------------------------------------------------ one row
+    def step(self, r: int, measured_mm) -> Correction:
+        """Row r: the tracker's points (base frame, mm) measured before the row's field."""
+        t0 = time.perf_counter()
+        s_prev = self.insertion
+        s_r, B_sched = self.schedule[r]
+        y = np.asarray(measured_mm, dtype=float).reshape(-1, 3) * MM
+        twin_err = fit_err = 0.0
+        resynced = False
+        if len(self.q):
+            pts, dPq, dPdB = self._sensitivities(self.q, s_prev, self.B_sent)
+            n = min(len(y), len(pts))
+            if n:
+                e = (y[:n] - pts[:n]).reshape(-1)
+                twin_err = float(np.sqrt(np.mean(np.sum((y[:n] - pts[:n]) ** 2, axis=1)))) / MM
+                # theta update: points depend on theta through B_eff = s B_sent + d
+                J = dPdB[:3 * n] @ np.column_stack([np.eye(3), self.B_sent])
+                # a robust weight: a shape the twin cannot explain (another branch) must
+                # not throw the constant-error estimate around; it re-seats the twin instead
+                w = 1.0 if twin_err * MM <= self.resync_factor * self.sigma else \
+                    (self.resync_factor * self.sigma / (twin_err * MM)) ** 2
+                # forget a little each row (process noise), so that a slowly varying
+                # error stays trackable; then add this row's information
+                info = np.linalg.inv(np.linalg.inv(self.info) + self.process)
+                info_new = info + w * (J.T @ J) / self.sigma**2
+                dtheta = np.linalg.solve(info_new, w * (J.T @ e) / self.sigma**2)
+                dtheta[:3] = np.clip(dtheta[:3], -0.3e-3, 0.3e-3)
+                dtheta[3] = float(np.clip(dtheta[3], -0.03, 0.03))
+                self.theta = self.theta + dtheta
+                self.theta[3] = float(np.clip(self.theta[3], 0.5, 1.5))
+                self.info = info_new
+                # the twin at the new estimate: Newton from its current state
+                q_new, _ = self._settle(self.q, s_prev, self.B_sent)
+                _, pts_new = self._points(q_new, s_prev)
+                res = y[:n] - pts_new[:n]
+                fit_err = float(np.sqrt(np.mean(np.sum(res**2, axis=1)))) / MM
+                if fit_err * MM > self.resync_factor * self.sigma:
+                    q_fit = self._fit_state(q_new, s_prev, y[:n])
+                    q_new, _ = self._settle(q_fit, s_prev, self.B_sent)
+                    _, pts_new = self._points(q_new, s_prev)
+                    res = y[:n] - pts_new[:n]
+                    fit_err = float(np.sqrt(np.mean(np.sum(res**2, axis=1)))) / MM
+                    resynced = True
+                self.q = q_new
+        # feed-forward: the field whose effect on the robot is the scheduled one
+        s_hat, d_hat = self.theta[3], self.theta[:3]
+        B_ff = (B_sched - d_hat) / s_hat
+        q_pred, _ = self._advance(self.q, s_prev, s_r, B_ff)
+        limited = []
+        pred_err = 0.0
+        dB = np.zeros(3)
+        if len(q_pred) and r < len(self.reference):
+            pts, _, dPdB = self._sensitivities(q_pred, s_r, B_ff)
+            # targets: this row's reference, and (weighted down) the next rows', whose
+            # shapes this row's field moves as well (the robot keeps it until the next row)
+            res, jac = [], []
+            for j in range(self.horizon):
+                if r + j >= len(self.reference):
+                    break
+                ref = self.reference[r + j]
+                n = min(len(ref), len(pts))
+                wj = 0.5**j
+                res.append(wj * (pts[:n] - ref[:n]).reshape(-1))
+                jac.append(wj * dPdB[:3 * n] * s_hat)
+            e = np.concatenate(res)
+            J = np.vstack(jac)
+            pred_err = float(np.sqrt(np.mean(res[0].reshape(-1, 3) ** 2 * 3))) / MM if len(res[0]) else 0.0
+            JtJ = J.T @ J
+            mu = self.damping * (np.trace(JtJ) / 3 + 1e-12)
+            dB = -np.linalg.solve(JtJ + mu * np.eye(3), J.T @ e)
+        target_corr = B_ff - B_sched + dB
+        corr = self.correction + np.clip(target_corr - self.correction, -self.max_step_T, self.max_step_T)
+        if np.any(np.abs(target_corr - self.correction) > self.max_step_T):
+            limited.append("step")
+        B = self._within_limits(B_sched, corr, limited)
+        out = Correction(B, B_sched.copy(), fit_err, twin_err, resynced, d_hat.copy(), float(s_hat), pred_err,
+                         limited)
+        self._pending = (r, B.copy(), B_ff, q_pred)
+        out.compute_s = time.perf_counter() - t0
+        return out
+
+    def _within_limits(self, B_sched, corr, limited) -> np.ndarray:
+        """The scheduled field plus as much of ``corr`` as the coil allows: each
+        component within max_field_T, and the currents accepted by ``allowed``."""
+        for _ in range(12):
+            B = np.clip(B_sched + corr, -self.max_field_T, self.max_field_T)
+            if np.any(B != B_sched + corr):
+                limited.append("field")
+            if self.allowed(B):
+                return B
+            limited.append("current")
+            corr = corr * 0.5
+        return B_sched.copy()  # checked at the door: always within the limits
+
+    def _fit_state(self, q0, insertion, y, iterations: int = 3):
+        """Joint angles that best fit the points (Gauss-Newton, Levenberg damping, a weak
+        pull to q0 so that unobserved directions, e.g. twist, stay put)."""
+        q = q0.copy()
+        n, f = self.twin.layout(insertion)
+        k, m, lengths = self.twin.arrays(n, f)
+        W = _arc_weights(lengths, self.spacing)[:len(y)]
+        lam = 1e-4  # m^2 per rad^2: a 1 cm pull per rad, far weaker than the data
+        for _ in range(iterations):
+            _, _, _, dP = model.equilibrium_sensitivities(q, k, m, np.zeros(3), lengths)
+            J = np.einsum("ip,pkj->ikj", W, dP).reshape(-1, 3 * n)
+            e = (y - W @ model.chain_points(q, lengths)).reshape(-1)
+            A = J.T @ J + lam * np.eye(3 * n)
+            dq = np.linalg.solve(A, J.T @ e - lam * (q - q0).reshape(-1))
+            q = q + dq.reshape(-1, 3)
+        return q
+
+    def sent(self, r: int, field_T) -> None:
+        """The field that went out for row r (the proposal, or the schedule's when the
+        correction was late or refused): the twin follows the rig's order with it."""
+        B = np.asarray(field_T, dtype=float)
+        s_r = self.schedule[r][0]
+        if self._pending is not None and self._pending[0] == r and np.array_equal(self._pending[1], B):
+            _, _, B_ff, q_pred = self._pending
+            if np.array_equal(B, B_ff):
+                q = q_pred
+            else:  # a small change of field from the predicted state: Newton from there
+                q, _ = self._settle(q_pred, s_r, B)
+        else:
+            q, _ = self._advance(self.q, self.insertion, s_r, B)
+        self.q, self.insertion, self.B_sent = q, s_r, B.copy()
+        self.correction = B - self.schedule[r][1]
+        self._pending = None
+
