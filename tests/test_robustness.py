@@ -159,7 +159,8 @@ def _bad_solution(solution, tmp_path, mutate):
 
 
 @pytest.mark.parametrize("case", ["negative_draws", "negative_seed", "imperfection", "malformed", "no_schedule",
-                                  "robust_gain", "robust_unknown", "robust_from_without_table", "out_is_file"])
+                                  "robust_gain", "robust_unknown", "robust_from_without_table", "out_is_file",
+                                  "out_holds_other_files", "out_is_input"])
 def test_bad_input_exits_2_with_one_line(solution, tmp_path, capsys, case):
     args, expect = [str(solution)], ""
     if case == "negative_draws":
@@ -187,9 +188,16 @@ def test_bad_input_exits_2_with_one_line(solution, tmp_path, capsys, case):
     elif case == "out_is_file":
         (tmp_path / "rb").write_text("x")
         expect = "not a folder"
-    code = main(["robustness", *args, "-o", str(tmp_path / "rb"), "--no-progress"])
+    elif case == "out_holds_other_files":  # e.g. the solve folder: replaced as a unit, so refused
+        (tmp_path / "rb").mkdir()
+        (tmp_path / "rb" / "solution.json").write_text("{}")
+        expect = "holds solution.json"
+    out = tmp_path / "rb"
+    if case == "out_is_input":
+        out, expect = solution, "input file"
+    code = main(["robustness", *args, "-o", str(out), "--no-progress"])
     err = capsys.readouterr().err
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and expect in err and "Traceback" not in err
-    if case != "out_is_file":
+    if case not in ("out_is_file", "out_holds_other_files", "out_is_input"):
         assert not (tmp_path / "rb").exists()

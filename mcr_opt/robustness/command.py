@@ -10,9 +10,10 @@ solution's own ``design.robust``, else :data:`mcr_opt.rig_errors.DEFAULT_ROBUST`
 explicit flag wins over the file so that a design can be judged against another spec
 than the one it was designed for (a robust design against the baseline's spec).
 
-Everything is computed, and the figure rendered, before the first file is written; each
-file is then written atomically, so an interrupt or a failure leaves the previous
-outputs, never a mixture.
+OUT is a folder of this command's own (checked before the replays: it may hold only the
+three files above) and is replaced as a unit (:class:`mcr_opt.fileio.OutputFolder`):
+an interrupt or a failure leaves the previous outputs, never a mixture of two runs, and
+a run with ``--no-figures`` leaves no older figure beside its numbers.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ def add_arguments(p):
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _check_args(args) -> None:
+def _check_args(args):
+    """Check the flags and the output folder; returns the :class:`OutputFolder`."""
     if args.draws is not None and not 0 <= args.draws <= MAX_DRAWS:
         raise InputError("--draws", None, f"must be 0..{MAX_DRAWS}, got {args.draws}")
     if args.seed is not None and args.seed < 0:
@@ -64,11 +66,10 @@ def _check_args(args) -> None:
         raise InputError("--segments-per-link", None, f"must be 1..200, got {args.segments_per_link}")
     if args.workers is not None and args.workers < 1:
         raise InputError("--workers", None, f"must be >= 1, got {args.workers}")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(out, None, "output path exists and is not a folder")
-    if out.resolve() == Path(args.solution).resolve():
-        raise InputError(out, None, "the output folder is the input file")
+    from ..fileio import OutputFolder, refuse_overwrite
+
+    refuse_overwrite(args.out, args.solution, args.robust_from, option="-o")
+    return OutputFolder(args.out, owned=OUTPUTS)  # checked now, before the replays
 
 
 def spec_from_problem_file(path):
@@ -117,7 +118,7 @@ def run(args) -> int:
     from .evaluate import DEFAULT_IMPERFECTION_DEG, evaluate
     from .report import describe_classes, table
 
-    _check_args(args)
+    folder = _check_args(args)
     sol = load_solution(args.solution)
     design, schedule, path = design_from_solution(sol)
     if path is None:
@@ -138,15 +139,12 @@ def run(args) -> int:
         from .figure import figure_png
 
         png = figure_png(rb, f"{name}: robustness to rig errors ({describe_classes(rb.spec)})")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "robustness.json", doc)
-    atomic_write_text(out / "robustness.txt", text)
-    if png is not None:
-        atomic_write_bytes(out / "robustness.png", png)
-    elif (out / "robustness.png").exists():
-        (out / "robustness.png").unlink()  # a previous run's figure would not match these numbers
+    with folder.staging() as tmp:  # the folder is replaced as a unit: no mixture of two runs
+        atomic_write_json(tmp / "robustness.json", doc)
+        atomic_write_text(tmp / "robustness.txt", text)
+        if png is not None:
+            atomic_write_bytes(tmp / "robustness.png", png)
     print(text, end="")
-    print(f"{len(rb.scenarios) + len(rb.draws)} replays in {seconds:.1f} s; wrote {out}")
+    print(f"{len(rb.scenarios) + len(rb.draws)} replays in {seconds:.1f} s; wrote {args.out}")
     return 0
 
