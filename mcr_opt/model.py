@@ -1,4 +1,4 @@
-"""The rigid-link chain model of CONTRACTS 1, symbolic (CasADi) and numeric (numpy).
+"""The rigid-link chain model of CONTRACTS 1 in numpy: kinematics, energy, analytic derivatives.
 
 Frames and signs: every quantity here is in the *base frame* (origin at the insertion
 point, the unbent robot along +z); callers rotate the world field into it with
@@ -9,24 +9,34 @@ flattened row-major (qx0, qy0, qz0, qx1, ...).
 Energy ``U(q) = 1/2 sum k q^2 - sum_i (R_i m_i) . B``; the paper's Eq. 2 residual is
 ``lambda = J^T tau - K q = -dU/dq``.
 
-The numpy gradient and Hessian are written out analytically (every elementary joint e
-rotates everything distal to it about its world axis w_e), so the replay costs O(n^2)
-per Hessian for any chain size with nothing to build; the CasADi functions use
-automatic differentiation, and the tests check the two against each other and against
-finite differences.
+The gradient and Hessian are written out analytically (every elementary joint e rotates
+everything distal to it about its world axis w_e), so the replay costs O(n^2) per
+Hessian for any chain size with nothing to build. The same chain as CasADi expressions
+(automatic differentiation, for the NLPs) is :mod:`mcr_opt.model_symbolic`; it is kept
+apart because importing CasADi costs more than a whole replay, and the replay, the rig
+and the planner need only this module. The tests check the two against each other and
+against finite differences.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
 
-import casadi as ca
 import numpy as np
 
-_AXES = np.eye(3)
+# What moved to model_symbolic is still reachable as model.<name>, imported on first use
+# (older callers and scripts keep working; importing this module stays CasADi-free).
+_SYMBOLIC = ("chain_functions", "symbolic_chain", "_ca_rot")
 
 
-# ----------------------------------------------------------------------------- numpy
+def __getattr__(name):
+    if name in _SYMBOLIC:
+        from . import model_symbolic
+
+        return getattr(model_symbolic, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def rot(axis: int, angle: float) -> np.ndarray:
     """Elementary rotation about body axis 0 (x), 1 (y) or 2 (z)."""
     c, s = np.cos(angle), np.sin(angle)
@@ -38,36 +48,63 @@ def rot(axis: int, angle: float) -> np.ndarray:
 
 
 def _joint_rotations(q: np.ndarray):
-    """Per joint Rx, Rx Ry and Rx Ry Rz, vectorised over joints: three (n, 3, 3) arrays."""
+    """Per joint J = Rx(a) Ry(b) Rz(c) and the y and z axes of the joint's intermediate
+    frames, Rx e_y and Rx Ry e_z: (n, 3, 3), (n, 3), (n, 3).
+
+    Written out entry by entry into preallocated arrays: the arithmetic is a few hundred
+    flops, and numpy's per-call overhead (np.stack, batched 3x3 products) is what costs.
+    Rx Ry has rows (cb, 0, sb), (sa sb, ca, -sa cb), (-ca sb, sa, ca cb); its columns 1
+    and 2 are Rx e_y and Rx Ry e_z, and J = (Rx Ry) Rz mixes its columns 0 and 1.
+    """
     c, s = np.cos(q), np.sin(q)
+    ca, cb, cc = c[:, 0], c[:, 1], c[:, 2]
+    sa, sb, sc = s[:, 0], s[:, 1], s[:, 2]
     n = len(q)
-    rx = np.zeros((n, 3, 3))
-    rx[:, 0, 0] = 1.0
-    rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = c[:, 0], -s[:, 0], s[:, 0], c[:, 0]
-    ry = np.zeros((n, 3, 3))
-    ry[:, 1, 1] = 1.0
-    ry[:, 0, 0], ry[:, 0, 2], ry[:, 2, 0], ry[:, 2, 2] = c[:, 1], s[:, 1], -s[:, 1], c[:, 1]
-    rz = np.zeros((n, 3, 3))
-    rz[:, 2, 2] = 1.0
-    rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1] = c[:, 2], -s[:, 2], s[:, 2], c[:, 2]
-    rxy = rx @ ry
-    return rx, rxy, rxy @ rz
+    P = np.empty((n, 3, 3))  # Rx Ry
+    P[:, 0, 0] = cb
+    P[:, 0, 1] = 0.0
+    P[:, 0, 2] = sb
+    P[:, 1, 0] = sa * sb
+    P[:, 1, 1] = ca
+    P[:, 1, 2] = -sa * cb
+    P[:, 2, 0] = -ca * sb
+    P[:, 2, 1] = sa
+    P[:, 2, 2] = ca * cb
+    J = np.empty((n, 3, 3))
+    p0, p1 = P[:, :, 0], P[:, :, 1]
+    J[:, :, 0] = p0 * cc[:, None] + p1 * sc[:, None]
+    J[:, :, 1] = p1 * cc[:, None] - p0 * sc[:, None]
+    J[:, :, 2] = P[:, :, 2]
+    return J, p1, P[:, :, 2]
+
+
+def _prefix_product(J: np.ndarray) -> np.ndarray:
+    """R_i = J_0 J_1 ... J_i as an inclusive prefix product in log2(n) batched passes
+    (Hillis-Steele; the earlier factor stays on the left, since rotations do not commute)."""
+    rots = J.copy()
+    n, shift = len(J), 1
+    while shift < n:
+        rots[shift:] = rots[:-shift] @ rots[shift:]
+        shift *= 2
+    return rots
 
 
 def chain_rotations(q: np.ndarray) -> np.ndarray:
     """Link rotations R_i (base <- body i), shape (n, 3, 3), for joint angles (n, 3)."""
-    return _elementary_frames(q)[1]
+    q = np.asarray(q, dtype=float).reshape(-1, 3)
+    return _prefix_product(_joint_rotations(q)[0])
 
 
 def chain_points(q: np.ndarray, lengths) -> np.ndarray:
     """Origin and every link end, shape (n+1, 3), for joint angles (n, 3)."""
     rots = chain_rotations(q)
     lengths = np.broadcast_to(np.asarray(lengths, dtype=float), (len(rots),))
-    steps = rots[:, :, 2] * lengths[:, None]
-    return np.vstack([np.zeros(3), np.cumsum(steps, axis=0)])
+    pts = np.zeros((len(rots) + 1, 3))
+    np.cumsum(rots[:, :, 2] * lengths[:, None], axis=0, out=pts[1:])
+    return pts
 
 
-def _elementary_frames(q: np.ndarray):
+def elementary_frames(q: np.ndarray):
     """World axes w_e (3n, 3) of the elementary joints and link rotations (n, 3, 3).
 
     The axis of elementary rotation a of joint i is body axis a of the frame *before*
@@ -75,22 +112,18 @@ def _elementary_frames(q: np.ndarray):
     """
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     n = len(q)
-    rx, rxy, rxyz = _joint_rotations(q)
-    # R_i = J_0 J_1 ... J_i as an inclusive prefix product in log2(n) batched passes
-    # (Hillis-Steele; the earlier factor stays on the left, since rotations do not commute)
-    rots = rxyz.copy()
-    shift = 1
-    while shift < n:
-        rots[shift:] = rots[:-shift] @ rots[shift:]
-        shift *= 2
-    prev = np.empty((n, 3, 3))
-    prev[0] = np.eye(3)
-    prev[1:] = rots[:-1]
-    axes = np.empty((n, 3, 3))
-    axes[:, 0] = prev[:, :, 0]
-    axes[:, 1] = np.einsum("nij,nj->ni", prev, rx[:, :, 1])
-    axes[:, 2] = np.einsum("nij,nj->ni", prev, rxy[:, :, 2])
-    return axes.reshape(3 * n, 3), rots
+    J, ax_y, ax_z = _joint_rotations(q)
+    rots = _prefix_product(J)
+    # local axes as columns [e_x, Rx e_y, Rx Ry e_z]; R_(i-1) @ local gives them in the world
+    local = np.empty((n, 3, 3))
+    local[:, :, 0] = (1.0, 0.0, 0.0)
+    local[:, :, 1] = ax_y
+    local[:, :, 2] = ax_z
+    world = np.empty((n, 3, 3))
+    world[0] = local[0]
+    world[1:] = rots[:-1] @ local[1:]
+    return world.transpose(0, 2, 1).reshape(3 * n, 3), rots
+
 
 
 def _cross(a, b):
@@ -106,100 +139,87 @@ def _lower_mask(n: int) -> np.ndarray:
     return np.tril(np.ones((n, n), dtype=bool))
 
 
-def energy(q, k, m_body, B) -> float:
-    """U(q) for joint angles (n,3), stiffness (n,3), body moments (n,3), base-frame field."""
+def energy(q, k, m_body, B, frames=None) -> float:
+    """U(q) for joint angles (n,3), stiffness (n,3), body moments (n,3), base-frame field.
+
+    ``frames``: ``elementary_frames(q)`` if the caller has it already (the same numbers
+    either way; see :func:`energy_derivatives`).
+    """
     q = np.asarray(q, dtype=float).reshape(-1, 3)
-    rots = chain_rotations(q)
-    m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body, dtype=float).reshape(-1, 3))
-    return float(0.5 * np.sum(np.asarray(k).reshape(-1, 3) * q**2) - np.sum(m_world @ np.asarray(B, dtype=float)))
+    rots = chain_rotations(q) if frames is None else frames[1]
+    m = np.asarray(m_body, dtype=float).reshape(-1, 3)
+    # sum_i (R_i m_i) . B = sum_i m_i . (R_i^T B)
+    return float(0.5 * np.sum(np.asarray(k).reshape(-1, 3) * q**2) - np.sum((np.asarray(B, dtype=float) @ rots) * m))
 
 
-def energy_derivatives(q, k, m_body, B):
+def _moment_terms(q, m_body, B, frames=None):
+    """axes w_e (3n,3), distal moment sums M_e (3n,3), magnetic torques tau_e, sum m.B."""
+    axes, rots = elementary_frames(q) if frames is None else frames
+    m_world = (rots @ np.asarray(m_body, dtype=float).reshape(-1, 3, 1))[:, :, 0]
+    distal = np.cumsum(m_world[::-1], axis=0)[::-1]  # sum over links i' >= i
+    M = np.repeat(distal, 3, axis=0)  # the same for the three joints of a link
+    # tau_e = w_e . (M_e x B); row-wise, M x B = M @ [B]x (one product, no np.cross)
+    tau = np.einsum("ej,ej->e", axes, M @ _skew(B))
+    return axes, M, tau, float(distal[0] @ B)
+
+
+def _skew(b) -> np.ndarray:
+    """[b]x with [b]x a = b x a; row-wise, a x b = a @ [b]x."""
+    return np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
+
+
+def energy_gradient(q, k, m_body, B, frames=None):
+    """(U, grad) of the chain energy, without the Hessian (O(n))."""
+    q = np.asarray(q, dtype=float).reshape(-1, 3)
+    k = np.asarray(k, dtype=float).reshape(-1)
+    B = np.asarray(B, dtype=float)
+    _, _, tau, mB = _moment_terms(q, m_body, B, frames)
+    qf = q.reshape(-1)
+    return 0.5 * float(k @ qf**2) - mB, k * qf - tau
+
+
+def energy_derivatives(q, k, m_body, B, symmetric: bool = True, frames=None):
     """(U, grad, Hessian) of the chain energy, analytic, flattened row-major.
 
     With M_e the sum of world moments distal to elementary joint e (its own link
     included) and tau_e = w_e . (M_e x B) the magnetic torque about its axis:
     grad_e = k_e q_e - tau_e, and for f <= e
     d tau_e / d q_f = w_f . (w_e x C_e) + (w_e . M_e)(w_f . B) - (w_e . w_f)(M_e . B),
-    with C_e = M_e x B; the Hessian is symmetric, so the upper triangle mirrors it.
+    with C_e = M_e x B, so w_e x C_e = M_e (w_e . B) - B (w_e . M_e). That is one rank-4
+    product a_e . b_f with a_e = (w_e x C_e - (M_e . B) w_e, w_e . M_e) and
+    b_f = (w_f, w_f . B): the whole lower triangle is one small matrix product. The
+    Hessian is symmetric: its upper triangle mirrors the lower one. ``symmetric=False``
+    skips the mirror and returns a matrix whose *lower triangle only* is the Hessian (the
+    upper holds d tau_f / d q_e for f < e, which is not it): what LAPACK's Cholesky and
+    ``eigh(UPLO='L')`` read, for callers that factor it many times (the replay).
+    ``frames`` is ``elementary_frames(q)`` where the caller has it already (a replay
+    evaluates the same pose again at a new field, or after its line search): the
+    geometry is the part of the cost that does not depend on k, m or B.
     """
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     k = np.asarray(k, dtype=float).reshape(-1)
     B = np.asarray(B, dtype=float)
-    axes, rots = _elementary_frames(q)
-    m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body, dtype=float).reshape(-1, 3))
-    distal = np.cumsum(m_world[::-1], axis=0)[::-1]  # sum over links i' >= i
-    M = np.repeat(distal, 3, axis=0)  # (3n, 3): the same for the three joints of a link
-    C = _cross(M, B)
-    tau = np.einsum("ej,ej->e", axes, C)
+    axes, M, tau, mB = _moment_terms(q, m_body, B, frames)
     qf = q.reshape(-1)
-    U = 0.5 * float(k @ qf**2) - float(np.sum(m_world @ B))
+    U = 0.5 * float(k @ qf**2) - mB
     grad = k * qf - tau
-    # dtau[e, f] for f <= e (row e distal or equal, column f proximal)
-    term1 = axes @ _cross(axes, C).T  # [f, e] = w_f . (w_e x C_e)
+    ne = len(qf)
     wb = axes @ B
     wm = np.einsum("ej,ej->e", axes, M)
-    mb = M @ B
-    ww = axes @ axes.T
-    dtau = term1.T + np.outer(wm, wb) - ww * mb[:, None]
-    dtau_sym = np.where(_lower_mask(len(dtau)), dtau, dtau.T)
-    H = np.diag(k) - dtau_sym
+    # -a_e, so that the product is -d tau / dq directly
+    a = np.empty((ne, 4))
+    np.multiply.outer(wm, B, out=a[:, :3])
+    a[:, :3] += (M @ B)[:, None] * axes
+    a[:, :3] -= M * wb[:, None]
+    np.negative(wm, out=a[:, 3])
+    b = np.empty((ne, 4))
+    b[:, :3] = axes
+    b[:, 3] = wb
+    H = a @ b.T  # -d tau_e / d q_f, valid for f <= e
+    H.flat[::ne + 1] += k
+    if symmetric:
+        H = np.where(_lower_mask(ne), H, H.T)
     return U, grad, H
-
-
-# ----------------------------------------------------------------------------- CasADi
-def _ca_rot(axis: int, angle):
-    c, s = ca.cos(angle), ca.sin(angle)
-    if axis == 0:
-        return ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, c, -s), ca.horzcat(0, s, c))
-    if axis == 1:
-        return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
-    return ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
-
-
-def symbolic_chain(q, m_body, k, B, lengths):
-    """CasADi expressions (U, points) for symbolic joint angles q (3n vector).
-
-    ``m_body`` and ``k`` are 3n vectors (row-major per link), ``lengths`` n values.
-    ``points`` is a 3 x (n+1) matrix: origin, then each link end.
-    """
-    n = q.shape[0] // 3
-    r = ca.SX.eye(3) if isinstance(q, ca.SX) else ca.DM.eye(3)
-    p = ca.DM.zeros(3, 1)
-    pts = [p]
-    U = 0.5 * ca.dot(k, q**2)
-    for i in range(n):
-        r = r @ _ca_rot(0, q[3 * i]) @ _ca_rot(1, q[3 * i + 1]) @ _ca_rot(2, q[3 * i + 2])
-        U = U - ca.dot(r @ m_body[3 * i:3 * i + 3], B)
-        p = p + r[:, 2] * lengths[i]
-        pts.append(p)
-    return U, ca.horzcat(*pts)
-
-
-@lru_cache(maxsize=None)
-def chain_functions(n: int) -> dict[str, ca.Function]:
-    """Named CasADi Functions for an n-link chain, built once per size.
-
-    energy(q, m, k, B) -> U; gradient -> dU/dq; hessian -> d2U/dq2;
-    residual -> lambda = -dU/dq (paper Eq. 2); points(q, l) -> 3 x (n+1).
-    q, m, k are 3n vectors (row-major per link); B is the base-frame field [T].
-    """
-    q = ca.SX.sym("q", 3 * n)
-    m = ca.SX.sym("m", 3 * n)
-    k = ca.SX.sym("k", 3 * n)
-    B = ca.SX.sym("B", 3)
-    lengths = ca.SX.sym("l", n)
-    U, pts = symbolic_chain(q, m, k, B, lengths)
-    g = ca.gradient(U, q)
-    H = ca.hessian(U, q)[0]
-    args, names = [q, m, k, B], ["q", "m", "k", "B"]
-    return {
-        "energy": ca.Function("energy", args, [U], names, ["U"]),
-        "gradient": ca.Function("gradient", args, [g], names, ["dU_dq"]),
-        "residual": ca.Function("residual", args, [-g], names, ["lambda"]),
-        "hessian": ca.Function("hessian", args, [H], names, ["H"], {"cse": True}),
-        "points": ca.Function("points", [q, lengths], [pts], ["q", "l"], ["points"]),
-    }
 
 
 def equilibrium_sensitivities(q, k, m_body, B, lengths):
@@ -215,7 +235,7 @@ def equilibrium_sensitivities(q, k, m_body, B, lengths):
     n = len(q)
     B = np.asarray(B, dtype=float)
     _, _, H = energy_derivatives(q, k, m_body, B)
-    axes, rots = _elementary_frames(q)
+    axes, rots = elementary_frames(q)
     m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body, dtype=float).reshape(-1, 3))
     distal = np.cumsum(m_world[::-1], axis=0)[::-1]
     M = np.repeat(distal, 3, axis=0)

@@ -3,7 +3,9 @@
 Everything the code under test computes is compared with something written out here:
 hand trigonometry for the kinematics, central finite differences of ``model.energy`` for
 the derivatives, an explicit torque balance (J^T tau - K q, paper Eq. 2 built from Eq. 1)
-for the residual, and the paper's formulas for stiffness and moment.
+for the residual, and the paper's formulas for stiffness and moment. The numpy model
+(:mod:`mcr_opt.model`) and the CasADi one (:mod:`mcr_opt.model_symbolic`) are checked
+against each other.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import math
 import numpy as np
 import pytest
 
-from mcr_opt import model
+from mcr_opt import model, model_symbolic
 from mcr_opt.robot import Robot
 
 # --- tolerances -------------------------------------------------------------------------
@@ -116,7 +118,7 @@ def fd_jacobian(f, x, h):
 
 
 def ca_eval(name, q, k, m, B):
-    fn = model.chain_functions(len(np.asarray(q).reshape(-1, 3)))[name]
+    fn = model_symbolic.chain_functions(len(np.asarray(q).reshape(-1, 3)))[name]
     return np.array(fn(np.ravel(q), np.ravel(m), np.ravel(k), np.ravel(B)), dtype=float)
 
 
@@ -188,7 +190,7 @@ def test_random_poses_match_the_recursion(n):
     rots, pts = fk(q, L)
     np.testing.assert_allclose(model.chain_rotations(q), rots, atol=POSE_ATOL)
     np.testing.assert_allclose(model.chain_points(q, L), pts, atol=POSE_ATOL)
-    ca_pts = np.array(model.chain_functions(n)["points"](q.ravel(), np.full(n, L)), dtype=float)
+    ca_pts = np.array(model_symbolic.chain_functions(n)["points"](q.ravel(), np.full(n, L)), dtype=float)
     np.testing.assert_allclose(ca_pts.T, pts, atol=POSE_ATOL)
 
 
@@ -238,7 +240,7 @@ def test_equilibrium_sensitivities_vs_finite_differences(n, seed):
     np.testing.assert_allclose(H, H_ref, rtol=0, atol=1e-14 * np.max(np.abs(H_ref)))
     assert dg_dm.shape == (3 * n, 3 * n) and dg_dB.shape == (3 * n, 3) and dP_dq.shape == (n + 1, 3, 3 * n)
 
-    grad = model.chain_functions(n)["gradient"]  # AD gradient, differentiated numerically
+    grad = model_symbolic.chain_functions(n)["gradient"]  # AD gradient, differentiated numerically
 
     def g_of_m(mf):
         return np.array(grad(q.ravel(), mf, k.ravel(), B), dtype=float).ravel()
@@ -317,3 +319,32 @@ def test_paper_robot_stiffness_and_moment():
     assert robot.link_moment_Am2 == pytest.approx(expected_m, rel=PAPER_RTOL)
     assert robot.link_moment_Am2 == pytest.approx(2.356194e-3, rel=1e-6)
     assert robot.mean_bending_stiffness == pytest.approx(Ex * i_bend / l, rel=PAPER_RTOL)
+
+
+# --- 5. the numpy model stands alone ---------------------------------------------------------
+def test_numpy_model_imports_without_casadi():
+    """The replay's model must not pull CasADi in (its import costs more than a replay)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, mcr_opt.model as m; m.energy_derivatives([[0.1, 0.2, 0.3]], [1, 1, 1], [0, 0, 1], [0, 0, 1]); "
+            "assert 'casadi' not in sys.modules, 'casadi imported'; "
+            "m.chain_functions; assert 'casadi' in sys.modules")  # the old name still reaches it, on demand
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert model.chain_functions is model_symbolic.chain_functions
+
+
+@pytest.mark.parametrize("n,seed", [(1, 3), (7, 4)])
+def test_lower_triangle_hessian_and_gradient_only(n, seed):
+    """symmetric=False (what the replay factors) has the Hessian's lower triangle, the
+    same numbers; energy_gradient and supplied frames give the same U and gradient."""
+    q, k, m, B = random_chain(n, seed, "paper")
+    U, g, H = model.energy_derivatives(q, k, m, B)
+    U2, g2, H_low = model.energy_derivatives(q, k, m, B, symmetric=False, frames=model.elementary_frames(q))
+    assert U2 == U
+    np.testing.assert_array_equal(g2, g)
+    np.testing.assert_array_equal(np.tril(H_low), np.tril(H))
+    U3, g3 = model.energy_gradient(q, k, m, B)
+    assert U3 == pytest.approx(U, rel=1e-14)
+    np.testing.assert_allclose(g3, g, rtol=0, atol=1e-14 * np.max(np.abs(g)))
+    assert model.energy(q, k, m, B, frames=model.elementary_frames(q)) == model.energy(q, k, m, B)

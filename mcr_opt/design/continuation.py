@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from .. import model
+from .. import model, model_symbolic
 from ..problem import Problem
 from ..simulate.replay import ReplayResult, replay
 from .magnetization import MagnetizationParam
@@ -259,7 +259,7 @@ def _eigen_function(n: int) -> ca.Function:
     k = ca.SX.sym("k", 3 * n)
     B = ca.SX.sym("B", 3)
     v = ca.SX.sym("v", 3 * n)
-    U, _ = model.symbolic_chain(q, m, k, B, [1.0] * n)
+    U, _ = model_symbolic.symbolic_chain(q, m, k, B, [1.0] * n)
     c = ca.dot(v, ca.jtimes(ca.gradient(U, q), q, v))
     return ca.Function("eigen_directional", [q, m, k, B, v],
                        [c, ca.gradient(c, q), ca.gradient(c, m), ca.gradient(c, B)],

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .. import model
+from .. import model, model_symbolic
 from ..problem import Problem
 from .magnetization import MagnetizationParam
 
@@ -66,7 +66,7 @@ class ResidualNLP:
         chol_vars, self._chol_slices = [], []
         offset = self.mag.n_vars + b.numel()
         for idx, t in enumerate(self.steps):
-            fns = model.chain_functions(t)
+            fns = model_symbolic.chain_functions(t)
             B_world = problem.max_field_T * b[3 * idx:3 * idx + 3] if free_field else ca.DM(problem.fixed_field_T)
             B_base = ca.mtimes(R0.T, B_world)
             args = (q_path[:t].reshape(-1), m_all[3 * (n - t):], k_all[3 * (n - t):], B_base)

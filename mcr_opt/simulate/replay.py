@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from .. import model
 from ..rig_errors import NOMINAL, RigCondition
+from .lapack import cholesky_lower, cholesky_solve
 
 FIELD_SUBSTEP_T = 1e-3  # largest field change per continuation sub-step
 GRAD_TOL = 1e-10  # |dU/dq|_inf / k_bar at convergence (dimensionless torque)
@@ -169,59 +169,88 @@ class _Chain:
 
 
 def equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON):
-    """Nearest *stable* energy minimum from q0 (see :func:`_descend`).
+    """Nearest *stable* energy minimum from q0 (see :func:`_descend`): (q, H, converged).
 
     A descent that ends on a saddle (it can, where symmetry zeroes the gradient along
     the unstable direction, e.g. out of plane for a planar design) is pushed off it along
     the unstable eigenvector and continued, as the real robot would fall off it. The push
     goes to the side the shape already leans to, so the result stays deterministic.
     """
-    q, H, ok = _descend(q0, k, m, B, k_bar, max_iter)
+    q, H_lower, _, ok = _equilibrium(q0, k, m, B, k_bar, max_iter)
+    return q, _mirror(H_lower), ok
+
+
+def _mirror(H_lower):
+    """The full symmetric matrix from its lower triangle."""
+    return np.where(model._lower_mask(len(H_lower)), H_lower, H_lower.T)
+
+
+class _FrameCache:
+    """The geometry (``model.elementary_frames``) of the last pose evaluated.
+
+    The replay evaluates the same pose twice in two common cases: the previous
+    equilibrium at the next field sub-step, and a line search's accepted point when the
+    Newton iteration continues from it. The frames depend on the joint angles only, so
+    they are reused: the same numbers, one computation.
+    """
+
+    def __init__(self):
+        self._q = None
+        self._frames = None
+
+    def __call__(self, q: np.ndarray):
+        if self._q is None or self._q.shape != q.shape or not np.array_equal(self._q, q):
+            self._frames = model.elementary_frames(q)
+            self._q = q.copy()
+        return self._frames
+
+
+def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None):
+    """:func:`equilibrium` returning (q, H lower triangle, Cholesky factor or None, ok)."""
+    frames_of = frames_of or _FrameCache()
+    q, H, factor, ok = _descend(q0, k, m, B, k_bar, max_iter, frames_of)
     for _ in range(SADDLE_ESCAPES):
-        if H.size == 0 or _positive_definite(H):
+        if H.size == 0 or factor is not None:
             break
-        w, V = np.linalg.eigh(H)
+        w, V = np.linalg.eigh(H)  # reads the lower triangle
         if w[0] / k_bar > -STABLE_TOL:
             break
         v = V[:, 0]
         sign = 1.0 if float(v @ q.reshape(-1)) >= 0 else -1.0
-        q, H, ok = _descend(q + sign * SADDLE_PUSH_RAD * v.reshape(-1, 3), k, m, B, k_bar, max_iter)
-    return q, H, ok
+        q, H, factor, ok = _descend(q + sign * SADDLE_PUSH_RAD * v.reshape(-1, 3), k, m, B, k_bar, max_iter,
+                                    frames_of)
+    return q, H, factor, ok
 
 
-def _positive_definite(H) -> bool:
-    try:
-        cho_factor(H, lower=True, check_finite=False)
-        return True
-    except np.linalg.LinAlgError:
-        return False
-
-
-def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON):
+def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None):
     """Nearest energy minimum from q0: damped Newton with an eigenvalue-shifted Hessian.
 
-    Returns (q, H, converged). Where the Hessian is positive definite the step is the
-    plain Newton step (Cholesky); elsewhere the eigenvalues are mirrored and floored so
-    the step still descends, and an Armijo line search on U keeps the iterate on the
-    branch it started from instead of jumping to a saddle or a far minimum.
+    Returns (q, H, factor, converged): H holds the Hessian at q in its lower triangle,
+    factor its Cholesky factor (None where H is not positive definite). Where the
+    Hessian is positive definite the step is the plain Newton step (Cholesky); elsewhere
+    the eigenvalues are mirrored and floored so the step still descends, and an Armijo
+    line search on U keeps the iterate on the branch it started from instead of jumping
+    to a saddle or a far minimum. Every Hessian is factored once, as it is computed: the
+    factor serves the next step and, at the last iterate, tells the caller whether the
+    point is a minimum. ``frames_of`` (a :class:`_FrameCache`) supplies the geometry.
     """
     q = np.asarray(q0, dtype=float).reshape(-1, 3).copy()
     if q.size == 0:
-        return q, np.zeros((0, 0)), True
-    U, g, H = model.energy_derivatives(q, k, m, B)
+        return q, np.zeros((0, 0)), np.zeros((0, 0)), True
+    frames_of = frames_of or _FrameCache()
     floor = 1e-6 * k_bar
+    U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=frames_of(q))
+    factor = cholesky_lower(H)
     for _ in range(max_iter):
         if np.max(np.abs(g)) / k_bar < GRAD_TOL:
-            return q, H, True
-        try:
-            step = -cho_solve(cho_factor(H, lower=True, check_finite=False), g, check_finite=False)
-            convex = True
-        except np.linalg.LinAlgError:
+            return q, H, factor, True
+        if factor is not None:
+            step = -cholesky_solve(factor, g)
+        else:
             w, V = np.linalg.eigh(H)
             step = -(V @ ((V.T @ g) / np.maximum(np.abs(w), floor)))
-            convex = False
         qf = q.reshape(-1)
-        if convex and np.max(np.abs(step)) < 1e-3:
+        if factor is not None and np.max(np.abs(step)) < 1e-3:
             # convex and close: the full Newton step; the energy test would only see
             # round-off here (U changes below its last digits)
             q_try = (qf + step).reshape(-1, 3)
@@ -230,14 +259,15 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON):
             t = 1.0
             for _ls in range(40):
                 q_try = (qf + t * step).reshape(-1, 3)
-                if model.energy(q_try, k, m, B) <= U + 1e-4 * t * slope:
+                if model.energy(q_try, k, m, B, frames=frames_of(q_try)) <= U + 1e-4 * t * slope:
                     break
                 t *= 0.5
             else:
                 break  # no decrease possible: at the numerical floor
         q = q_try
-        U, g, H = model.energy_derivatives(q, k, m, B)
-    return q, H, bool(np.max(np.abs(g)) / k_bar < GRAD_TOL)
+        U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=frames_of(q))
+        factor = cholesky_lower(H)
+    return q, H, factor, bool(np.max(np.abs(g)) / k_bar < GRAD_TOL)
 
 
 class Replayer:
@@ -264,11 +294,13 @@ class Replayer:
         self.chain.rng = np.random.default_rng(self.condition.imperfection_seed)
         for _ in self.chain.pieces_to(start_inserted_m):
             pass
-        self.H = np.zeros((0, 0))
+        self._H_lower = np.zeros((0, 0))  # Hessian at the current state (lower triangle)
+        self._frames_of = _FrameCache()
 
     def _settle(self, B_base) -> bool:
         k, m, _ = self.chain.arrays()
-        self.chain.q, self.H, ok = equilibrium(self.chain.q, k, m, B_base, self.k_bar)
+        self.chain.q, self._H_lower, _, ok = _equilibrium(self.chain.q, k, m, B_base, self.k_bar,
+                                                          frames_of=self._frames_of)
         return ok
 
     def row(self, insertion_m: float, field_T) -> Frame:
@@ -287,7 +319,7 @@ class Replayer:
         for _ in chain.pieces_to(s_target):
             converged &= self._settle(R0.T @ B_world)
         self.B_prev = B_world
-        min_eig = float(np.linalg.eigvalsh(self.H)[0]) / self.k_bar if chain.n_free else np.inf
+        min_eig = float(np.linalg.eigvalsh(self._H_lower)[0]) / self.k_bar if chain.n_free else np.inf
         _, _, lengths = chain.arrays()
         pts = (self.origin + model.chain_points(chain.q, lengths) @ R0.T if chain.n_free
                else self.origin[None, :].copy())
