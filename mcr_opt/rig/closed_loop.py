@@ -147,7 +147,8 @@ class ClosedLoopController:
     def __init__(self, design: ChainDesign, schedule, *, max_field_T, allowed=None, segments_per_link: int = 10,
                  spacing_m: float = 1e-3, noise_m: float = 0.2e-3, max_step_T: float = 2e-3,
                  offset_prior_T: float = 1e-3, scale_prior: float = 0.15, damping: float = 0.3,
-                 horizon: int = 3, resync_factor: float = 4.0):
+                 horizon: int = 3, resync_factor: float = 4.0, margin: float = 0.6,
+                 margin_weight_m: float = 5e-3):
         self.design = design
         self.schedule = [(float(s), np.asarray(B, dtype=float)) for s, B in schedule]
         self.max_field_T = np.broadcast_to(np.asarray(max_field_T, dtype=float), (3,)).copy()
@@ -161,6 +162,12 @@ class ClosedLoopController:
         self.damping = float(damping)
         self.horizon = int(horizon)
         self.resync_factor = float(resync_factor)
+        # Stability margin: the smallest Hessian eigenvalue (in units of the mean bending
+        # joint stiffness of the design links, as in the replay) is kept above ``margin``
+        # where the schedule runs closer to a fold; a shortfall of 0.1 costs as much as
+        # 0.1 * margin_weight_m / 1 m of error at every measured point.
+        self.margin = float(margin)
+        self.margin_weight = float(margin_weight_m)
         self.twin = _Twin(design, self.S)
         self.R0 = np.asarray(design.base_rotation, dtype=float)
         # theta = (d_x, d_y, d_z [T], s); information form of its Gaussian estimate
@@ -174,6 +181,7 @@ class ClosedLoopController:
         self.B_sent = np.zeros(3)
         self.correction = np.zeros(3)
         self.reference = self._reference()
+        self.last_eig = float("nan")
         self._pending = None
 
     # ------------------------------------------------------------------ reference
@@ -214,8 +222,9 @@ class ClosedLoopController:
         W = _arc_weights(lengths, self.spacing)
         return W, W @ model.chain_points(q, lengths) if n else np.zeros((0, 3))
 
-    def _sensitivities(self, q, insertion, B_world):
-        """W, predicted arc points, d(points)/dq (3n_pts, 3n) and d(points)/dB_eff_world."""
+    def _sensitivities(self, q, insertion, B_world, with_dq=False):
+        """Predicted arc points, d(points)/dq (3n_pts, 3n) and d(points)/dB_eff_world
+        (and, with ``with_dq``, dq/dB_eff_world, the Hessian and the chain arrays)."""
         n, f = self.twin.layout(insertion)
         k, m, lengths = self.twin.arrays(n, f)
         H, _, dg_dB, dP = model.equilibrium_sensitivities(q, k, m, self._B_eff_base(B_world), lengths)
@@ -226,7 +235,28 @@ class ClosedLoopController:
             dq_dB = -np.linalg.solve(H, dg_dB @ self.R0.T)  # (3n, 3) per world tesla
         except np.linalg.LinAlgError:
             dq_dB = -np.linalg.lstsq(H, dg_dB @ self.R0.T, rcond=None)[0]
+        if with_dq:
+            return pts, dPq, dPq @ dq_dB, (dq_dB, H, k, m)
         return pts, dPq, dPq @ dq_dB
+
+    def _stability_rows(self, q, B_world, extra, s_hat):
+        """Hinge residual and its Jacobian (per tesla of *sent* field) keeping the
+        smallest eigenvalue above the margin; empty when it already is. The derivative is
+        a finite difference along each field axis, with q moved to first order
+        (dq/dB) - the exact third derivatives are not worth their cost here."""
+        dq_dB, H, k, m = extra
+        lam = float(np.linalg.eigvalsh(H)[0]) / self.twin.k_bar
+        if lam >= self.margin:
+            return None, None, lam
+        h = 0.2e-3  # T: well inside the linear range of the equilibrium
+        grad = np.zeros(3)
+        for a in range(3):
+            dB = np.zeros(3)
+            dB[a] = h
+            qa = q + (dq_dB @ dB).reshape(-1, 3)
+            _, _, Ha = model.energy_derivatives(qa, k, m, self._B_eff_base(B_world + dB))
+            grad[a] = (float(np.linalg.eigvalsh(Ha)[0]) / self.twin.k_bar - lam) / h
+        return np.array([self.margin_weight * (self.margin - lam)]), (-self.margin_weight * grad * s_hat)[None, :], lam
 
     # ------------------------------------------------------------------ one row
     def step(self, r: int, measured_mm) -> Correction:
@@ -280,7 +310,7 @@ class ClosedLoopController:
         pred_err = 0.0
         dB = np.zeros(3)
         if len(q_pred) and r < len(self.reference):
-            pts, _, dPdB = self._sensitivities(q_pred, s_r, B_ff)
+            pts, _, dPdB, extra = self._sensitivities(q_pred, s_r, B_ff, with_dq=True)
             # targets: this row's reference, and (weighted down) the next rows', whose
             # shapes this row's field moves as well (the robot keeps it until the next row)
             res, jac = [], []
@@ -292,6 +322,12 @@ class ClosedLoopController:
                 wj = 0.5**j
                 res.append(wj * (pts[:n] - ref[:n]).reshape(-1))
                 jac.append(wj * dPdB[:3 * n] * s_hat)
+            n_pts = max(1, sum(len(x) for x in res) // 3)
+            hinge, hinge_jac, self.last_eig = self._stability_rows(q_pred, B_ff, extra, s_hat)
+            if hinge is not None:
+                res.append(hinge * np.sqrt(n_pts))
+                jac.append(hinge_jac * np.sqrt(n_pts))
+                limited.append("margin")
             e = np.concatenate(res)
             J = np.vstack(jac)
             pred_err = float(np.sqrt(np.mean(res[0].reshape(-1, 3) ** 2 * 3))) / MM if len(res[0]) else 0.0
@@ -303,6 +339,7 @@ class ClosedLoopController:
         if np.any(np.abs(target_corr - self.correction) > self.max_step_T):
             limited.append("step")
         B = self._within_limits(B_sched, corr, limited)
+        limited = sorted(set(limited))
         out = Correction(B, B_sched.copy(), fit_err, twin_err, resynced, d_hat.copy(), float(s_hat), pred_err,
                          limited)
         self._pending = (r, B.copy(), B_ff, q_pred)
