@@ -1,10 +1,12 @@
-"""LAPACK's Cholesky routines (dpotrf, dpotrs) for the replay, without importing scipy.linalg.
+"""LAPACK's Cholesky (dpotrf, dpotrs) and smallest eigenvalue (dsyevr) for the replay,
+without importing scipy.linalg.
 
 The replay factors a few hundred small symmetric matrices per schedule; what it needs is
 the factorisation that also tells whether the matrix is positive definite (dpotrf's
 ``info``) and the triangular solves with it (dpotrs). numpy has the first but not the
 second, and solving through ``numpy.linalg.solve`` costs an LU factorisation more per
-Newton step. ``scipy.linalg.lapack`` has both, but importing the ``scipy.linalg``
+Newton step; and for the one eigenvalue a frame reports, dsyevr with a one-index range
+costs half of numpy's all-eigenvalue ``eigvalsh``. ``scipy.linalg.lapack`` has them all, but importing the ``scipy.linalg``
 package costs about 0.2 s (through scipy's array-API layer, which imports numpy.f2py,
 numpy.testing and more): more than the whole replay, for a command whose process should
 take a quarter of a second. So the compiled LAPACK wrapper that ``scipy.linalg.lapack``
@@ -37,15 +39,15 @@ def _load_flapack():
                 module = importlib.util.module_from_spec(
                     importlib.util.spec_from_file_location("scipy.linalg._flapack", path, loader=loader))
                 loader.exec_module(module)
-                return module.dpotrf, module.dpotrs
+                return module.dpotrf, module.dpotrs, module.dsyevr
     except Exception:  # noqa: BLE001 - any failure of the shortcut: use the public module
         pass
     from scipy.linalg import lapack
 
-    return lapack.dpotrf, lapack.dpotrs
+    return lapack.dpotrf, lapack.dpotrs, lapack.dsyevr
 
 
-_dpotrf, _dpotrs = _load_flapack()
+_dpotrf, _dpotrs, _dsyevr = _load_flapack()
 
 
 def cholesky_lower(H_lower: np.ndarray):
@@ -63,3 +65,11 @@ def cholesky_solve(factor: np.ndarray, b: np.ndarray) -> np.ndarray:
     if info != 0:  # only for malformed arguments, never for a valid factor
         raise ValueError(f"dpotrs: argument {-info} is invalid")
     return x
+
+
+def min_eigenvalue(H_lower: np.ndarray) -> float:
+    """The smallest eigenvalue of the symmetric matrix in the lower triangle of ``H_lower``."""
+    w, _, _, _, info = _dsyevr(H_lower.T, compute_v=0, range="I", il=1, iu=1, lower=0)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dsyevr failed (info {info})")
+    return float(w[0])

@@ -24,7 +24,7 @@ import numpy as np
 
 from .. import model
 from ..rig_errors import NOMINAL, RigCondition
-from .lapack import cholesky_lower, cholesky_solve
+from .lapack import cholesky_lower, cholesky_solve, min_eigenvalue
 
 FIELD_SUBSTEP_T = 1e-3  # largest field change per continuation sub-step
 GRAD_TOL = 1e-10  # |dU/dq|_inf / k_bar at convergence (dimensionless torque)
@@ -111,6 +111,7 @@ class _Chain:
         self.perturbation_rad = 0.0
         self.random_imperfection_rad = 0.0
         self.rng = None
+        self._arrays_key = None  # (n_free, f) that self._arrays was built for
 
     def imperfection(self, j) -> np.ndarray:
         """The starting angles of the j-th segment to emerge: zero, a small pattern that
@@ -131,16 +132,23 @@ class _Chain:
         return 0.0 if self.n_free == 0 else (self.n_free - 1 + self.f) * self.seg_len
 
     def arrays(self):
-        """(k, m, lengths) of the free segments, base first, partial base applied."""
-        idx = np.arange(self.n_total - self.n_free, self.n_total)
-        k = self.k_seg[idx].copy()
-        m = self.m_seg[idx].copy()
-        lengths = np.full(self.n_free, self.seg_len)
-        if self.n_free:
-            k[0] /= self.f
-            m[0] *= self.f
-            lengths[0] *= self.f
-        return k, m, lengths
+        """(k, m, lengths) of the free segments, base first, partial base applied.
+
+        Built once per chain state (they change only as segments emerge or retract);
+        callers read them and never write to them.
+        """
+        key = (self.n_free, self.f)
+        if key != self._arrays_key:
+            idx = np.arange(self.n_total - self.n_free, self.n_total)
+            k = self.k_seg[idx].copy()
+            m = self.m_seg[idx].copy()
+            lengths = np.full(self.n_free, self.seg_len)
+            if self.n_free:
+                k[0] /= self.f
+                m[0] *= self.f
+                lengths[0] *= self.f
+            self._arrays, self._arrays_key = (k, m, lengths), key
+        return self._arrays
 
     def pieces_to(self, target: float):
         """Yield after each emergence/retraction piece on the way to ``target`` [m]."""
@@ -205,10 +213,10 @@ class _FrameCache:
         return self._frames
 
 
-def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None):
+def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None, predictor=None):
     """:func:`equilibrium` returning (q, H lower triangle, Cholesky factor or None, ok)."""
     frames_of = frames_of or _FrameCache()
-    q, H, factor, ok = _descend(q0, k, m, B, k_bar, max_iter, frames_of)
+    q, H, factor, ok = _descend(q0, k, m, B, k_bar, max_iter, frames_of, predictor)
     for _ in range(SADDLE_ESCAPES):
         if H.size == 0 or factor is not None:
             break
@@ -222,7 +230,7 @@ def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None):
     return q, H, factor, ok
 
 
-def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None):
+def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None, predictor=None):
     """Nearest energy minimum from q0: damped Newton with an eigenvalue-shifted Hessian.
 
     Returns (q, H, factor, converged): H holds the Hessian at q in its lower triangle,
@@ -233,14 +241,33 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None):
     to a saddle or a far minimum. Every Hessian is factored once, as it is computed: the
     factor serves the next step and, at the last iterate, tells the caller whether the
     point is a minimum. ``frames_of`` (a :class:`_FrameCache`) supplies the geometry.
+
+    ``predictor``: the Cholesky factor of the Hessian at q0 for the previous field, where
+    q0 is the (stable) equilibrium of the previous field sub-step. The first step is then
+    the continuation's tangent predictor, -H_prev^-1 g(q0, B): the Newton step but for the
+    Hessian's change with the field, and it saves evaluating that Hessian at q0. It is
+    kept only where it is safe to: it lowers the energy (the same Armijo test as the line
+    search) and lands where the Hessian is positive definite; otherwise the descent starts
+    from q0 as without it, and either way it goes on to the same minimum.
     """
     q = np.asarray(q0, dtype=float).reshape(-1, 3).copy()
     if q.size == 0:
         return q, np.zeros((0, 0)), np.zeros((0, 0)), True
     frames_of = frames_of or _FrameCache()
     floor = 1e-6 * k_bar
-    U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=frames_of(q))
-    factor = cholesky_lower(H)
+    started = False
+    if predictor is not None and predictor.shape[0] == q.size:
+        U0, g0 = model.energy_gradient(q, k, m, B, frames=frames_of(q))
+        if np.max(np.abs(g0)) / k_bar >= GRAD_TOL:
+            step = -cholesky_solve(predictor, g0)
+            q_p = (q.reshape(-1) + step).reshape(-1, 3)
+            U, g, H = model.energy_derivatives(q_p, k, m, B, symmetric=False, frames=frames_of(q_p))
+            factor = cholesky_lower(H)
+            if factor is not None and U <= U0 + 1e-4 * float(g0 @ step):
+                q, started = q_p, True
+    if not started:
+        U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=frames_of(q))
+        factor = cholesky_lower(H)
     for _ in range(max_iter):
         if np.max(np.abs(g)) / k_bar < GRAD_TOL:
             return q, H, factor, True
@@ -288,26 +315,38 @@ class Replayer:
         self.chain = _Chain(design, segments_per_link)
         self.R0 = np.asarray(design.base_rotation, dtype=float)
         self.origin = np.asarray(design.base_origin_m, dtype=float)
-        self.B_prev = self.condition.applied_field(np.zeros(3))
+        # condition.applied_field(B) = A @ B + offset, with A and offset taken once
+        self._field_matrix = self.condition.field_matrix
+        self._field_offset = np.asarray(self.condition.field_offset_T, dtype=float)
+        self.B_prev = self._applied_field(np.zeros(3))
         self.chain.perturbation_rad = float(perturbation_rad)
         self.chain.random_imperfection_rad = float(self.condition.imperfection_rad)
-        self.chain.rng = np.random.default_rng(self.condition.imperfection_seed)
+        if self.chain.random_imperfection_rad:  # numpy.random is imported only for this
+            self.chain.rng = np.random.default_rng(self.condition.imperfection_seed)
         for _ in self.chain.pieces_to(start_inserted_m):
             pass
         self._H_lower = np.zeros((0, 0))  # Hessian at the current state (lower triangle)
+        self._factor = None  # its Cholesky factor (None: not positive definite, or no state yet)
         self._frames_of = _FrameCache()
 
-    def _settle(self, B_base) -> bool:
+    def _applied_field(self, B_commanded) -> np.ndarray:
+        return self._field_matrix @ B_commanded + self._field_offset
+
+    def _settle(self, B_base, field_step: bool = False) -> bool:
+        """Descend to the equilibrium at B_base from the current state. ``field_step``: only
+        the field changed since the last settle (same chain, same angles), so the last
+        Hessian's factor serves as the continuation predictor."""
         k, m, _ = self.chain.arrays()
-        self.chain.q, self._H_lower, _, ok = _equilibrium(self.chain.q, k, m, B_base, self.k_bar,
-                                                          frames_of=self._frames_of)
+        self.chain.q, self._H_lower, self._factor, ok = _equilibrium(
+            self.chain.q, k, m, B_base, self.k_bar, frames_of=self._frames_of,
+            predictor=self._factor if field_step else None)
         return ok
 
     def row(self, insertion_m: float, field_T) -> Frame:
         chain, R0 = self.chain, self.R0
         s_target = float(insertion_m)
         B_commanded = np.asarray(field_T, dtype=float)
-        B_world = self.condition.applied_field(B_commanded)
+        B_world = self._applied_field(B_commanded)
         B_prev = self.B_prev
         converged = True
         if self.condition.advance_first:
@@ -315,11 +354,11 @@ class Replayer:
                 converged &= self._settle(R0.T @ B_prev)
         n_sub = max(1, int(np.ceil(np.max(np.abs(B_world - B_prev)) / FIELD_SUBSTEP_T)))
         for j in range(1, n_sub + 1):
-            converged &= self._settle(R0.T @ (B_prev + (B_world - B_prev) * j / n_sub))
+            converged &= self._settle(R0.T @ (B_prev + (B_world - B_prev) * j / n_sub), field_step=True)
         for _ in chain.pieces_to(s_target):
             converged &= self._settle(R0.T @ B_world)
         self.B_prev = B_world
-        min_eig = float(np.linalg.eigvalsh(self._H_lower)[0]) / self.k_bar if chain.n_free else np.inf
+        min_eig = min_eigenvalue(self._H_lower) / self.k_bar if chain.n_free else np.inf
         _, _, lengths = chain.arrays()
         pts = (self.origin + model.chain_points(chain.q, lengths) @ R0.T if chain.n_free
                else self.origin[None, :].copy())
