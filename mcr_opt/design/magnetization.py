@@ -1,80 +1,158 @@
-"""Magnetization profiles as NLP variables (CONTRACTS 4 ``[magnetization] profile``).
+"""Magnetization profiles (``[magnetization] profile``): the design's magnetization variables.
 
-Directions are body-frame unit vectors; the magnitude is the material's M V per link,
-which the design cannot change (the elastomer is magnetized to saturation).
-free: a 3-vector per link with |u| = 1; planar: (ux, uz) per link in the body x-z plane
-with |u| = 1; tip_driven: only the distal link, along its axis (+z); fixed: given.
+Every formulation sees the magnetization through one :class:`MagnetizationProfile`: a
+vector ``p`` of variables, a *linear* map ``u = D p (+ u0)`` to the per-link body-frame
+directions (flattened, proximal link first), and unit-length equality constraints
+``|u_i|^2 = 1`` for the designed links. The magnitude is the material's M V per link,
+which the design cannot change (the elastomer is magnetized to saturation), so only the
+directions are variables.
+
+- ``free``: a 3-vector per link (p = u).
+- ``planar``: (ux, uz) per link, in the body x-z plane (uy = 0).
+- ``tip_driven``: only the distal link magnetized, along its axis (+z); nothing to design.
+- ``fixed``: the problem's ``directions``; nothing to design.
+
+Being linear, the map is the same in CasADi (the NLPs) and numpy (the replay-based model),
+and its Jacobian is the constant matrix ``D``. Adding a profile means adding one subclass
+here and naming it in :data:`PROFILES`.
 """
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 
-from ..problem import Problem
+from ..errors import InputError
+from .affine import affine
 
 
-class MagnetizationParam:
-    """Maps the NLP's magnetization variables to per-link body directions."""
+class MagnetizationProfile:
+    """Base: fixed directions (no variables). Subclasses set ``D`` and ``block``."""
 
-    def __init__(self, problem: Problem):
-        self.profile = problem.profile
+    name = ""
+    block = 0  # variables per link (0: nothing to design)
+
+    def __init__(self, problem):
         self.n = problem.robot.n_links
-        if self.profile == "free":
-            self.n_vars = 3 * self.n
-        elif self.profile == "planar":
-            self.n_vars = 2 * self.n
-        else:
-            self.n_vars = 0
-        if self.profile == "tip_driven":
-            fixed = np.zeros((self.n, 3))
-            fixed[-1, 2] = 1.0
-        elif self.profile == "fixed":
-            fixed = np.asarray(problem.fixed_directions, dtype=float)
-        else:
-            fixed = None
-        self.fixed = fixed
+        self.n_vars = self.block * self.n
+        self.fixed = self._fixed_directions(problem)
+        self.D = self._selection()
+        self.u0 = np.zeros(3 * self.n) if self.block else self.fixed.reshape(-1)
 
-    def directions(self, p) -> ca.SX | np.ndarray:
-        """(3N,) flattened body-frame directions, symbolic or numeric."""
-        if self.fixed is not None:
-            return ca.DM(self.fixed.reshape(-1)) if isinstance(p, (ca.SX, ca.MX)) else self.fixed.reshape(-1)
-        if self.profile == "free":
-            return p
-        parts = []
-        for i in range(self.n):
-            parts += [p[2 * i], 0 * p[2 * i], p[2 * i + 1]]
-        return ca.vertcat(*parts) if isinstance(p, (ca.SX, ca.MX)) else np.array(parts, dtype=float)
+    def _fixed_directions(self, problem) -> np.ndarray | None:
+        return None
 
-    def unit_constraints(self, p):
-        """|u_i|^2 - 1 = 0 for designed links (empty for fixed profiles)."""
-        if self.n_vars == 0:
+    def _selection(self) -> np.ndarray:
+        """D (3N, n_vars): which body component each variable is (none for a fixed profile)."""
+        return np.zeros((3 * self.n, 0))
+
+    def directions(self, p):
+        """Flattened (3N,) body-frame directions, CasADi or numpy alike (linear in p)."""
+        if not self.block:
+            return self.u0
+        return affine(self.D, p)
+
+    def directions_array(self, p) -> np.ndarray:
+        """(N, 3) numeric directions."""
+        return np.asarray(self.directions(np.asarray(p, dtype=float))).reshape(self.n, 3)
+
+    def unit_directions(self, p) -> tuple[np.ndarray, np.ndarray]:
+        """(u (N, 3), du/dp (N, 3, n_vars)): the directions normalised link by link.
+
+        Formulations that model through the replay use these, so their objective does
+        not change along p's radial directions; the unit constraints then carry zero
+        multipliers and add no (indefinite) curvature to the NLP's Hessian.
+        """
+        v = self.directions_array(p)
+        if not self.block:
+            return v, np.zeros((self.n, 3, 0))
+        norm = np.maximum(np.linalg.norm(v, axis=1), 1e-12)
+        u = v / norm[:, None]
+        D = self.D.reshape(self.n, 3, self.n_vars)
+        proj = (np.eye(3)[None] - u[:, :, None] * u[:, None, :]) / norm[:, None, None]
+        return u, np.einsum("nij,njk->nik", proj, D)
+
+    def unit_residuals(self, p) -> list:
+        """|u_i|^2 - 1 per designed link (to be constrained to zero)."""
+        if not self.block:
             return []
-        d = 3 if self.profile == "free" else 2
-        return [ca.sumsqr(p[d * i:d * i + d]) - 1 for i in range(self.n)]
+        b = self.block
+        return [sum(p[b * i + j] ** 2 for j in range(b)) - 1 for i in range(self.n)]
 
     def random_start(self, unit_sample: np.ndarray) -> np.ndarray:
-        """A start from uniform samples in [0, 1)^(2N): spherical/planar angles."""
-        if self.n_vars == 0:
-            return np.zeros(0)
-        u = np.asarray(unit_sample).reshape(self.n, 2)
-        if self.profile == "planar":
-            a = 2 * np.pi * u[:, 0]
-            return np.column_stack([np.cos(a), np.sin(a)]).reshape(-1)
-        z = 2 * u[:, 0] - 1
-        phi = 2 * np.pi * u[:, 1]
-        r = np.sqrt(1 - z**2)
-        return np.column_stack([r * np.cos(phi), r * np.sin(phi), z]).reshape(-1)
+        """Variables from uniform samples in [0, 1)^(2N): uniform on the sphere or circle."""
+        return np.zeros(0)
 
-    def from_directions(self, dirs: np.ndarray) -> np.ndarray:
-        """NLP variables for given (N,3) directions (projected onto the profile)."""
-        if self.n_vars == 0:
+    @property
+    def sample_dim(self) -> int:
+        return 2 * self.n if self.block else 0
+
+    def from_directions(self, dirs) -> np.ndarray:
+        """Variables for given (N, 3) directions, projected onto the profile and normalised."""
+        if not self.block:
             return np.zeros(0)
-        dirs = np.asarray(dirs, dtype=float).reshape(self.n, 3)
-        if self.profile == "planar":
-            v = dirs[:, [0, 2]]
-        else:
-            v = dirs
+        v = (np.asarray(dirs, dtype=float).reshape(-1) @ self.D).reshape(self.n, self.block)
         norm = np.linalg.norm(v, axis=1, keepdims=True)
         norm[norm < 1e-12] = 1.0
         return (v / norm).reshape(-1)
+
+
+class Free(MagnetizationProfile):
+    name, block = "free", 3
+
+    def _selection(self):
+        return np.eye(3 * self.n)
+
+    def random_start(self, unit_sample):
+        u = np.asarray(unit_sample).reshape(self.n, 2)
+        z = 2 * u[:, 0] - 1
+        phi = 2 * np.pi * u[:, 1]
+        r = np.sqrt(1 - z ** 2)
+        return np.column_stack([r * np.cos(phi), r * np.sin(phi), z]).reshape(-1)
+
+
+class Planar(MagnetizationProfile):
+    """In the body x-z plane: the plane of a planar path with the identity base frame."""
+
+    name, block = "planar", 2
+
+    def _selection(self):
+        D = np.zeros((3 * self.n, 2 * self.n))
+        for i in range(self.n):
+            D[3 * i, 2 * i] = 1.0  # ux
+            D[3 * i + 2, 2 * i + 1] = 1.0  # uz
+        return D
+
+    def random_start(self, unit_sample):
+        a = 2 * np.pi * np.asarray(unit_sample).reshape(self.n, 2)[:, 0]
+        return np.column_stack([np.cos(a), np.sin(a)]).reshape(-1)
+
+
+class TipDriven(MagnetizationProfile):
+    """The paper's tip-driven control: only the distal link, along its axis."""
+
+    name = "tip_driven"
+
+    def _fixed_directions(self, problem):
+        d = np.zeros((self.n, 3))
+        d[-1, 2] = 1.0
+        return d
+
+
+class Fixed(MagnetizationProfile):
+    name = "fixed"
+
+    def _fixed_directions(self, problem):
+        return np.asarray(problem.fixed_directions, dtype=float)
+
+
+PROFILES: dict[str, type[MagnetizationProfile]] = {c.name: c for c in (Free, Planar, TipDriven, Fixed)}
+
+
+def profile_for(problem) -> MagnetizationProfile:
+    """The problem's profile object; an unknown name is an input error naming the key."""
+    try:
+        cls = PROFILES[problem.profile]
+    except KeyError:
+        raise InputError(problem.file, "magnetization.profile",
+                         f"must be one of {', '.join(PROFILES)}; got {problem.profile!r}") from None
+    return cls(problem)

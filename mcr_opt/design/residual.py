@@ -1,77 +1,59 @@
-"""The paper's formulation: minimise the Eq. 2 residual over all design steps.
+"""The paper's formulation, ``residual``: minimise the Eq. 2 residual over all design steps.
 
-Variables: the magnetization directions and one field per design step (world frame,
-scaled by the coil limit, so every component lies in [-1, 1]). Objective:
-sum_t |lambda_t / k_bar|^2, with lambda_t = J^T tau - K q evaluated at the desired joint
-angles of step t (links N-t .. N-1 out, matching path joints 0 .. t-1).
+Variables: the magnetization (:mod:`.magnetization`) and one field per design step
+(:class:`.fields.Steps`; the paper's five field steps, each component scaled by the coil
+limit). Objective: sum_t |lambda_t / k_bar|^2, with lambda_t = J^T tau - K q at the
+desired joint angles of step t (links N-t .. N-1 out, matching path joints 0 .. t-1).
+The rows between design steps follow the linear interpolation of the schedule.
 
 With ``stability_margin`` set, each design step also requires the scaled energy Hessian
 minus margin*I to be positive semidefinite, as H/k_bar - margin*I = L L^T with L lower
-triangular (FINDINGS 2): cheap at the link level, and the start for ``continuation``.
+triangular: cheap at the link level, and the start of the ``insertion`` formulation.
+It only asks that the desired shapes be (stable) equilibria; whether the rig's 1 mm rows
+get from one to the next on that branch is what ``insertion`` adds.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from .. import model, model_symbolic
-from ..problem import Problem
-from .magnetization import MagnetizationParam
-
-IPOPT_DEFAULTS = {"print_level": 0, "max_iter": 500, "tol": 1e-9, "acceptable_tol": 1e-6,
-                  "sb": "yes", "mu_strategy": "adaptive"}
-
-
-def ipopt_options(problem: Problem, **ours) -> dict:
-    """Our defaults, then the problem's ``[solver] options`` over them, unchanged."""
-    return {"ipopt": {**IPOPT_DEFAULTS, **ours, **problem.ipopt_options}, "print_time": False}
-
-
-@dataclass
-class StepDesign:
-    """A design at the link level: directions (N,3) and world fields per design step."""
-
-    directions: np.ndarray
-    step_fields_T: np.ndarray  # (len(design steps), 3)
-    objective: float
-    success: bool
-    iterations: int
-    status: str
+from .affine import affine
+from .fields import FixedField, Steps
+from .formulation import DesignResult, Formulation
+from .magnetization import profile_for
+from .solver_options import ipopt_options
 
 
 class ResidualNLP:
-    """Built once per problem (and margin); solved from many starts."""
+    """The link-level NLP, built once per problem (and margin), solved from many starts."""
 
-    def __init__(self, problem: Problem, stability_margin: float | None = None):
+    def __init__(self, problem, stability_margin: float | None = None):
         robot = problem.robot
         self.problem = problem
-        self.mag = MagnetizationParam(problem)
+        self.profile = profile_for(problem)
+        self.fields = FixedField(problem) if problem.fixed_field_T is not None else Steps(problem)
         self.steps = problem.design_step_list
         self.margin = stability_margin
-        n, t_count = robot.n_links, len(self.steps)
+        n, S = robot.n_links, problem.segments_per_link
         self.k_bar = robot.mean_bending_stiffness
         R0 = problem.base_rotation
 
-        p = ca.SX.sym("u", self.mag.n_vars)
-        free_field = problem.fixed_field_T is None
-        b = ca.SX.sym("b", 3 * t_count if free_field else 0)
-        m_all = robot.link_moment_Am2 * self.mag.directions(p)
+        p = ca.SX.sym("p", self.profile.n_vars)
+        b = ca.SX.sym("b", self.fields.n_vars)
+        m_all = robot.link_moment_Am2 * self.profile.directions(p)
         k_all = robot.joint_stiffness_table.reshape(-1)
         q_path = problem.path_joint_angles_rad
         J = 0
-        cons = list(self.mag.unit_constraints(p))
+        cons = list(self.profile.unit_residuals(p))
         chol_vars, self._chol_slices = [], []
-        offset = self.mag.n_vars + b.numel()
-        for idx, t in enumerate(self.steps):
+        offset = self.profile.n_vars + self.fields.n_vars
+        for t in self.steps:
             fns = model_symbolic.chain_functions(t)
-            B_world = problem.max_field_T * b[3 * idx:3 * idx + 3] if free_field else ca.DM(problem.fixed_field_T)
-            B_base = ca.mtimes(R0.T, B_world)
+            B_base = affine(R0.T, self.fields.fields_at_rows(b, [t * S]))
             args = (q_path[:t].reshape(-1), m_all[3 * (n - t):], k_all[3 * (n - t):], B_base)
-            lam = fns["residual"](*args) / self.k_bar
-            J += ca.sumsqr(lam)
+            J += ca.sumsqr(fns["residual"](*args) / self.k_bar)
             if stability_margin is not None:
                 H = fns["hessian"](*args) / self.k_bar
                 d = 3 * t
@@ -89,54 +71,61 @@ class ResidualNLP:
                 offset += L.numel()
         x = ca.vertcat(p, b, *chol_vars)
         self.n_x = x.numel()
-        self.n_field = b.numel()
         g = ca.vertcat(*cons) if cons else ca.SX(0, 1)
-        self.solver = ca.nlpsol("residual", "ipopt", {"x": x, "f": J, "g": g},
-                                ipopt_options(problem))
-        self.lbx = -np.inf * np.ones(self.n_x)
-        self.ubx = np.inf * np.ones(self.n_x)
-        self.lbx[:self.mag.n_vars + self.n_field] = -1.0
-        self.ubx[:self.mag.n_vars + self.n_field] = 1.0
-
-    def start(self, unit_sample: np.ndarray) -> np.ndarray:
-        """x0 from uniform samples in [0,1)^d (d = :meth:`sample_dim`)."""
-        nu = 2 * self.mag.n if self.mag.n_vars else 0
-        p0 = self.mag.random_start(unit_sample[:nu]) if nu else np.zeros(0)
-        b0 = 2 * unit_sample[nu:nu + self.n_field] - 1
-        x0 = np.zeros(self.n_x)
-        x0[:self.mag.n_vars] = p0
-        x0[self.mag.n_vars:self.mag.n_vars + self.n_field] = b0
-        for lo, hi, d in self._chol_slices:
-            x0[lo:hi] = _identity_lower(d)
-        return x0
+        self.solver = ca.nlpsol("residual", "ipopt", {"x": x, "f": J, "g": g}, ipopt_options(problem))
+        n_box = self.profile.n_vars + self.fields.n_vars
+        self.lbx = np.full(self.n_x, -np.inf)
+        self.ubx = np.full(self.n_x, np.inf)
+        self.lbx[:n_box], self.ubx[:n_box] = -1.0, 1.0
 
     @property
     def sample_dim(self) -> int:
-        return (2 * self.mag.n if self.mag.n_vars else 0) + self.n_field
+        return self.profile.sample_dim + self.fields.sample_dim
 
-    def solve(self, x0: np.ndarray) -> StepDesign:
+    def start(self, unit_sample: np.ndarray) -> np.ndarray:
+        """x0 from uniform samples in [0, 1)^sample_dim."""
+        nu = self.profile.sample_dim
+        x0 = np.zeros(self.n_x)
+        x0[:self.profile.n_vars] = self.profile.random_start(unit_sample[:nu])
+        x0[self.profile.n_vars:self.profile.n_vars + self.fields.n_vars] = \
+            self.fields.random_start(unit_sample[nu:nu + self.fields.n_vars])
+        for lo, hi, d in self._chol_slices:
+            x0[lo:hi] = [1.0 if i == j else 0.0 for i in range(d) for j in range(i + 1)]
+        return x0
+
+    def solve(self, x0: np.ndarray):
+        """(p, b, objective, success, iterations, status) from one start."""
         sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=0, ubg=0)
         stats = self.solver.stats()
         x = np.array(sol["x"]).reshape(-1)
-        return StepDesign(self.directions(x), self.step_fields(x), float(sol["f"]),
-                          bool(stats["success"]), int(stats.get("iter_count", -1)),
-                          str(stats["return_status"]))
-
-    def directions(self, x) -> np.ndarray:
-        return np.asarray(self.mag.directions(x[:self.mag.n_vars])).reshape(-1, 3)
-
-    def step_fields(self, x) -> np.ndarray:
-        if self.problem.fixed_field_T is not None:
-            return np.tile(self.problem.fixed_field_T, (len(self.steps), 1))
-        b = x[self.mag.n_vars:self.mag.n_vars + self.n_field]
-        return self.problem.max_field_T * b.reshape(-1, 3)
+        n_p, n_b = self.profile.n_vars, self.fields.n_vars
+        return (x[:n_p], x[n_p:n_p + n_b], float(sol["f"]), bool(stats["success"]),
+                int(stats.get("iter_count", -1)), str(stats["return_status"]))
 
 
-def _identity_lower(d: int) -> np.ndarray:
-    return np.array([1.0 if i == j else 0.0 for i in range(d) for j in range(i + 1)])
+class ResidualFormulation(Formulation):
+    """The paper's objective alone (Eq. 2 at the design steps), solved by IPOPT."""
+
+    name, solver, default_starts = "residual", "ipopt", 32
+
+    def __init__(self, problem):
+        super().__init__(problem)
+        self.nlp = ResidualNLP(problem)
+        self.fields, self.profile = self.nlp.fields, self.nlp.profile
+
+    @property
+    def sample_dim(self) -> int:
+        return self.nlp.sample_dim
+
+    def start(self, unit_sample):
+        return self.nlp.start(unit_sample)
+
+    def solve(self, start) -> DesignResult:
+        p, b, f, ok, iters, status = self.nlp.solve(start)
+        return DesignResult(self.profile.directions_array(p), self.fields.schedule(b), ok, status, f, iters)
 
 
-def step_diagnostics(problem: Problem, directions, step_fields_T):
+def step_diagnostics(problem, directions, step_fields_T):
     """Per design step: |lambda| per joint [N m] and min Hessian eigenvalue / k_bar."""
     robot = problem.robot
     n = robot.n_links

@@ -1,0 +1,16 @@
+"""The replay's view of a designed robot."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..simulate.replay import ChainDesign
+
+
+def chain_design(problem, directions, robot=None) -> ChainDesign:
+    """The problem's robot (or ``robot``) with these body-frame directions (N, 3); the
+    moment of each link is its M V times the direction (unit for a finished design)."""
+    robot = robot or problem.robot
+    return ChainDesign(robot.link_length_m, robot.joint_stiffness_table,
+                       robot.link_moment_Am2 * np.asarray(directions, dtype=float).reshape(-1, 3),
+                       problem.base_rotation, problem.base_origin_m)

@@ -1,0 +1,63 @@
+"""The interface every design formulation implements, and the registry that names them.
+
+A formulation is built once per problem shape (in each worker process of the multistart)
+and solved from many starts:
+
+    form = formulation_for(problem)          # the problem's [solver] formulation
+    start = form.start(unit_sample)          # a point in [0, 1)^form.sample_dim
+    result = form.solve(start)               # a DesignResult
+
+``DesignResult.converged`` is the solver's own success flag (a bool, never a parsed
+message). The multistart replays every result and chooses by replay; a formulation does
+not choose. Adding a formulation means adding one subclass in one file and naming it in
+:data:`FORMULATIONS` (``mcr_opt/design/formulations.py``).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class DesignResult:
+    """What one start produced: a magnetization and the rig's schedule."""
+
+    directions: np.ndarray  # (N, 3) body-frame unit vectors
+    schedule: list  # [(insertion_m, commanded field_T world)], one row per increment
+    converged: bool
+    status: str  # the solver's own words, for the report
+    objective: float
+    iterations: int
+    info: dict = field(default_factory=dict)  # formulation-specific extras (robust worst case...)
+
+
+class Formulation(ABC):
+    """Build once per problem, solve from many starts."""
+
+    name: str = ""
+    solver: str = ""  # which solver produced the schedule (solution.json ``design.solver``)
+    default_starts: int = 8
+
+    def __init__(self, problem):
+        self.problem = problem
+
+    @property
+    @abstractmethod
+    def sample_dim(self) -> int:
+        """Dimension of the unit-cube samples that :meth:`start` takes."""
+
+    @abstractmethod
+    def start(self, unit_sample: np.ndarray):
+        """A start from a uniform sample in [0, 1)^sample_dim (seeded by the multistart)."""
+
+    @abstractmethod
+    def solve(self, start) -> DesignResult:
+        """Solve from one start."""
+
+    @property
+    def field_parametrization(self) -> str:
+        """The name of the field parametrization the schedule follows."""
+        return self.fields.name  # every formulation keeps its FieldParametrization as .fields

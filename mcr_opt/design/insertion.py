@@ -1,0 +1,237 @@
+"""The default formulation, ``insertion``: the whole insertion as one NLP solved by IPOPT.
+
+    variables    theta = (p, b): magnetization (:mod:`.magnetization`) and fields
+                 (:mod:`.fields`: one per design step, or one per row);
+    model        every schedule row's quasi-static equilibrium, reached by continuation
+                 from the previous row on the replay's own chain, under every rig
+                 condition designed against (:class:`.insertion_model.InsertionModel`);
+    objective    the path error over the whole insertion, E = 1/2 |r|^2 [mm^2] (robust:
+                 the worst, mean or CVaR of E over the conditions,
+                 :class:`mcr_opt.rig_errors.RobustObjective`), plus, with a field per
+                 row, a smoothness term (1.5 mT of change costs as much as 1 mm);
+    constraints  unit magnetization directions; at every row and under every condition
+                 the smallest Hessian eigenvalue >= ``margin`` (stable, away from the
+                 folds where the robot snaps) and the mean squared joint-angle change
+                 from the previous row <= ``jump_limit`` (branch continuity: a snap is a
+                 jump); the coil limit per axis (bounds); the field change per row
+                 <= ``[field] max_change_mT_per_row`` (linear).
+
+The model enters the NLP as one CasADi Function with an exact Jacobian (implicit-function
+sensitivities of each row's equilibrium). Its own second derivative is declared zero, so
+the Hessian of the Lagrangian that CasADi hands IPOPT is the Gauss-Newton one,
+sum J^T J over the least-squares terms: positive semidefinite, cheap, and exact to first
+order where the residuals are small, which is where a good design is. Why not every
+row's joint angles as NLP unknowns with the equilibrium as equality constraints: the
+solver is then free to move the rows onto other roots of the same equations (unstable
+ones, or other branches), which the robot cannot follow; see docs/design.md.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..rig_errors import NOMINAL, WorstCase
+from .fields import Steps, field_parametrization_for
+from .formulation import DesignResult, Formulation
+from .insertion_model import InsertionModel
+from .residual import ResidualNLP
+from .solver_options import ipopt_options
+
+STAGE1_MARGIN = 0.05  # link-level stability margin of the starting design (residual NLP)
+MARGIN = 0.1  # row eigenvalue margin, in units of the mean bending joint stiffness
+JUMP_LIMIT_RAD = np.radians(6.0)  # RMS joint-angle change per row that counts as a snap
+FIELD_STEP_MT_PER_MM = 1.5  # rows parametrization: field change that costs like 1 mm
+TIKHONOV = 1e-3
+NO_UNIT = False
+INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-4, "acceptable_iter": 3,
+                   "mu_strategy": "adaptive", "bound_push": 1e-6, "bound_frac": 1e-6}
+
+
+class _ModelFunction(ca.Callback):
+    """theta -> stacked model outputs, with the model's exact Jacobian."""
+
+    def __init__(self, name, nlp):
+        ca.Callback.__init__(self)
+        self.nlp = nlp
+        self.construct(name, {})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.nlp.model.n_theta, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.nlp.n_out, 1)
+
+    def eval(self, arg):
+        return [self.nlp.values(np.array(arg[0]).reshape(-1))]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jacobian = _JacobianFunction(name, self.nlp, inames, onames)
+        return self._jacobian
+
+
+class _JacobianFunction(ca.Callback):
+    """(theta, outputs) -> d outputs / d theta; its own derivative is zero (Gauss-Newton)."""
+
+    def __init__(self, name, nlp, inames, onames):
+        ca.Callback.__init__(self)
+        self.nlp = nlp
+        self.construct(name, {})
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.nlp.model.n_theta if i == 0 else self.nlp.n_out, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.nlp.n_out, self.nlp.model.n_theta)
+
+    def eval(self, arg):
+        return [self.nlp.jacobian(np.array(arg[0]).reshape(-1))]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        n_out, n_theta = self.nlp.n_out, self.nlp.model.n_theta
+        x = ca.MX.sym("x", n_theta)
+        y = ca.MX.sym("y", n_out)
+        j = ca.MX.sym("j", n_out, n_theta)
+        zeros = [ca.MX(n_out * n_theta, n_theta), ca.MX(n_out * n_theta, n_out)]
+        self._zero = ca.Function(name, [x, y, j], zeros, inames, onames)
+        return self._zero
+
+
+class InsertionNLP:
+    """Built once per problem shape and set of conditions; solved from many starts."""
+
+    def __init__(self, problem, fields, profile, conditions=(NOMINAL,), objective=None, *,
+                 margin: float = MARGIN, jump_limit_rad: float = JUMP_LIMIT_RAD):
+        self.problem, self.fields, self.profile = problem, fields, profile
+        self.conditions = tuple(conditions)
+        self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin)
+        m = self.model
+        K = len(self.conditions)
+        self.block = m.n_res + m.rows + (m.rows - 1)  # outputs per condition
+        self.n_out = K * self.block
+        self._fn = _ModelFunction("insertion_model", self)
+
+        theta = ca.MX.sym("theta", m.n_theta)
+        y = self._fn(theta)
+        p, b = theta[:m.n_p], theta[m.n_p:]
+        costs, cons = [], []
+        for s in range(K):
+            o = s * self.block
+            r = y[o:o + m.n_res]
+            eig = y[o + m.n_res:o + m.n_res + m.rows]
+            jump = y[o + m.n_res + m.rows:o + self.block]
+            costs.append(0.5 * ca.sumsqr(r))
+            cons += [(eig, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
+        extra_vars = []
+        if K == 1:
+            f = costs[0]
+        else:
+            objective = objective or WorstCase()
+            f, obj_cons, extra_vars = objective.epigraph(costs, lambda name, n: ca.MX.sym(name, n))
+            cons += obj_cons
+        if fields.n_vars and fields.name == "rows":
+            w = 1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)
+            f += 0.5 * ca.sumsqr(w * ca.mtimes(ca.DM(fields.change_matrix()[3:]), b))
+        # a tie-break toward weaker fields: it also gives the one exact invariance of the
+        # model (found in the Gauss-Newton spectrum) curvature, so IPOPT needs no
+        # inertia correction; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
+        f += 0.5 * TIKHONOV * ca.sumsqr(theta)
+        unit = profile.unit_residuals(p)
+        if unit and not NO_UNIT:  # |p_i| is a gauge (the model normalises each link's direction): fix it
+            cons.append((ca.vertcat(*unit), 0.0, 0.0))
+        if fields.n_vars:
+            dB = problem.max_field_change_T if hasattr(problem, "max_field_change_T") else 2e-3
+            change = ca.mtimes(ca.DM(fields.change_matrix()), b) + ca.DM(fields.change_offset())
+            cons.append((change, -dB, dB))
+        x = ca.vertcat(theta, *[v for v, *_ in extra_vars])
+        g = ca.vertcat(*[c for c, _, _ in cons])
+        self.lbg = np.concatenate([np.broadcast_to(lo, (c.numel(),)) for c, lo, _ in cons])
+        self.ubg = np.concatenate([np.broadcast_to(hi, (c.numel(),)) for c, _, hi in cons])
+        self.lbx = np.concatenate([np.full(m.n_theta, -1.0)] + [np.full(v.numel(), lo) for v, lo, _, _ in extra_vars])
+        self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars])
+        self._extra_start = [(v.numel(), x0) for v, _, _, x0 in extra_vars]
+        self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g},
+                                ipopt_options(problem, **INSERTION_IPOPT))
+
+    # the model, stacked over conditions, for the CasADi Function
+    def values(self, theta) -> np.ndarray:
+        out = []
+        for s in range(len(self.conditions)):
+            ev = self.model.evaluate(theta, s)
+            out += [ev.residuals, ev.eig, ev.jump]
+        return np.concatenate(out)
+
+    def jacobian(self, theta) -> np.ndarray:
+        out = []
+        for s in range(len(self.conditions)):
+            ev = self.model.evaluate(theta, s, jacobian=True)
+            out += [ev.J_residuals, ev.J_eig, ev.J_jump]
+        return np.vstack(out)
+
+    def solve(self, theta0: np.ndarray):
+        """(theta, objective, success, iterations, status) from one start."""
+        theta0 = np.clip(np.asarray(theta0, dtype=float), -1.0, 1.0)
+        x0 = [theta0]
+        for n, start in self._extra_start:
+            x0.append(np.full(n, start))
+        if len(self.conditions) > 1 and self._extra_start:  # epigraph variables: start feasible
+            costs = [0.5 * float(np.sum(self.model.evaluate(theta0, s).residuals ** 2))
+                     for s in range(len(self.conditions))]
+            x0[1:] = [np.full(n, max(costs) if n == 1 else 0.0) for n, _ in self._extra_start]
+        sol = self.solver(x0=np.concatenate(x0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        stats = self.solver.stats()
+        x = np.array(sol["x"]).reshape(-1)
+        return (x[:self.model.n_theta], float(sol["f"]), bool(stats["success"]),
+                int(stats.get("iter_count", -1)), str(stats["return_status"]))
+
+
+class InsertionFormulation(Formulation):
+    """Stage 1: the paper's residual with a link-level stability margin (IPOPT);
+    stage 2: the whole insertion (IPOPT), from stage 1's design."""
+
+    name, solver, default_starts = "insertion", "ipopt", 8
+
+    def __init__(self, problem, conditions=None, objective=None):
+        super().__init__(problem)
+        self.stage1 = ResidualNLP(problem, STAGE1_MARGIN)
+        self.fields = field_parametrization_for(problem)
+        self.profile = self.stage1.profile
+        self.conditions = tuple(conditions) if conditions else (NOMINAL,)
+        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions, objective)
+
+    @property
+    def sample_dim(self) -> int:
+        return self.stage1.sample_dim
+
+    def start(self, unit_sample):
+        return self.stage1.start(unit_sample)
+
+    def stage1_theta(self, x0) -> np.ndarray:
+        """The starting design: stage 1's solution in this formulation's variables."""
+        p, b, *_ = self.stage1.solve(x0)
+        rows = self.stage1.fields.row_fields(b)
+        return np.concatenate([self.profile.from_directions(self.profile.directions_array(p)),
+                               self.fields.from_row_fields(rows)])
+
+    def solve(self, start) -> DesignResult:
+        theta0 = self.stage1_theta(start)
+        theta, f, ok, iters, status = self.nlp.solve(theta0)
+        return DesignResult(self.nlp.model.directions(theta), self.nlp.model.schedule(theta), ok, status, f, iters)

@@ -1,0 +1,204 @@
+"""The whole quasi-static insertion as a function of the design, with exact derivatives.
+
+For design variables theta = (p, b) (magnetization, :mod:`.magnetization`; fields,
+:mod:`.fields`) the model replays the rig's schedule on the chain of S = link length /
+increment segments per link (the replay's own resolution: design on the chain you
+verify on), under one or more rig conditions (:mod:`mcr_opt.rig_errors`). Every row's
+shape is the stable equilibrium that continuation reaches from the previous row, which
+is the branch the real robot follows; no formulation that treats the row equilibria as
+free unknowns can guarantee that (it may land on another root of the same equations).
+
+What it returns, per condition:
+
+- ``residuals``: link ends on the path points at every design step (weight 1) and,
+  between design steps, the points one link length apart back from the tip on the path
+  polyline (weight ``w_between``: follow-the-leader, the body should slide along the
+  duct), in mm;
+- ``eig``: every row's smallest energy-Hessian eigenvalue / k_bar (stability margin);
+- ``jump``: every row's mean squared joint-angle change from the previous row, with the
+  new segment emerging at zero [rad^2]: a snap onto another branch is a jump.
+
+Derivatives are exact, by the implicit-function theorem at each row's equilibrium
+g(q*, theta) = 0: dq*/dtheta = -H^-1 dg/dtheta, with H the (positive definite) Hessian.
+The derivative of an eigenvalue is v^T (dH/dtheta) v along its unit eigenvector v
+(:func:`.eigen.eigen_directional`). The rig condition enters as the
+applied field A B + offset, scaled stiffness and the order of a row's two operations;
+the sensitivities hold at each row's final equilibrium whatever the order was.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from .. import model
+from ..rig_errors import NOMINAL
+from ..simulate.replay import ReplayResult, replay
+from .chain import chain_design
+from .eigen import eigen_directional
+from .paths import path_points_base, path_points_world, polyline_point
+
+MM = 1e-3
+EIG_ACTIVE = 4.0  # eigenvalue gradients are computed below this many margins (cost)
+
+
+@dataclass
+class ConditionEval:
+    """The model's values (and Jacobians, when asked) under one rig condition."""
+
+    residuals: np.ndarray  # (n_res,) [mm]
+    eig: np.ndarray  # (rows,) min Hessian eigenvalue / k_bar
+    jump: np.ndarray  # (rows - 1,) mean squared joint-angle change [rad^2]
+    replay: ReplayResult
+    J_residuals: np.ndarray | None = None  # (n_res, n_theta)
+    J_eig: np.ndarray | None = None  # (rows, n_theta)
+    J_jump: np.ndarray | None = None  # (rows - 1, n_theta)
+
+
+class InsertionModel:
+    """Replay + sensitivities of a design over the whole insertion, per rig condition."""
+
+    def __init__(self, problem, profile, fields, conditions=(NOMINAL,), *, w_between: float = 0.3,
+                 margin: float = 0.1):
+        robot = problem.robot
+        self.problem, self.profile, self.fields = problem, profile, fields
+        self.conditions = tuple(conditions)
+        self.S = problem.segments_per_link
+        self.rows = fields.rows
+        self.n_total = robot.n_links * self.S
+        self.n_p, self.n_b = profile.n_vars, fields.n_vars
+        self.n_theta = self.n_p + self.n_b
+        self.margin = margin
+        self.path_world = path_points_world(problem)
+        self.k_bar = robot.mean_bending_stiffness
+        self.targets = self._targets(w_between)
+        self.n_res = sum(3 * len(t) for t in self.targets)
+        self._cache: dict = {}
+
+    def _targets(self, w_between):
+        """Per row: (point index on the free chain, world target, weight)."""
+        pr, robot = self.problem, self.problem.robot
+        P = path_points_base(pr)
+        l, seg = robot.link_length_m, robot.link_length_m / self.S
+        design_rows = {t * self.S for t in pr.design_step_list}
+        final_only = pr.design_steps == "final"
+        out = []
+        for r in range(1, self.rows + 1):
+            weight = 1.0 if r in design_rows else (0.0 if final_only else w_between)
+            row = []
+            if weight:
+                s_r = r * seg
+                arcs = [a for a in (s_r - j * l for j in range(int(np.floor(s_r / l + 1e-9)) + 1)) if a > 1e-12]
+                for a in arcs:
+                    world = pr.base_origin_m + pr.base_rotation @ polyline_point(P, l, a)
+                    row.append((int(round(a / seg)), world, np.sqrt(weight / len(arcs))))
+            out.append(row)
+        return out
+
+    # ----------------------------------------------------------------- pieces of theta
+    def split(self, theta):
+        theta = np.asarray(theta, dtype=float).reshape(-1)
+        return theta[:self.n_p], theta[self.n_p:]
+
+    def directions(self, theta) -> np.ndarray:
+        """Unit body-frame directions (N, 3) of a design."""
+        return self.profile.unit_directions(self.split(theta)[0])[0]
+
+    def schedule(self, theta):
+        return self.fields.schedule(self.split(theta)[1])
+
+    # ----------------------------------------------------------------- evaluation
+    def evaluate(self, theta, condition_index: int = 0, jacobian: bool = False) -> ConditionEval:
+        """Values (and Jacobians) under one condition; cached per theta."""
+        key = (np.asarray(theta, dtype=float).tobytes(), condition_index)
+        hit = self._cache.get(key)
+        if hit is not None and (hit.J_residuals is not None or not jacobian):
+            return hit
+        if len(self._cache) > 4 * len(self.conditions):
+            self._cache.clear()
+        ev = self._evaluate(np.asarray(theta, dtype=float), self.conditions[condition_index], jacobian)
+        self._cache[key] = ev
+        return ev
+
+    def _evaluate(self, theta, cond, jacobian):
+        pr, robot = self.problem, self.problem.robot
+        p, b = self.split(theta)
+        u, du_dp = self.profile.unit_directions(p)
+        result = replay(chain_design(pr, u), self.fields.schedule(b), self.S, self.path_world, condition=cond)
+        frames = result.frames
+        res = np.zeros(self.n_res)
+        i = 0
+        for frame, targets in zip(frames, self.targets):
+            for col, world, w in targets:
+                res[i:i + 3] = w * (frame.points_m[col] - world) / MM
+                i += 3
+        eig = np.array([f.min_hessian_eig for f in frames])
+        jump = np.array([np.mean((frames[r].joint_angles_rad - _emerged(frames[r - 1].joint_angles_rad,
+                                                                        len(frames[r].joint_angles_rad))) ** 2)
+                         for r in range(1, len(frames))])
+        ev = ConditionEval(res, eig, jump, result)
+        if jacobian:
+            self._jacobians(ev, u, du_dp, cond)
+        return ev
+
+    def _jacobians(self, ev: ConditionEval, u, du_dp, cond):
+        pr, robot = self.problem, self.problem.robot
+        S, n_total, n_theta = self.S, self.n_total, self.n_theta
+        R0 = pr.base_rotation
+        seg = robot.link_length_m / S
+        m_mag = robot.link_moment_Am2 / S
+        A = cond.field_matrix
+        J_res = np.zeros((self.n_res, n_theta))
+        J_eig = np.zeros((self.rows, n_theta))
+        J_jump = np.zeros((self.rows - 1, n_theta))
+        i = 0
+        dq_prev = None
+        for r, (frame, targets) in enumerate(zip(ev.replay.frames, self.targets), start=1):
+            links = np.arange(n_total - r, n_total) // S
+            k = robot.joint_stiffness_table[links] * S * cond.stiffness_scale
+            m = m_mag * u[links]
+            B_base = R0.T @ cond.applied_field(frame.field_T)
+            q = frame.joint_angles_rad
+            H, dg_dm, dg_dB, dP = model.equilibrium_sensitivities(q, k, m, B_base, seg)
+            dm_dtheta = np.zeros((3 * r, n_theta))
+            if self.n_p:
+                dm_dtheta[:, :self.n_p] = m_mag * du_dp[links].reshape(-1, self.n_p)
+            dB_dtheta = np.zeros((3, n_theta))
+            if self.n_b:
+                dB_dtheta[:, self.n_p:] = R0.T @ A @ self.fields.T[3 * (r - 1):3 * r]
+            rhs = dg_dm @ dm_dtheta + dg_dB @ dB_dtheta
+            try:
+                dq = -cho_solve(cho_factor(H, lower=True, check_finite=False), rhs, check_finite=False)
+            except np.linalg.LinAlgError:
+                dq = -np.linalg.lstsq(H, rhs, rcond=None)[0]
+            for col, world, w in targets:
+                J_res[i:i + 3] = w * (R0 @ dP[col] @ dq) / MM
+                i += 3
+            if ev.eig[r - 1] < EIG_ACTIVE * self.margin:
+                J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta)
+            if dq_prev is not None:
+                delta = (q - _emerged(ev.replay.frames[r - 2].joint_angles_rad, r)).reshape(-1)
+                shifted = np.vstack([np.zeros((3 * (r - len(dq_prev) // 3), n_theta)), dq_prev])
+                J_jump[r - 2] = 2.0 / delta.size * delta @ (dq - shifted)
+            dq_prev = dq
+        ev.J_residuals, ev.J_eig, ev.J_jump = J_res, J_eig, J_jump
+
+    def _eigen_gradient(self, r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta):
+        """Gradient of (lambda_min / k_bar) at row r's equilibrium w.r.t. theta."""
+        w, V = np.linalg.eigh(H)
+        v = V[:, 0]
+        n_total = self.n_total
+        pad = lambda a, fill: np.vstack([np.asarray(a).reshape(-1, 3), np.full((n_total - r, 3), fill)]).reshape(-1)
+        fn = eigen_directional(n_total)
+        _, dc_dq, dc_dm, dc_dB = (np.array(o).reshape(-1) for o in fn(
+            pad(q, 0.0), pad(m, 0.0), pad(k, 1.0), B_base, pad(v, 0.0)))
+        grad = dc_dq[:3 * r] @ dq + dc_dm[:3 * r] @ dm_dtheta + dc_dB @ dB_dtheta
+        return grad / self.k_bar
+
+
+def _emerged(q_prev, n_now: int) -> np.ndarray:
+    """The previous row's angles with the segments that emerged since at zero (base first)."""
+    q_prev = np.asarray(q_prev).reshape(-1, 3)
+    return np.vstack([np.zeros((n_now - len(q_prev), 3)), q_prev])
