@@ -66,10 +66,6 @@ from .fileio import Section, check_array, check_number, read_toml
 from .robot import Robot
 
 PROFILES = ("free", "planar", "tip_driven", "fixed")
-FORMULATIONS = ("continuation", "residual")
-DEFAULT_FORMULATION = "continuation"
-DEFAULT_STARTS = {"continuation": 8, "residual": 32}
-FIELD_PARAMETRIZATIONS = ("steps", "rows")
 DEFAULT_MAX_CHANGE_MT_PER_ROW = 2.0
 
 # bounds of the lab-unit keys (see the module docstring's table)
@@ -120,15 +116,15 @@ class Problem:
     design_steps: str  # "all" | "final"
     increment_m: float
     rate_hz: float
-    formulation: str
-    starts: int
+    formulation: str | None  # None: the design's default (mcr_opt.design.formulations)
+    starts: int | None  # None: the formulation's default
     seed: int
     workers: int
-    max_evaluations: int = 60  # continuation: replay evaluations per start
+    max_evaluations: int | None = None  # per start: IPOPT iterations (insertion) or replays (least_squares)
     ipopt_options: dict = field(default_factory=dict)
     report: RampReport | None = None
     planning_report: dict | None = None  # set when the path came from a centerline
-    field_parametrization: str = "steps"  # "steps" | "rows" (CONTRACTS 2, design)
+    field_parametrization: str | None = None  # None: the design's default (mcr_opt.design.fields)
     max_field_change_T: float = DEFAULT_MAX_CHANGE_MT_PER_ROW * 1e-3  # per component, per row
     robust: Any = None  # rig_errors.RobustSpec, or None without a [robust] table
 
@@ -255,12 +251,11 @@ def _field(top: Section, overrides: dict) -> dict:
         if np.any(np.abs(fixed_mT) > max_mT):
             raise sec.error("fixed_mT", f"exceeds the per-axis limit max_mT = {max_mT}")
         fixed = fixed_mT * 1e-3
-    parametrization = sec.string("parametrization", "steps", choices=FIELD_PARAMETRIZATIONS)
-    if "field_parametrization" in overrides:
+    # the name is checked against the design's registry (mcr_opt.design.fields), which
+    # this layer does not import; None means the design's default
+    parametrization = sec.string("parametrization") if sec.has("parametrization") else None
+    if overrides.get("field_parametrization"):
         parametrization = overrides["field_parametrization"]
-        if parametrization not in FIELD_PARAMETRIZATIONS:
-            raise InputError("--field", None, f"must be one of {', '.join(FIELD_PARAMETRIZATIONS)}; "
-                             f"got {parametrization!r}")
     change = sec.number("max_change_mT_per_row", min(DEFAULT_MAX_CHANGE_MT_PER_ROW, max_mT),
                         min=0, min_exclusive=True, max=max_mT)
     sec.finish()
@@ -323,14 +318,15 @@ _SOLVER_BOUNDS = {"starts": STARTS, "seed": (0, SEED_MAX), "workers": (0, WORKER
 def _solver(top: Section, overrides: dict) -> dict:
     """[solver]: formulation, multistart size, seed, processes and IPOPT options."""
     sec = top.sub("solver")
-    file_formulation = sec.string("formulation", DEFAULT_FORMULATION, choices=FORMULATIONS)
+    # the formulation's name is checked against the design's registry
+    # (mcr_opt.design.formulations), which this layer does not import; None means the
+    # design's default, and so do None starts (each formulation has its own default)
+    file_formulation = sec.string("formulation") if sec.has("formulation") else None
     formulation = overrides.get("formulation") or file_formulation
-    if formulation not in FORMULATIONS:
-        raise InputError("--formulation", None, f"must be one of {', '.join(FORMULATIONS)}")
-    defaults = {"starts": DEFAULT_STARTS[formulation], "seed": 0, "workers": 0, "max_evaluations": 60}
+    defaults = {"starts": None, "seed": 0, "workers": 0, "max_evaluations": None}
     values = {}
     for key, (lo, hi) in _SOLVER_BOUNDS.items():
-        values[key] = int(sec.number(key, defaults[key], integer=True, min=lo, max=hi))
+        values[key] = int(sec.number(key, integer=True, min=lo, max=hi)) if sec.has(key) else defaults[key]
         if key in overrides:
             flag = "--" + key.replace("_", "-")
             values[key] = int(check_number(overrides[key], flag, None, integer=True, min=lo, max=hi))

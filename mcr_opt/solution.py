@@ -48,9 +48,11 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, ext
             "chosen_start": best.index,
             "seed": problem.seed,
         },
-        "starts": [{"index": r.index, "converged": r.converged, "status": r.status,
-                    "objective": r.objective, "mean_spatial_error_mm": r.replay.mean_spatial_error_mm,
-                    "stable_throughout": r.replay.stable_throughout, "seconds": r.seconds}
+        "starts": [{"index": r.index, "converged": r.converged, "status": r.design.status,
+                    "objective": r.design.objective, "iterations": r.design.iterations,
+                    "mean_spatial_error_mm": r.replay.mean_spatial_error_mm,
+                    "stable_throughout": r.replay.stable_throughout,
+                    "robust_objective_mm": r.objective_value, "seconds": r.seconds}
                    for r in results],
     }
     if extra:

@@ -6,8 +6,9 @@ import sys
 from pathlib import Path
 
 from ..fileio import OutputFolder, atomic_write_json, atomic_write_text
-from ..problem import FIELD_PARAMETRIZATIONS, FORMULATIONS
 from ..problem_files import load_problem
+from .fields import FIELD_PARAMETRIZATIONS
+from .formulations import FORMULATIONS, settle
 
 # what OUTDIR may hold: a folder of these only is replaced as a whole by the next solve
 OUTPUT_FILES = ("solution.json", "report.txt", "*.png")
@@ -17,14 +18,16 @@ def add_arguments(p):
     p.add_argument("problem", metavar="PROBLEM.toml", help="problem file (CONTRACTS 4)")
     p.add_argument("-o", "--out", metavar="OUTDIR", required=True,
                    help="folder for solution.json, the figures and report.txt")
-    p.add_argument("--formulation", choices=FORMULATIONS, help="override [solver] formulation")
-    p.add_argument("--field", choices=FIELD_PARAMETRIZATIONS, dest="field_parametrization",
+    p.add_argument("--formulation", choices=list(FORMULATIONS), help="override [solver] formulation")
+    p.add_argument("--field", choices=[n for n in FIELD_PARAMETRIZATIONS if n != "fixed"],
+                   dest="field_parametrization",
                    help="override [field] parametrization: one field per design step (steps) "
                         "or every schedule row free (rows)")
     p.add_argument("--starts", type=int, help="override [solver] starts")
     p.add_argument("--seed", type=int, help="override [solver] seed")
     p.add_argument("--max-evaluations", type=int,
-                   help="override [solver] max_evaluations (continuation: replays per start)")
+                   help="override [solver] max_evaluations (per start: IPOPT iterations for "
+                        "insertion, replays for least_squares)")
     p.add_argument("--workers", type=int, help="processes for the multistart (default: one per core)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -43,21 +46,35 @@ def run(args) -> int:
                                           "seed": args.seed, "workers": args.workers,
                                           "max_evaluations": args.max_evaluations,
                                           "field_parametrization": args.field_parametrization})
+    flags = {"formulation": "--formulation", "field_parametrization": "--field"}
+    problem = settle(problem, {k: v for k, v in flags.items() if getattr(args, k, None)})
     out = Path(args.out)
     # checked now, before the long computation: a file in the way, foreign files in
     # the folder or an unwritable parent are refused at once (exit 2)
     folder = OutputFolder(out, owned=OUTPUT_FILES)
 
     from . import figures
-    from .multistart import multistart
+    from .chain import chain_design
+    from .multistart import Stopped, multistart
     from .paths import path_points_world
-    from .report import design_steps, ramp_comparison, ramp_table, table
+    from .report import design_object, design_steps, ramp_comparison, ramp_table, table
+    from ..robustness.report import short_report
     from ..solution import build_solution
 
-    best, results, seconds = multistart(problem, progress=not args.no_progress and sys.stderr.isatty())
+    try:
+        best, results, seconds = multistart(problem, progress=not args.no_progress and sys.stderr.isatty())
+    except Stopped as stop:
+        print(f"mcr-opt solve: stopped by {stop.signal.name}; workers ended, {out} untouched", file=sys.stderr)
+        return 128 + stop.signal.value
     steps = design_steps(problem, best.directions, best.schedule)
     extra = {}
     text = table(problem, steps, best, results, seconds)
+    # the short robustness check after every design: the declared scenarios (or the
+    # default rig errors), one replay each; `mcr-opt robustness` adds the Monte-Carlo
+    robust_summary, robust_text = short_report(chain_design(problem, best.directions), best.schedule,
+                                               path_points_world(problem), problem.robust, draws=0)
+    text += "\n" + robust_text
+    extra["design"] = design_object(problem, best, results, robust_summary)
     if problem.report is not None:
         ramp = ramp_comparison(problem, best.directions)
         extra["ramp_report"] = ramp

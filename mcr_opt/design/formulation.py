@@ -40,6 +40,7 @@ class Formulation(ABC):
     name: str = ""
     solver: str = ""  # which solver produced the schedule (solution.json ``design.solver``)
     default_starts: int = 8
+    default_budget: int = 0  # [solver] max_evaluations when unset: iterations or evaluations per start
 
     def __init__(self, problem):
         self.problem = problem

@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from ..rig_errors import NOMINAL, WorstCase
-from .fields import Steps, field_parametrization_for
+from .fields import field_parametrization_for
 from .formulation import DesignResult, Formulation
 from .insertion_model import InsertionModel
 from .residual import ResidualNLP
@@ -43,8 +43,8 @@ MARGIN = 0.1  # row eigenvalue margin, in units of the mean bending joint stiffn
 JUMP_LIMIT_RAD = np.radians(6.0)  # RMS joint-angle change per row that counts as a snap
 FIELD_STEP_MT_PER_MM = 1.5  # rows parametrization: field change that costs like 1 mm
 TIKHONOV = 1e-3
-NO_UNIT = False
-INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-4, "acceptable_iter": 3,
+INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3,
+                   "acceptable_obj_change_tol": 1e-3,
                    "mu_strategy": "adaptive", "bound_push": 1e-6, "bound_frac": 1e-6}
 
 
@@ -155,10 +155,10 @@ class InsertionNLP:
         # inertia correction; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
         f += 0.5 * TIKHONOV * ca.sumsqr(theta)
         unit = profile.unit_residuals(p)
-        if unit and not NO_UNIT:  # |p_i| is a gauge (the model normalises each link's direction): fix it
+        if unit:  # |p_i| is a gauge (the model normalises each link's direction): fix it
             cons.append((ca.vertcat(*unit), 0.0, 0.0))
         if fields.n_vars:
-            dB = problem.max_field_change_T if hasattr(problem, "max_field_change_T") else 2e-3
+            dB = problem.max_field_change_T
             change = ca.mtimes(ca.DM(fields.change_matrix()), b) + ca.DM(fields.change_offset())
             cons.append((change, -dB, dB))
         x = ca.vertcat(theta, *[v for v, *_ in extra_vars])
@@ -168,8 +168,8 @@ class InsertionNLP:
         self.lbx = np.concatenate([np.full(m.n_theta, -1.0)] + [np.full(v.numel(), lo) for v, lo, _, _ in extra_vars])
         self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars])
         self._extra_start = [(v.numel(), x0) for v, _, _, x0 in extra_vars]
-        self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g},
-                                ipopt_options(problem, **INSERTION_IPOPT))
+        ours = {**INSERTION_IPOPT, **({"max_iter": problem.max_evaluations} if problem.max_evaluations else {})}
+        self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g}, ipopt_options(problem, **ours))
 
     # the model, stacked over conditions, for the CasADi Function
     def values(self, theta) -> np.ndarray:
@@ -207,10 +207,12 @@ class InsertionFormulation(Formulation):
     """Stage 1: the paper's residual with a link-level stability margin (IPOPT);
     stage 2: the whole insertion (IPOPT), from stage 1's design."""
 
-    name, solver, default_starts = "insertion", "ipopt", 8
+    name, solver, default_starts, default_budget = "insertion", "ipopt", 8, 40
 
-    def __init__(self, problem, conditions=None, objective=None):
+    def __init__(self, problem, conditions=None):
         super().__init__(problem)
+        spec = getattr(problem, "robust", None)
+        objective = spec.robust_objective if spec is not None else None
         self.stage1 = ResidualNLP(problem, STAGE1_MARGIN)
         self.fields = field_parametrization_for(problem)
         self.profile = self.stage1.profile

@@ -1,16 +1,22 @@
 """Seeded, space-filling multistart over processes; the best start chosen by its replay.
 
-IPOPT with MUMPS is not thread-safe (casadi#3456), so starts run in worker processes,
-each of which builds the formulation once (cached per process) and then solves its
-share of starts. Start points are a scrambled Latin hypercube drawn from the problem's
-seed, so the same seed gives the same starts and the same answer on any number of
-workers (results are ordered by start index before the choice).
+IPOPT with MUMPS is not thread-safe, so starts run in worker processes, each of which
+builds the formulation once (cached per process) and then solves its share of starts.
+Start points are a scrambled Latin hypercube drawn from the problem's seed, so the same
+seed gives the same starts and the same answer on any number of workers (results are
+ordered by start index before the choice). Every start's design is replayed on the
+replay's default resolution, under every rig condition designed against, and the best
+is chosen by that replay, never by an NLP objective.
+
+A stopped solve (Ctrl-C, SIGTERM, SIGHUP) terminates its workers at once; workers also
+die with their parent (Linux ``PR_SET_PDEATHSIG``), so none is left orphaned.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -18,100 +24,94 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import qmc
 
-from ..problem import Problem
-from ..simulate.replay import ChainDesign, ReplayResult, replay
+from ..rig_errors import NOMINAL
+from ..simulate.replay import ReplayResult, replay
+from .chain import chain_design
+from .formulation import DesignResult
+from .formulations import formulation_for
 from .paths import path_points_world
-from .residual import ResidualNLP
-from .schedule import interpolated_schedule, per_row_schedule
 
-STAGE1_MARGIN = 0.05  # link-level stability margin of the continuation's starting design
 REPLAY_SEGMENTS = 10  # CONTRACTS 2: metrics come from the replay at default resolution
 
 
 @dataclass
 class StartResult:
     index: int
-    directions: np.ndarray  # (N, 3) body-frame unit vectors
-    schedule: list  # [(insertion_m, field_T world)]
-    replay: ReplayResult
-    converged: bool
-    status: str
-    objective: float
+    design: DesignResult
+    replay: ReplayResult  # nominal
+    condition_replays: list  # one ReplayResult per designed-against condition (nominal first)
+    objective_value: float  # the robust objective over condition_replays' mean errors [mm]
     seconds: float
 
     @property
+    def directions(self):
+        return self.design.directions
+
+    @property
+    def schedule(self):
+        return self.design.schedule
+
+    @property
+    def converged(self) -> bool:
+        return self.design.converged
+
+    @property
+    def stable_in_all(self) -> bool:
+        return all(r.stable_throughout for r in self.condition_replays)
+
+    @property
     def rank_key(self):
-        """Stable designs first, then the replay's mean error, then the start index."""
-        err = self.replay.mean_spatial_error_mm
-        return (not self.replay.stable_throughout, err if np.isfinite(err) else np.inf, self.index)
+        """Stable (in every condition) first, then the robust objective, then the index."""
+        err = self.objective_value
+        return (not self.stable_in_all, err if np.isfinite(err) else np.inf, self.index)
 
 
 _CACHE: dict = {}
 
 
-def _shape_key(problem: Problem) -> tuple:
-    """Everything the built formulations depend on (not seeds, starts or workers)."""
+def _shape_key(problem) -> tuple:
+    """Everything the built formulation depends on (not seeds, starts or workers)."""
     def arr(a):
         return None if a is None else np.asarray(a, dtype=float).tobytes()
 
-    return (problem.formulation, problem.robot, problem.profile, arr(problem.fixed_directions),
-            problem.max_field_T, arr(problem.fixed_field_T), arr(problem.path_joint_angles_rad),
-            problem.design_steps, problem.increment_m, arr(problem.base_rotation),
-            arr(problem.base_origin_m), repr(sorted(problem.ipopt_options.items())))
+    return (problem.formulation, problem.field_parametrization, problem.robot, problem.profile,
+            arr(problem.fixed_directions), problem.max_field_T, arr(problem.fixed_field_T),
+            problem.max_field_change_T, arr(problem.path_joint_angles_rad), problem.design_steps,
+            problem.increment_m, arr(problem.base_rotation), arr(problem.base_origin_m),
+            problem.max_evaluations, repr(problem.robust and problem.robust.to_json()),
+            repr(sorted(problem.ipopt_options.items())))
 
 
-def _formulation(problem: Problem):
+def design_conditions(problem) -> list:
+    """The rig conditions a design is made for: nominal, then the [robust] scenarios."""
+    return problem.robust.scenarios() if problem.robust is not None else [NOMINAL]
+
+
+def _formulation(problem):
     key = _shape_key(problem)
     if key not in _CACHE:
         _CACHE.clear()
-        if problem.formulation == "residual":
-            _CACHE[key] = (ResidualNLP(problem), None)
-        else:
-            from .continuation import ContinuationDesign
-
-            _CACHE[key] = (ResidualNLP(problem, STAGE1_MARGIN), ContinuationDesign(problem))
+        _CACHE[key] = formulation_for(problem, design_conditions(problem))
     return _CACHE[key]
 
 
-def chain_design(problem: Problem, directions, robot=None) -> ChainDesign:
-    """The replay's view of a design: the problem's robot (or ``robot``) with these directions."""
-    robot = robot or problem.robot
-    return ChainDesign(robot.link_length_m, robot.joint_stiffness_table,
-                       robot.link_moment_Am2 * np.asarray(directions, dtype=float),
-                       problem.base_rotation, problem.base_origin_m)
-
-
-def replay_schedule(problem: Problem, directions, schedule, segments=REPLAY_SEGMENTS) -> ReplayResult:
-    return replay(chain_design(problem, directions), schedule, segments, path_points_world(problem))
-
-
-def run_start(problem: Problem, index: int, sample: np.ndarray) -> StartResult:
-    """One start, end to end: NLP, schedule, replay (and refinement for continuation)."""
+def run_start(problem, index: int, sample: np.ndarray) -> StartResult:
+    """One start, end to end: formulation, then the replay under every condition."""
     t0 = time.perf_counter()
-    stage1, refine = _formulation(problem)
-    step = stage1.solve(stage1.start(sample))
-    schedule = interpolated_schedule(problem, step.step_fields_T)
-    if refine is None:
-        result = replay_schedule(problem, step.directions, schedule)
-        return StartResult(index, step.directions, schedule, result, step.success, step.status,
-                           step.objective, time.perf_counter() - t0)
-    design = refine.optimise(step.directions, [B for _, B in schedule], problem.max_evaluations)
-    schedule = per_row_schedule(problem, design.row_fields_T)
-    result = design.replay
-    if refine.S != REPLAY_SEGMENTS:
-        result = replay_schedule(problem, design.directions, schedule)
-    converged = step.success and not design.status.startswith("The maximum number")
-    return StartResult(index, design.directions, schedule, result, converged, design.status,
-                       design.cost, time.perf_counter() - t0)
+    form = _formulation(problem)
+    design = form.solve(form.start(sample))
+    chain, path = chain_design(problem, design.directions), path_points_world(problem)
+    replays = [replay(chain, design.schedule, REPLAY_SEGMENTS, path, condition=c) for c in design_conditions(problem)]
+    errors = [r.mean_spatial_error_mm for r in replays]
+    value = problem.robust.robust_objective.value(errors) if problem.robust is not None else errors[0]
+    return StartResult(index, design, replays[0], replays, float(value), time.perf_counter() - t0)
 
 
-def start_samples(problem: Problem) -> np.ndarray:
-    stage1, _ = _formulation(problem)
-    dim = stage1.sample_dim
+def start_samples(problem) -> np.ndarray:
+    dim = _formulation(problem).sample_dim
     if dim == 0:
         return np.zeros((1, 0))  # nothing to vary: one start is the answer
-    sampler = qmc.LatinHypercube(d=dim, seed=problem.seed)
-    return sampler.random(problem.starts)
+    return qmc.LatinHypercube(d=dim, seed=problem.seed).random(problem.starts)
 
 
 def _worker_init():
@@ -119,7 +119,21 @@ def _worker_init():
     from .. import limit_blas_threads
 
     limit_blas_threads(1)
+    # the parent decides when to stop: a Ctrl-C on the terminal reaches the whole
+    # process group, and workers must not die with a traceback each
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
     _CACHE.clear()
+
+
+def _die_with_parent():
+    """Ask Linux to SIGTERM this worker when its parent dies, even by SIGKILL."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: the pool's own shutdown still applies
 
 
 def _run_indexed(args):
@@ -127,7 +141,19 @@ def _run_indexed(args):
     return run_start(problem, index, sample)
 
 
-def multistart(problem: Problem, progress: bool = True) -> tuple[StartResult, list[StartResult], float]:
+class Stopped(Exception):
+    """SIGTERM or SIGHUP during a solve (the workers have been ended)."""
+
+    def __init__(self, signum):
+        super().__init__(signal.Signals(signum).name)
+        self.signal = signal.Signals(signum)
+
+
+def _raise_stop(signum, frame):
+    raise Stopped(signum)
+
+
+def multistart(problem, progress: bool = True):
     """Run every start; returns (best, all results by index, wall time [s])."""
     t0 = time.perf_counter()
     samples = start_samples(problem)
@@ -146,12 +172,7 @@ def multistart(problem: Problem, progress: bool = True) -> tuple[StartResult, li
                 results.append(_run_indexed(job))
                 _tick(bar, results)
         else:
-            ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init) as pool:
-                futures = [pool.submit(_run_indexed, job) for job in jobs]
-                for fut in as_completed(futures):
-                    results.append(fut.result())
-                    _tick(bar, results)
+            _run_pool(jobs, workers, results, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -160,9 +181,31 @@ def multistart(problem: Problem, progress: bool = True) -> tuple[StartResult, li
     return best, results, time.perf_counter() - t0
 
 
+def _run_pool(jobs, workers, results, bar):
+    ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
+    old = {s: signal.signal(s, _raise_stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    try:
+        futures = [pool.submit(_run_indexed, job) for job in jobs]
+        for fut in as_completed(futures):
+            results.append(fut.result())
+            _tick(bar, results)
+    except BaseException:
+        # stopped or failed: end the workers now rather than after their current start
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    else:
+        pool.shutdown(wait=True)
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
 def _tick(bar, results):
     if bar is None:
         return
     best = min(results, key=lambda r: r.rank_key)
-    bar.set_postfix_str(f"best {best.replay.mean_spatial_error_mm:.2f} mm")
+    bar.set_postfix_str(f"best {best.objective_value:.2f} mm")
     bar.update(1)

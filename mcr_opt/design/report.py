@@ -7,7 +7,7 @@ import numpy as np
 from .. import model
 from ..problem import Problem
 from ..simulate.replay import replay, whole_link_frames
-from .multistart import chain_design
+from .chain import chain_design
 from .residual import step_diagnostics
 
 
@@ -18,12 +18,34 @@ def design_steps(problem: Problem, directions, schedule) -> list[dict]:
     return step_diagnostics(problem, directions, [fields[t] for t in problem.design_step_list])
 
 
+def design_object(problem: Problem, best, results, robustness: dict) -> dict:
+    """CONTRACTS 2 ``design``: which solver and field parametrization made the schedule,
+    what it was designed against (``robust``, null for a nominal design) and how the
+    chosen design fared under the checked scenarios (``robustness``, from every solve)."""
+    from .formulations import FORMULATIONS
+    from .multistart import design_conditions
+
+    form = FORMULATIONS[problem.formulation]
+    field = "fixed" if problem.fixed_field_T is not None else problem.field_parametrization
+    robust = None
+    if problem.robust is not None:
+        errors = [r.mean_spatial_error_mm for r in best.condition_replays]
+        robust = {**problem.robust.to_json(),
+                  "scenarios": [c.to_json() for c in design_conditions(problem)],
+                  "scenario_mean_error_mm": errors, "worst_mm": float(max(errors)),
+                  "objective_mm": best.objective_value,
+                  "stable_in_all": best.stable_in_all}
+    return {"solver": form.solver, "formulation": form.name, "field_parametrization": field,
+            "robust": robust, "robustness": robustness}
+
+
 def table(problem: Problem, steps: list[dict], best, results, solve_time_s: float) -> str:
     """The per-step table and totals that ``solve`` prints."""
     rep = best.replay
     frames = whole_link_frames(rep.frames, problem.robot.link_length_m, problem.robot.n_links)
     errs = dict(zip(sorted(frames), rep.step_mean_error_mm))
-    lines = [f"{problem.name}: formulation {problem.formulation}, start {best.index} of {len(results)}",
+    lines = [f"{problem.name}: formulation {problem.formulation} (fields: {problem.field_parametrization}), "
+             f"start {best.index} of {len(results)}",
              f"{'step':>4} {'|lambda| max':>13} {'eig(desired)':>12} {'eig(replay)':>11} "
              f"{'Bx':>7} {'By':>7} {'Bz':>7} {'error':>8}",
              f"{'':>4} {'[uN m]':>13} {'':>12} {'':>11} {'[mT]':>7} {'[mT]':>7} {'[mT]':>7} {'[mm]':>8}"]

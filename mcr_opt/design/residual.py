@@ -106,9 +106,9 @@ class ResidualNLP:
 class ResidualFormulation(Formulation):
     """The paper's objective alone (Eq. 2 at the design steps), solved by IPOPT."""
 
-    name, solver, default_starts = "residual", "ipopt", 32
+    name, solver, default_starts, default_budget = "residual", "ipopt", 32, 500
 
-    def __init__(self, problem):
+    def __init__(self, problem, conditions=None):  # the paper's objective: nominal only
         super().__init__(problem)
         self.nlp = ResidualNLP(problem)
         self.fields, self.profile = self.nlp.fields, self.nlp.profile
