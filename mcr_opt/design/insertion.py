@@ -43,6 +43,9 @@ MARGIN = 0.1  # row eigenvalue margin, in units of the mean bending joint stiffn
 JUMP_LIMIT_RAD = np.radians(6.0)  # RMS joint-angle change per row that counts as a snap
 FIELD_STEP_MT_PER_MM = 1.5  # rows parametrization: field change that costs like 1 mm
 TIKHONOV = 1e-3
+ROBUST_ROUNDS = 3  # active-scenario rounds of a robust design
+ACTIVE_FIRST = 3  # worst conditions added to nominal in the first round
+ACTIVE_MORE = 2  # added in later rounds (those worse than the NLP's worst)
 INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3,
                    "acceptable_obj_change_tol": 1e-3,
                    "mu_strategy": "adaptive", "bound_push": 1e-6, "bound_frac": 1e-6}
@@ -205,19 +208,31 @@ class InsertionNLP:
 
 class InsertionFormulation(Formulation):
     """Stage 1: the paper's residual with a link-level stability margin (IPOPT);
-    stage 2: the whole insertion (IPOPT), from stage 1's design."""
+    stage 2: the whole insertion (IPOPT), from stage 1's design; with ``[robust]``,
+    stage 3: the same NLP over the active rig conditions (below), from stage 2's design.
 
-    name, solver, default_starts, default_budget = "insertion", "ipopt", 8, 40
+    Robust designs are solved by active scenarios (a cutting-plane method for the
+    min-max): the NLP holds nominal plus the conditions whose replay is worst at the
+    current design; after each solve every declared condition is replayed, and any
+    that is now worse than the NLP's worst joins the NLP, until none does (at most
+    ``ROBUST_ROUNDS`` rounds). At the end the declared conditions left out of the NLP are
+    certified by replay to be no worse than those in it, so the design solves the
+    problem over *all* conditions at a fraction of the cost of carrying them all.
+    """
+
+    name, solver, default_starts, default_budget = "insertion", "ipopt", 8, 30
 
     def __init__(self, problem, conditions=None):
         super().__init__(problem)
-        spec = getattr(problem, "robust", None)
-        objective = spec.robust_objective if spec is not None else None
         self.stage1 = ResidualNLP(problem, STAGE1_MARGIN)
         self.fields = field_parametrization_for(problem)
         self.profile = self.stage1.profile
         self.conditions = tuple(conditions) if conditions else (NOMINAL,)
-        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions, objective)
+        spec = getattr(problem, "robust", None)
+        self.objective = spec.robust_objective if spec is not None else None
+        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1])
+        self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=MARGIN)
+        self._robust_nlps: dict = {}
 
     @property
     def sample_dim(self) -> int:
@@ -233,7 +248,53 @@ class InsertionFormulation(Formulation):
         return np.concatenate([self.profile.from_directions(self.profile.directions_array(p)),
                                self.fields.from_row_fields(rows)])
 
+    def condition_errors(self, theta) -> np.ndarray:
+        """Mean path error [mm] of the design under every declared condition (replay),
+        +inf where the replay is unstable somewhere (an unstable condition is worst)."""
+        out = []
+        for s in range(len(self.conditions)):
+            rep = self.checker.evaluate(theta, s).replay
+            out.append(rep.mean_spatial_error_mm if rep.stable_throughout else np.inf)
+        return np.array(out)
+
+    def _robust_nlp(self, active: tuple) -> InsertionNLP:
+        if active not in self._robust_nlps:
+            self._robust_nlps[active] = InsertionNLP(self.problem, self.fields, self.profile,
+                                                     [self.conditions[i] for i in active], self.objective)
+        return self._robust_nlps[active]
+
     def solve(self, start) -> DesignResult:
         theta0 = self.stage1_theta(start)
         theta, f, ok, iters, status = self.nlp.solve(theta0)
-        return DesignResult(self.nlp.model.directions(theta), self.nlp.model.schedule(theta), ok, status, f, iters)
+        info = {}
+        if len(self.conditions) > 1:
+            theta, f, ok, iters, status, info = self._robustify(theta, f, ok, iters, status)
+        m = self.nlp.model
+        return DesignResult(m.directions(theta), m.schedule(theta), ok, status, f, iters, info)
+
+    def _robustify(self, theta, f, ok, iters, status):
+        active = (0,)
+        rounds = []
+        errors = self.condition_errors(theta)
+        for _ in range(ROBUST_ROUNDS):
+            worst_in = max(errors[list(active)])
+            outside = [int(i) for i in np.argsort(-errors) if int(i) not in active and errors[i] >= worst_in - 1e-9]
+            if not outside and len(active) > 1:
+                break  # certified: no declared condition is worse than the NLP's worst
+            add = outside[:ACTIVE_FIRST if len(active) == 1 else ACTIVE_MORE] or \
+                [int(i) for i in np.argsort(-errors) if int(i) not in active][:ACTIVE_FIRST]
+            active = tuple(sorted(set(active) | set(add)))
+            nlp = self._robust_nlp(active)
+            theta_new, f_new, ok, it, status = nlp.solve(theta)
+            iters += it
+            errors_new = self.condition_errors(theta_new)
+            rounds.append({"active": [self.conditions[i].label for i in active], "iterations": it,
+                           "worst_mm": float(np.max(errors_new))})
+            if self._value(errors_new) <= self._value(errors):  # never trade a better design away
+                theta, f, errors = theta_new, f_new, errors_new
+        info = {"rounds": rounds, "condition_errors_mm": [float(e) for e in errors],
+                "active": [self.conditions[i].label for i in active]}
+        return theta, f, ok, iters, status, info
+
+    def _value(self, errors) -> float:
+        return self.objective.value(errors) if self.objective is not None else float(np.max(errors))
