@@ -1,11 +1,30 @@
-"""``mcr-opt simulate SOLUTION.json -o SIM.json [--segments-per-link S]`` (CONTRACTS 3)."""
+"""``mcr-opt simulate SOLUTION.json -o SIM.json [--segments-per-link S] [rig errors]`` (CONTRACTS 3).
+
+The rig-error flags replay the schedule on a rig that is not the model, as one
+:class:`~mcr_opt.rig_errors.RigCondition` (the same one the robustness report and the
+rig-sim plant use): the coils make ``gain * R_mis @ B + offset`` for each commanded field
+B (``--field-scale``, ``--misalignment-deg``, ``--field-offset-mT``), the moduli are
+scaled (``--stiffness-scale``), a row advances before it sets its field
+(``--advance-first``), and emerging segments start at seeded random angles
+(``--imperfection-deg``, ``--imperfection-seed``). Frames keep the commanded field.
+
+This module imports numpy and the package's own light modules only (never CasADi or
+scipy.optimize), so that the whole command takes a fraction of a second.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import atomic_write_json
+from ..fileio import atomic_write_json, refuse_overwrite
+
+MT = 1e-3
+# The replay factors a 3n x 3n Hessian several times per row: at 1000 segments (3000
+# unknowns) one 50-row replay already takes hours, so more is refused, not started.
+MAX_SEGMENTS = 1000
 
 
 def add_arguments(p):
@@ -13,37 +32,122 @@ def add_arguments(p):
     p.add_argument("-o", "--out", metavar="SIM.json", required=True, help="simulation output")
     p.add_argument("--segments-per-link", type=int, default=10, metavar="S",
                    help="segments each link is split into (default 10: 1 mm on 10 mm links)")
-    p.add_argument("--perturb-deg", type=float, default=0.0,
-                   help="small asymmetric starting angle of every emerging segment [deg] (default 0)")
-    p.add_argument("--field-scale", type=float, default=1.0,
-                   help="multiply every field by this (a coil calibration error; default 1)")
-    p.add_argument("--field-offset-mT", type=float, nargs=3, default=(0.0, 0.0, 0.0),
-                   metavar=("BX", "BY", "BZ"), help="add this field to every row (stray field, coil offset)")
+    p.add_argument("--perturb-deg", type=float, default=0.0, metavar="D",
+                   help="small deterministic asymmetric starting angle of every emerging segment [deg] "
+                        "(default 0)")
+    g = p.add_argument_group("rig errors (what-if replays on a rig that is not the model)")
+    g.add_argument("--field-scale", type=float, default=1.0, metavar="G",
+                   help="the coils make G x every commanded field (a calibration error; default 1)")
+    g.add_argument("--field-offset-mT", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                   metavar=("BX", "BY", "BZ"), help="a constant field added to every row [mT] (stray field, "
+                                                    "coil offset; present from the start)")
+    g.add_argument("--misalignment-deg", type=float, nargs=2, default=(0.0, 0.0), metavar=("AX", "AY"),
+                   help="the coil frame rotated about world x, then y [deg] (default 0 0)")
+    g.add_argument("--stiffness-scale", type=float, default=1.0, metavar="S",
+                   help="the robot's moduli are S x the design's (default 1)")
+    g.add_argument("--advance-first", action="store_true",
+                   help="within a row, advance and then set the field (the rig's order is the reverse)")
+    g.add_argument("--imperfection-deg", type=float, default=0.0, metavar="D",
+                   help="std of seeded random starting angles of emerging segments, all axes [deg] (default 0)")
+    g.add_argument("--imperfection-seed", type=int, default=0, metavar="N",
+                   help="seed of those random angles (default 0)")
+
+
+def _finite_within(value, lo, hi) -> bool:
+    return math.isfinite(value) and lo <= value <= hi
+
+
+def rig_condition(args):
+    """The :class:`RigCondition` the flags describe (checked: InputError names the flag)."""
+    from ..rig_errors import RigCondition
+
+    if not (math.isfinite(args.field_scale) and 0 < args.field_scale <= 10):
+        raise InputError("--field-scale", None, f"must be in (0, 10], got {args.field_scale}")
+    offset = np.array(args.field_offset_mT, dtype=float) * MT
+    if not np.all(np.isfinite(offset)) or np.any(np.abs(offset) > 0.1):
+        raise InputError("--field-offset-mT", None, "must be three finite values within +-100 mT")
+    if not all(_finite_within(a, -20.0, 20.0) for a in args.misalignment_deg):
+        raise InputError("--misalignment-deg", None, "must be two finite angles within +-20 deg, "
+                         f"got {list(args.misalignment_deg)}")
+    if not (math.isfinite(args.stiffness_scale) and 0 < args.stiffness_scale <= 10):
+        raise InputError("--stiffness-scale", None, f"must be in (0, 10], got {args.stiffness_scale}")
+    if not _finite_within(args.imperfection_deg, 0.0, 5.0):
+        raise InputError("--imperfection-deg", None, f"must be 0..5, got {args.imperfection_deg}")
+    if not 0 <= args.imperfection_seed < 2**63:
+        raise InputError("--imperfection-seed", None, f"must be a non-negative integer, got {args.imperfection_seed}")
+    parts = []
+    if args.field_scale != 1.0:
+        parts.append(f"gain {args.field_scale:g}")
+    if np.any(offset):
+        parts.append(f"offset {np.round(offset / MT, 6).tolist()} mT")
+    if any(args.misalignment_deg):
+        parts.append(f"misalignment {list(args.misalignment_deg)} deg")
+    if args.stiffness_scale != 1.0:
+        parts.append(f"stiffness x{args.stiffness_scale:g}")
+    if args.advance_first:
+        parts.append("advance first")
+    if args.imperfection_deg:
+        parts.append(f"imperfection {args.imperfection_deg:g} deg (seed {args.imperfection_seed})")
+    return RigCondition(label=", ".join(parts) or "nominal",
+                        field_offset_T=tuple(float(b) for b in offset), gain=float(args.field_scale),
+                        misalignment_rad=tuple(math.radians(a) for a in args.misalignment_deg),
+                        stiffness_scale=float(args.stiffness_scale), advance_first=bool(args.advance_first),
+                        imperfection_rad=math.radians(args.imperfection_deg),
+                        imperfection_seed=int(args.imperfection_seed))
+
+
+def check_replayable(path, sol, segments_per_link: int, condition) -> None:
+    """Refuse what would make the replay absurd or endless, naming the key (exit 2).
+
+    ``load_solution`` has checked types, shapes, finiteness and that every insertion is
+    within the robot's length; here: fields a coil cannot make (beyond the replay's
+    ``MAX_FIELD_T`` per axis, in the file or after the rig condition) and chains too long
+    to replay.
+    """
+    from .replay import MAX_FIELD_T
+
+    B = np.array([b for _, b in sol.schedule], dtype=float)
+    over = np.flatnonzero(np.max(np.abs(B), axis=1) > MAX_FIELD_T)
+    if over.size:
+        i = int(over[0])
+        raise InputError(path, f"schedule[{i}].field_T", f"is {B[i].tolist()} T; fields are limited to "
+                         f"{MAX_FIELD_T:g} T per axis (a coil makes tens of mT: a unit slip?)")
+    applied = B @ condition.field_matrix.T + np.asarray(condition.field_offset_T)
+    over = np.flatnonzero(np.max(np.abs(applied), axis=1) > MAX_FIELD_T)
+    if over.size:
+        raise InputError("--field-scale/--field-offset-mT", None,
+                         f"make schedule[{int(over[0])}] of {path} {applied[over[0]].tolist()} T; "
+                         f"fields are limited to {MAX_FIELD_T:g} T per axis")
+    n_seg = sol.n_links * segments_per_link
+    if n_seg > MAX_SEGMENTS:
+        raise InputError(path, "robot.n_links", f"{sol.n_links} links x {segments_per_link} segments "
+                         f"(--segments-per-link) = {n_seg} segments; the replay takes at most {MAX_SEGMENTS}")
 
 
 def run(args) -> int:
-    from ..solution import load_solution
-    from .replay import ChainDesign, replay
+    from ..solution import design_from_solution, load_solution
+    from .replay import replay
 
     if not 1 <= args.segments_per_link <= 200:
         raise InputError("--segments-per-link", None, f"must be 1..200, got {args.segments_per_link}")
-    if not (np.isfinite(args.perturb_deg) and 0 <= args.perturb_deg <= 10):
+    if not _finite_within(args.perturb_deg, 0.0, 10.0):
         raise InputError("--perturb-deg", None, f"must be 0..10, got {args.perturb_deg}")
-    if not (np.isfinite(args.field_scale) and 0 < args.field_scale <= 10):
-        raise InputError("--field-scale", None, f"must be in (0, 10], got {args.field_scale}")
-    offset = np.array(args.field_offset_mT, dtype=float) * 1e-3
-    if not np.all(np.isfinite(offset)) or np.any(np.abs(offset) > 0.1):
-        raise InputError("--field-offset-mT", None, "must be three finite values within +-100 mT")
+    condition = rig_condition(args)
+    refuse_overwrite(args.out, args.solution, option="-o")
     sol = load_solution(args.solution)
-    # what-if replays: the schedule as a real coil with these errors would produce it
-    schedule = [(s, args.field_scale * B + offset) for s, B in sol.schedule]
-    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2,
-                         sol.base_rotation, sol.base_origin_m)
-    result = replay(design, schedule, args.segments_per_link, sol.path_points_m,
-                    perturbation_rad=np.radians(args.perturb_deg))
-    atomic_write_json(args.out, result.to_json())
+    check_replayable(args.solution, sol, args.segments_per_link, condition)
+    design, schedule, path_points = design_from_solution(sol)
+    result = replay(design, schedule, args.segments_per_link, path_points,
+                    perturbation_rad=math.radians(args.perturb_deg), condition=condition)
+    doc = result.to_json()
+    if not condition.is_nominal:
+        doc["rig_condition"] = condition.to_json()  # what the frames were replayed under
+    if args.perturb_deg:
+        doc["perturbation_deg"] = args.perturb_deg
+    atomic_write_json(args.out, doc)
     m = result.metrics()
-    print(f"{len(result.frames)} frames at {args.segments_per_link} segments/link: mean error "
+    where = "" if condition.is_nominal else f" ({condition.label})"
+    print(f"{len(result.frames)} frames at {args.segments_per_link} segments/link{where}: mean error "
           f"{m['mean_spatial_error_mm']:.3f} mm, steps {np.round(m['step_mean_error_mm'], 2).tolist()}, "
           f"stable throughout: {m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")
     print(f"wrote {args.out}")

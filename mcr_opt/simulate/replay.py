@@ -27,6 +27,10 @@ from ..rig_errors import NOMINAL, RigCondition
 from .lapack import cholesky_lower, cholesky_solve, min_eigenvalue
 
 FIELD_SUBSTEP_T = 1e-3  # largest field change per continuation sub-step
+# Largest field per axis a row may have. Coils make tens of mT; beyond 1 T a value is a
+# unit slip or a corrupt input, and the replay would walk to it in FIELD_SUBSTEP_T steps
+# (10^9 of them for 1e6 T), so it is refused instead.
+MAX_FIELD_T = 1.0
 GRAD_TOL = 1e-10  # |dU/dq|_inf / k_bar at convergence (dimensionless torque)
 MAX_NEWTON = 200
 STABLE_TOL = 1e-9  # min Hessian eigenvalue / k_bar above which a frame counts as stable
@@ -346,7 +350,12 @@ class Replayer:
         chain, R0 = self.chain, self.R0
         s_target = float(insertion_m)
         B_commanded = np.asarray(field_T, dtype=float)
+        if not np.all(np.isfinite(B_commanded)):
+            raise ValueError(f"field {B_commanded.tolist()} T is not finite (limit {MAX_FIELD_T:g} T per axis)")
         B_world = self._applied_field(B_commanded)
+        if np.max(np.abs(B_world)) > MAX_FIELD_T:
+            raise ValueError(f"field {B_world.tolist()} T (commanded {B_commanded.tolist()} T) is beyond "
+                             f"{MAX_FIELD_T:g} T per axis")
         B_prev = self.B_prev
         converged = True
         if self.condition.advance_first:
