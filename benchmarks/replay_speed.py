@@ -2,11 +2,17 @@
 
 The rig inserts 50 rows at 2 Hz: 25 s. The replay of the same schedule at 10 segments
 per link is timed (i) as a whole process, ``python -m mcr_opt simulate SOL -o SIM``
-(interpreter start, imports, reading, replay, writing), and (ii) as the ``replay`` call
-itself in this process; the median of several repetitions each. The solution comes from
-``mcr-opt solve problems/bile_duct.toml --starts 2`` in a temporary folder (not timed).
+(interpreter start, imports, reading, replay, writing), (ii) as the ``replay`` call
+itself (wall and CPU time, in a fresh interpreter per repetition, after one warm-up
+call), and (iii) the interpreter and imports alone; the median of several repetitions
+each. The solution comes from ``mcr-opt solve problems/bile_duct.toml --starts 2`` in a
+temporary folder (not timed), or ``--solution SOL.json``.
 
-    python benchmarks/replay_speed.py [--repeat 7]
+``--compare-with DIR`` times another checkout of the package (``DIR/mcr_opt``, e.g. an
+older commit from ``git archive``) the same way, alternating with this one repetition
+by repetition so that both see the same machine load.
+
+    python benchmarks/replay_speed.py [--repeat 9] [--solution SOL.json] [--compare-with DIR]
 """
 
 from __future__ import annotations
@@ -26,67 +32,120 @@ from common import write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG_SECONDS = 50 / 2.0  # 50 rows at 2 Hz
-GOALS = {"process": 25.0, "replay": 100.0}
+GOALS_S = {"process": 0.25, "replay": 0.1}  # issue 9 item 7: >= 100x and >= 250x the rig's 25 s
+
+REPLAY_SNIPPET = """
+import sys, time, json
+root = sys.argv[1]
+if root:
+    sys.path.insert(0, root)
+import mcr_opt
+from mcr_opt.simulate.replay import ChainDesign, replay
+from mcr_opt.solution import load_solution
+sol = load_solution(sys.argv[2])
+design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation, sol.base_origin_m)
+replay(design, sol.schedule, 10, sol.path_points_m)  # warm-up: first calls, caches
+t0, c0 = time.perf_counter(), time.process_time()
+result = replay(design, sol.schedule, 10, sol.path_points_m)
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+print(json.dumps({"wall": wall, "cpu": cpu, "error": result.mean_spatial_error_mm, "file": mcr_opt.__file__}))
+"""
 
 
-def env() -> dict:
+def env(root: str | None) -> dict:
     e = dict(os.environ)
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         e.setdefault(var, "1")
+    if root:
+        e["PYTHONPATH"] = root + (os.pathsep + e["PYTHONPATH"] if e.get("PYTHONPATH") else "")
     return e
 
 
-def timed_run(cmd) -> float:
+def timed_run(cmd, root=None) -> float:
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, env=env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # cwd: a neutral folder, since ``python -m``/``-c`` put the working directory first on
+    # sys.path (from the repository root that would shadow ``root``)
+    subprocess.run(cmd, check=True, env=env(root), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                   cwd=tempfile.gettempdir())
     return time.perf_counter() - t0
+
+
+def replay_call(sol_path, root=None) -> dict:
+    out = subprocess.run([sys.executable, "-c", REPLAY_SNIPPET, root or "", str(sol_path)], check=True,
+                         env=env(root), capture_output=True, text=True, cwd=tempfile.gettempdir()).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def measure(sol_path: Path, tmp: Path, root: str | None, tag: str) -> dict:
+    """One repetition of the three timings for the package at ``root`` (None: this one)."""
+    sim = tmp / f"sim_{tag}.json"
+    process = timed_run([sys.executable, "-m", "mcr_opt", "simulate", str(sol_path), "-o", str(sim)], root)
+    startup = timed_run([sys.executable, "-c", "import mcr_opt.simulate.command, mcr_opt.simulate.replay, "
+                         "mcr_opt.solution"], root)
+    call = replay_call(sol_path, root)
+    call["sim_error"] = json.loads(sim.read_text())["metrics"]["mean_spatial_error_mm"]
+    return {"process": process, "startup": startup, **call}
+
+
+def summary(runs: list[dict]) -> dict:
+    med = {key: statistics.median(r[key] for r in runs) for key in ("process", "startup", "wall", "cpu")}
+    return {
+        "process_s": [r["process"] for r in runs], "process_median_s": med["process"],
+        "process_speedup": RIG_SECONDS / med["process"],
+        "import_only_s": [r["startup"] for r in runs], "import_only_median_s": med["startup"],
+        "replay_s": [r["wall"] for r in runs], "replay_median_s": med["wall"],
+        "replay_speedup": RIG_SECONDS / med["wall"],
+        "replay_cpu_s": [r["cpu"] for r in runs], "replay_cpu_median_s": med["cpu"],
+        "mean_spatial_error_mm": runs[0]["error"], "sim_mean_spatial_error_mm": runs[0]["sim_error"],
+        "package": runs[0]["file"],
+    }
+
+
+def report(label: str, s: dict) -> None:
+    print(f"{label}: whole process median {s['process_median_s']:.3f} s -> {s['process_speedup']:.0f}x "
+          f"(goal <= {GOALS_S['process']} s); interpreter + imports {s['import_only_median_s']:.3f} s; "
+          f"replay call median {s['replay_median_s']:.3f} s wall, {s['replay_cpu_median_s']:.3f} s CPU -> "
+          f"{s['replay_speedup']:.0f}x (goal <= {GOALS_S['replay']} s); mean error {s['mean_spatial_error_mm']:.6f} mm")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--repeat", type=int, default=9)
+    ap.add_argument("--solution", type=Path, help="an existing solution.json (default: solve bile_duct, 2 starts)")
+    ap.add_argument("--compare-with", metavar="DIR", help="another checkout of the package to time alongside")
     args = ap.parse_args()
     load = os.getloadavg()
-    from mcr_opt.simulate.replay import ChainDesign, replay
-    from mcr_opt.solution import load_solution
-
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "mcr_opt", "solve", str(ROOT / "problems" / "bile_duct.toml"),
-                        "--starts", "2", "-o", str(tmp / "sol"), "--no-progress", "--no-figures"],
-                       check=True, env=env(), stdout=subprocess.DEVNULL)
-        solve_s = time.perf_counter() - t0
-        sol_path = tmp / "sol" / "solution.json"
-        sol = load_solution(sol_path)
-        rows = len(sol.schedule)
-        cmd = [sys.executable, "-m", "mcr_opt", "simulate", str(sol_path), "-o", str(tmp / "sim.json")]
-        process = [timed_run(cmd) for _ in range(args.repeat)]
-        startup = [timed_run([sys.executable, "-c", "import mcr_opt.simulate.command, mcr_opt.solution"])
-                   for _ in range(args.repeat)]
-        design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2,
-                             sol.base_rotation, sol.base_origin_m)
-        inproc = []
-        for _ in range(args.repeat):
+        solve_s = None
+        if args.solution:
+            sol_path = args.solution.resolve()
+        else:
             t0 = time.perf_counter()
-            result = replay(design, sol.schedule, 10, sol.path_points_m)
-            inproc.append(time.perf_counter() - t0)
-        sim = json.loads((tmp / "sim.json").read_text())
+            subprocess.run([sys.executable, "-m", "mcr_opt", "solve", str(ROOT / "problems" / "bile_duct.toml"),
+                            "--starts", "2", "-o", str(tmp / "sol"), "--no-progress", "--no-figures"],
+                           check=True, env=env(None), stdout=subprocess.DEVNULL)
+            solve_s = time.perf_counter() - t0
+            sol_path = tmp / "sol" / "solution.json"
+        rows = len(json.loads(sol_path.read_text())["schedule"])
+        load_start = os.getloadavg()
+        this, other = [], []
+        for _ in range(args.repeat):
+            this.append(measure(sol_path, tmp, None, "this"))
+            if args.compare_with:
+                other.append(measure(sol_path, tmp, str(Path(args.compare_with).resolve()), "other"))
+        loads = {"before_solve": load[0], "before_timing": load_start[0], "after": os.getloadavg()[0]}
 
-    med_p, med_r = statistics.median(process), statistics.median(inproc)
-    out = {
-        "rows": rows, "segments_per_link": 10, "rig_seconds": RIG_SECONDS, "solve_s_not_timed": solve_s,
-        "process_s": process, "process_median_s": med_p, "process_speedup": RIG_SECONDS / med_p,
-        "import_only_s": startup, "import_only_median_s": statistics.median(startup),
-        "replay_s": inproc, "replay_median_s": med_r, "replay_speedup": RIG_SECONDS / med_r,
-        "goals_x": GOALS, "mean_spatial_error_mm": result.mean_spatial_error_mm,
-        "sim_mean_spatial_error_mm": sim["metrics"]["mean_spatial_error_mm"],
-    }
+    out = {"rows": rows, "segments_per_link": 10, "rig_seconds": RIG_SECONDS, "solve_s_not_timed": solve_s,
+           "solution": str(args.solution) if args.solution else "bile_duct, --starts 2 (solved here)",
+           "goals_s": GOALS_S, **summary(this), "loadavg_1min_during": loads}
     print(f"schedule: {rows} rows at 10 segments/link (rig: {RIG_SECONDS:.0f} s)")
-    print(f"whole process: median {med_p:.3f} s of {args.repeat} -> {out['process_speedup']:.1f}x "
-          f"(goal >= {GOALS['process']:.0f}x); interpreter + imports alone {out['import_only_median_s']:.3f} s")
-    print(f"replay call:   median {med_r:.3f} s of {args.repeat} -> {out['replay_speedup']:.1f}x "
-          f"(goal >= {GOALS['replay']:.0f}x); mean error {result.mean_spatial_error_mm:.3f} mm")
+    report("this package", out)
+    if other:
+        out["compared_with"] = summary(other)
+        report(f"compared with {args.compare_with}", out["compared_with"])
+        print(f"replay call {out['compared_with']['replay_median_s'] / out['replay_median_s']:.2f}x faster, "
+              f"whole process {out['compared_with']['process_median_s'] / out['process_median_s']:.2f}x faster")
     write_result("replay_speed", out, load)
 
 

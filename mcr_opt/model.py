@@ -97,7 +97,11 @@ def chain_rotations(q: np.ndarray) -> np.ndarray:
 
 def chain_points(q: np.ndarray, lengths) -> np.ndarray:
     """Origin and every link end, shape (n+1, 3), for joint angles (n, 3)."""
-    rots = chain_rotations(q)
+    return points_from_rotations(chain_rotations(q), lengths)
+
+
+def points_from_rotations(rots: np.ndarray, lengths) -> np.ndarray:
+    """:func:`chain_points` from the link rotations (n, 3, 3), for callers that have them."""
     lengths = np.broadcast_to(np.asarray(lengths, dtype=float), (len(rots),))
     pts = np.zeros((len(rots) + 1, 3))
     np.cumsum(rots[:, :, 2] * lengths[:, None], axis=0, out=pts[1:])

@@ -439,3 +439,36 @@ def test_twist_metric_of_a_nonplanar_design():
     expected = max(np.max(np.abs(np.cumsum(f.joint_angles_rad[:, 2]))) for f in res.frames)
     assert math.degrees(expected) > 1e-3
     assert res.max_twist_deg == pytest.approx(math.degrees(expected), rel=1e-12)
+
+
+# --- 6. the speed-ups change no result --------------------------------------------------------
+PREDICTOR_ATOL_RAD = 1e-10  # two descents to the same minimum, each to |dU/dq| / k_bar < 1e-10
+
+
+@pytest.mark.parametrize("order", ["field first", "advance first"])
+def test_field_step_predictor_reaches_the_same_equilibria(order, monkeypatch):
+    """The continuation's tangent predictor at field sub-steps (replay.Replayer._settle)
+    only saves work: without it, every frame is the same to the convergence tolerance,
+    on a non-planar design whose field swings by several mT per row (several sub-steps)."""
+    import importlib
+
+    from mcr_opt.rig_errors import RigCondition
+
+    replay_module = importlib.import_module("mcr_opt.simulate.replay")
+    n = 3
+    ang = np.radians([20.0, 80.0, 140.0])
+    m = M_LINK * np.column_stack([np.sin(ang), 0.3 * np.ones(n), np.cos(ang)])
+    design = ChainDesign(LINK_M, np.tile(K_LINK, (n, 1)), m)
+    rows = [(INC_M * i, np.array([8e-3 * math.cos(0.2 * i), 3e-3 * math.sin(0.3 * i), 6e-3 * math.sin(0.2 * i)]))
+            for i in range(1, 31)]
+    condition = RigCondition(advance_first=order == "advance first")
+    fast = replay(design, rows, 5, condition=condition)
+    original_settle = replay_module.Replayer._settle
+    monkeypatch.setattr(replay_module.Replayer, "_settle",
+                        lambda self, B, field_step=False: original_settle(self, B, field_step=False))
+    plain = replay(design, rows, 5, condition=condition)
+    assert fast.all_converged and plain.all_converged
+    for a, b in zip(fast.frames, plain.frames):
+        np.testing.assert_allclose(a.joint_angles_rad, b.joint_angles_rad, rtol=0, atol=PREDICTOR_ATOL_RAD)
+        assert a.min_hessian_eig == pytest.approx(b.min_hessian_eig, rel=1e-8, abs=1e-10)
+        assert a.stable == b.stable

@@ -80,12 +80,13 @@ class ReplayResult:
     all_converged: bool
 
     def to_json(self) -> dict:
+        # arrays as lists here: the JSON writer's per-object fallback costs more than tolist
         return {
             "format": "mcr-opt/simulation", "version": 1,
             "segments_per_link": self.segments_per_link,
             "frames": [{
-                "insertion_m": f.insertion_m, "field_T": f.field_T,
-                "joint_angles_rad": f.joint_angles_rad, "points_m": f.points_m,
+                "insertion_m": f.insertion_m, "field_T": f.field_T.tolist(),
+                "joint_angles_rad": f.joint_angles_rad.tolist(), "points_m": f.points_m.tolist(),
                 "min_hessian_eig": f.min_hessian_eig, "stable": f.stable,
                 "converged": f.converged,
             } for f in self.frames],
@@ -369,8 +370,9 @@ class Replayer:
         self.B_prev = B_world
         min_eig = min_eigenvalue(self._H_lower) / self.k_bar if chain.n_free else np.inf
         _, _, lengths = chain.arrays()
-        pts = (self.origin + model.chain_points(chain.q, lengths) @ R0.T if chain.n_free
-               else self.origin[None, :].copy())
+        # the state's frames are cached (its Hessian was just evaluated): no kinematics again
+        pts = (self.origin + model.points_from_rotations(self._frames_of(chain.q)[1], lengths) @ R0.T
+               if chain.n_free else self.origin[None, :].copy())
         return Frame(chain.insertion, B_commanded.copy(), chain.q.copy(), pts,
                      float(min_eig) if np.isfinite(min_eig) else 0.0,
                      bool(min_eig > STABLE_TOL), bool(converged))
