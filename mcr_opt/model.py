@@ -210,15 +210,13 @@ def energy_derivatives(q, k, m_body, B, symmetric: bool = True, frames=None):
     ne = len(qf)
     wb = axes @ B
     wm = np.einsum("ej,ej->e", axes, M)
-    # -a_e, so that the product is -d tau / dq directly
-    a = np.empty((ne, 4))
-    np.multiply.outer(wm, B, out=a[:, :3])
-    a[:, :3] += (M @ B)[:, None] * axes
-    a[:, :3] -= M * wb[:, None]
-    np.negative(wm, out=a[:, 3])
-    b = np.empty((ne, 4))
-    b[:, :3] = axes
-    b[:, 3] = wb
+    # -a_e, so that the product is -d tau / dq directly (built contiguous, then joined:
+    # cheaper than writing into column slices)
+    a3 = np.multiply.outer(wm, B)
+    a3 += (M @ B)[:, None] * axes
+    a3 -= M * wb[:, None]
+    a = np.concatenate((a3, -wm[:, None]), axis=1)
+    b = np.concatenate((axes, wb[:, None]), axis=1)
     H = a @ b.T  # -d tau_e / d q_f, valid for f <= e
     H.flat[::ne + 1] += k
     if symmetric:
