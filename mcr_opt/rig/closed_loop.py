@@ -147,7 +147,7 @@ class ClosedLoopController:
     def __init__(self, design: ChainDesign, schedule, *, max_field_T, allowed=None, segments_per_link: int = 10,
                  spacing_m: float = 1e-3, noise_m: float = 0.2e-3, max_step_T: float = 2e-3,
                  offset_prior_T: float = 1e-3, scale_prior: float = 0.15, damping: float = 0.3,
-                 horizon: int = 3, resync_factor: float = 4.0, margin: float = 0.6,
+                 horizon: int = 3, resync_factor: float = 4.0, margin: float = 1.0,
                  margin_weight_m: float = 5e-3):
         self.design = design
         self.schedule = [(float(s), np.asarray(B, dtype=float)) for s, B in schedule]

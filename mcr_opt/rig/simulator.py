@@ -150,6 +150,11 @@ class Plant:
         self.frames = []  # one per move: the shape after each row, as the rig left it
         self.errors: list[str] = []
         self._lock = threading.RLock()
+        # Called (outside the lock) before a move: a simulated rig waits there until the
+        # supplies have handled every command already written to them, so that the
+        # threads' scheduling cannot reorder "currents, then advance" (the real order:
+        # the runner writes the three CURR lines before the G0).
+        self.before_move = None
 
     def _field(self) -> np.ndarray:
         amps = np.array([self.amps[a] for a in "xyz"])
@@ -167,6 +172,8 @@ class Plant:
             self.amps[axis] = float(amps)
 
     def moved(self, position_steps: int) -> None:
+        if self.before_move is not None:
+            self.before_move()
         with self._lock:
             self._apply_field()
             target = position_steps / self.steps_per_mm * 1e-3
@@ -223,6 +230,7 @@ class PtyInstrument(threading.Thread):
         self._vanish_now = threading.Event()
         self._halt = threading.Event()
         self._lock = threading.Lock()
+        self._busy = False  # inside the handling of one command
 
     # -- control (any thread)
     def inject(self, kind: str, match: str = "", after: int = 0, delay_s: float = 0.0) -> None:
@@ -240,6 +248,16 @@ class PtyInstrument(threading.Thread):
         if self.is_alive():
             self.join(timeout=2)
         self._close()
+
+    def idle(self) -> bool:
+        """Nothing received that is not handled yet (no byte waiting, no command in hand)."""
+        if self._busy or self.vanished_at is not None:
+            return self.vanished_at is not None
+        try:
+            ready, _, _ = select.select([self._master], [], [], 0)
+        except (OSError, ValueError):
+            return True
+        return not ready and not self._busy
 
     def commands(self) -> list[str]:
         """Every line received so far, in order."""
@@ -265,11 +283,15 @@ class PtyInstrument(threading.Thread):
                 data = os.read(self._master, 4096)
             except OSError:
                 return  # closed under us
-            buf += data
-            while b"\n" in buf:
-                raw, buf = buf.split(b"\n", 1)
-                if not self._handle(raw.decode("ascii", "replace").rstrip("\r")):
-                    return
+            self._busy = True
+            try:
+                buf += data
+                while b"\n" in buf:
+                    raw, buf = buf.split(b"\n", 1)
+                    if not self._handle(raw.decode("ascii", "replace").rstrip("\r")):
+                        return
+            finally:
+                self._busy = False
 
     def _handle(self, line: str) -> bool:
         t = time.monotonic()
@@ -329,10 +351,17 @@ class SimulatedRig:
         self.supplies = {axis: PtyInstrument(axis, ScpiSupplySim(axis, on_change), on_command)
                          for axis in ("x", "y", "z")}
         self.inserter = PtyInstrument("inserter", UStepperSim(on_move=on_move), on_command)
+        if plant is not None:
+            plant.before_move = self._supplies_drained
         self.tracker = None
         if plant is not None or tracker:
             self.tracker = PtyInstrument("tracker", PointsTrackerSim("tracker", plant, tracker_noise_mm,
                                                                      tracker_seed), on_command)
+
+    def _supplies_drained(self, timeout_s: float = 0.2) -> None:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not all(inst.idle() for inst in self.supplies.values()):
+            time.sleep(0.0005)
 
     @property
     def instruments(self) -> dict[str, PtyInstrument]:
