@@ -91,9 +91,11 @@ def summary(runs: list[dict]) -> dict:
     med = {key: statistics.median(r[key] for r in runs) for key in ("process", "startup", "wall", "cpu")}
     return {
         "process_s": [r["process"] for r in runs], "process_median_s": med["process"],
+        "process_min_s": min(r["process"] for r in runs),
         "process_speedup": RIG_SECONDS / med["process"],
         "import_only_s": [r["startup"] for r in runs], "import_only_median_s": med["startup"],
         "replay_s": [r["wall"] for r in runs], "replay_median_s": med["wall"],
+        "replay_min_s": min(r["wall"] for r in runs),
         "replay_speedup": RIG_SECONDS / med["wall"],
         "replay_cpu_s": [r["cpu"] for r in runs], "replay_cpu_median_s": med["cpu"],
         "mean_spatial_error_mm": runs[0]["error"], "sim_mean_spatial_error_mm": runs[0]["sim_error"],
@@ -102,9 +104,11 @@ def summary(runs: list[dict]) -> dict:
 
 
 def report(label: str, s: dict) -> None:
-    print(f"{label}: whole process median {s['process_median_s']:.3f} s -> {s['process_speedup']:.0f}x "
+    print(f"{label}: whole process median {s['process_median_s']:.3f} s (min {s['process_min_s']:.3f}) -> "
+          f"{s['process_speedup']:.0f}x "
           f"(goal <= {GOALS_S['process']} s); interpreter + imports {s['import_only_median_s']:.3f} s; "
-          f"replay call median {s['replay_median_s']:.3f} s wall, {s['replay_cpu_median_s']:.3f} s CPU -> "
+          f"replay call median {s['replay_median_s']:.3f} s wall (min {s['replay_min_s']:.3f}), "
+          f"{s['replay_cpu_median_s']:.3f} s CPU -> "
           f"{s['replay_speedup']:.0f}x (goal <= {GOALS_S['replay']} s); mean error {s['mean_spatial_error_mm']:.6f} mm")
 
 
