@@ -27,6 +27,10 @@ from ..rig_errors import NOMINAL, RigCondition
 from .lapack import cholesky_lower, cholesky_solve, min_eigenvalue
 
 FIELD_SUBSTEP_T = 1e-3  # largest field change per continuation sub-step
+# Largest field per axis a row may have. Coils make tens of mT; beyond 1 T a value is a
+# unit slip or a corrupt input, and the replay would walk to it in FIELD_SUBSTEP_T steps
+# (10^9 of them for 1e6 T), so it is refused instead.
+MAX_FIELD_T = 1.0
 GRAD_TOL = 1e-10  # |dU/dq|_inf / k_bar at convergence (dimensionless torque)
 MAX_NEWTON = 200
 STABLE_TOL = 1e-9  # min Hessian eigenvalue / k_bar above which a frame counts as stable
@@ -76,12 +80,13 @@ class ReplayResult:
     all_converged: bool
 
     def to_json(self) -> dict:
+        # arrays as lists here: the JSON writer's per-object fallback costs more than tolist
         return {
             "format": "mcr-opt/simulation", "version": 1,
             "segments_per_link": self.segments_per_link,
             "frames": [{
-                "insertion_m": f.insertion_m, "field_T": f.field_T,
-                "joint_angles_rad": f.joint_angles_rad, "points_m": f.points_m,
+                "insertion_m": f.insertion_m, "field_T": f.field_T.tolist(),
+                "joint_angles_rad": f.joint_angles_rad.tolist(), "points_m": f.points_m.tolist(),
                 "min_hessian_eig": f.min_hessian_eig, "stable": f.stable,
                 "converged": f.converged,
             } for f in self.frames],
@@ -346,7 +351,12 @@ class Replayer:
         chain, R0 = self.chain, self.R0
         s_target = float(insertion_m)
         B_commanded = np.asarray(field_T, dtype=float)
+        if not np.all(np.isfinite(B_commanded)):
+            raise ValueError(f"field {B_commanded.tolist()} T is not finite (limit {MAX_FIELD_T:g} T per axis)")
         B_world = self._applied_field(B_commanded)
+        if np.max(np.abs(B_world)) > MAX_FIELD_T:
+            raise ValueError(f"field {B_world.tolist()} T (commanded {B_commanded.tolist()} T) is beyond "
+                             f"{MAX_FIELD_T:g} T per axis")
         B_prev = self.B_prev
         converged = True
         if self.condition.advance_first:
@@ -360,8 +370,9 @@ class Replayer:
         self.B_prev = B_world
         min_eig = min_eigenvalue(self._H_lower) / self.k_bar if chain.n_free else np.inf
         _, _, lengths = chain.arrays()
-        pts = (self.origin + model.chain_points(chain.q, lengths) @ R0.T if chain.n_free
-               else self.origin[None, :].copy())
+        # the state's frames are cached (its Hessian was just evaluated): no kinematics again
+        pts = (self.origin + model.points_from_rotations(self._frames_of(chain.q)[1], lengths) @ R0.T
+               if chain.n_free else self.origin[None, :].copy())
         return Frame(chain.insertion, B_commanded.copy(), chain.q.copy(), pts,
                      float(min_eig) if np.isfinite(min_eig) else 0.0,
                      bool(min_eig > STABLE_TOL), bool(converged))
