@@ -8,52 +8,105 @@ import numpy as np
 import pytest
 
 from mcr_opt.cli import main
-from mcr_opt.design.continuation import ContinuationDesign
+from mcr_opt.design.fields import Rows, Steps
+from mcr_opt.design.formulations import formulation_for, settle
+from mcr_opt.design.insertion import InsertionFormulation
+from mcr_opt.design.insertion_model import InsertionModel
+from mcr_opt.design.magnetization import profile_for
 from mcr_opt.design.multistart import multistart
 from mcr_opt.design.residual import ResidualNLP, step_diagnostics
 from mcr_opt.problem_files import load_problem
+from mcr_opt.rig_errors import RigCondition
 from problem_text import braided_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = sorted((ROOT / "problems").glob("*.toml"))
 
-def _small_text(profile, formulation, starts):
+
+def _small_text(profile, formulation, starts, field="steps"):
     return braided_problem("small", [(0, 0, 0), (0, 40, 0)], increment_mm=5,
-                           tail=f'[magnetization]\nprofile = "{profile}"\n'
+                           tail=f'[magnetization]\nprofile = "{profile}"\n[field]\nparametrization = "{field}"\n'
                                 f'[solver]\nformulation = "{formulation}"\nstarts = {starts}\n')
 
 
 JACOBIAN_RTOL = 2e-4  # central differences of a replay (equilibria solved to 1e-10 torque)
 
 
-def _small(tmp_path, profile="free", formulation="continuation", starts=2):
-    path = tmp_path / f"{profile}_{formulation}.toml"
-    path.write_text(_small_text(profile, formulation, starts))
-    return load_problem(path)
+def _small(tmp_path, profile="free", formulation="insertion", starts=2, field="steps"):
+    path = tmp_path / f"{profile}_{formulation}_{field}.toml"
+    path.write_text(_small_text(profile, formulation, starts, field))
+    return settle(load_problem(path))
+
+
+def test_steps_fields_interpolate_from_zero_between_design_steps(tmp_path):
+    """The schedule of ``steps``: zero field at zero insertion, the design-step field at
+    every whole-link row, linear in between (the rig's schedule, docs/file-formats.md)."""
+    problem = _small(tmp_path)
+    fields = Steps(problem)
+    b = np.array([0.1, -0.2, 0.3, 0.5, 0.4, -0.6])
+    rows = fields.row_fields(b)
+    S = problem.segments_per_link  # 2 rows per link
+    B1, B2 = problem.max_field_T * b[:3], problem.max_field_T * b[3:]
+    np.testing.assert_allclose(rows[S - 1], B1)
+    np.testing.assert_allclose(rows[2 * S - 1], B2)
+    np.testing.assert_allclose(rows[0], 0.5 * B1)  # halfway from zero field
+    np.testing.assert_allclose(rows[S], 0.5 * (B1 + B2))
+    change = (fields.change_matrix() @ b + fields.change_offset()).reshape(-1, 3)
+    np.testing.assert_allclose(change, np.diff(np.vstack([np.zeros(3), rows]), axis=0))
+    np.testing.assert_allclose(fields.from_row_fields(rows), b)
+    free = Rows(problem)
+    np.testing.assert_allclose(free.row_fields(free.from_row_fields(rows)), rows)
 
 
 @pytest.mark.parametrize("profile", ["free", "planar"])
-def test_continuation_jacobian_matches_finite_differences(tmp_path, profile):
-    problem = _small(tmp_path, profile)
-    design = ContinuationDesign(problem)
+def test_unit_directions_jacobian_matches_finite_differences(tmp_path, profile):
+    prof = profile_for(_small(tmp_path, profile))
+    p = np.random.default_rng(2).normal(size=prof.n_vars)
+    u, J = prof.unit_directions(p)
+    assert np.allclose(np.linalg.norm(u, axis=1), 1.0)
+    h = 1e-7
+    for k in range(prof.n_vars):
+        d = np.zeros_like(p)
+        d[k] = h
+        fd = (prof.unit_directions(p + d)[0] - prof.unit_directions(p - d)[0]) / (2 * h)
+        np.testing.assert_allclose(J[:, :, k], fd, atol=1e-7)
+
+
+CONDITIONS = [RigCondition(), RigCondition(label="errors", field_offset_T=(2e-4, -5e-4, 1e-4), gain=1.05,
+                                           misalignment_rad=(0.03, -0.02), stiffness_scale=0.9),
+              RigCondition(label="advance first", advance_first=True)]
+
+
+@pytest.mark.parametrize("field", ["steps", "rows"])
+@pytest.mark.parametrize("profile", ["free", "planar"])
+def test_insertion_model_jacobians_match_finite_differences(tmp_path, profile, field):
+    """Residuals, row eigenvalues and row jumps: implicit-function derivatives against
+    central differences of the replay itself, under nominal and erring rigs."""
+    problem = _small(tmp_path, profile, field=field)
+    prof = profile_for(problem)
+    fields = Steps(problem) if field == "steps" else Rows(problem)
+    model = InsertionModel(problem, prof, fields, CONDITIONS, margin=10.0)  # every eigenvalue active
     rng = np.random.default_rng(3)
     dirs = rng.normal(size=(2, 3))
     if profile == "planar":
         dirs[:, 1] = 0
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    fields = np.tile([4e-3, 0.0, 2e-3], (design.rows, 1)) + 1e-3 * rng.normal(size=(design.rows, 3))
-    theta = design.theta_from(dirs, fields)
-    res, J, result = design.evaluate(theta)
-    assert result.stable_throughout
+    rows = np.tile([6e-3, 1e-3, 3e-3], (fields.rows, 1)) + 1e-3 * rng.normal(size=(fields.rows, 3))
+    theta = np.concatenate([prof.from_directions(dirs), fields.from_row_fields(rows)])
     h = 1e-6
-    J_fd = np.zeros_like(J)
-    for j in range(len(theta)):
-        tp, tm = theta.copy(), theta.copy()
-        tp[j] += h
-        tm[j] -= h
-        J_fd[:, j] = (design.evaluate(tp)[0] - design.evaluate(tm)[0]) / (2 * h)
-    scale = np.max(np.abs(J_fd))
-    assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale
+    for s in range(len(CONDITIONS)):
+        ev = model.evaluate(theta, s, jacobian=True)
+        assert ev.replay.stable_throughout
+        for name in ("residuals", "eig", "jump"):
+            J = getattr(ev, "J_" + name)
+            J_fd = np.zeros_like(J)
+            for j in range(len(theta)):
+                d = np.zeros_like(theta)
+                d[j] = h
+                plus = getattr(model._evaluate(theta + d, CONDITIONS[s], False), name)
+                minus = getattr(model._evaluate(theta - d, CONDITIONS[s], False), name)
+                J_fd[:, j] = (plus - minus) / (2 * h)
+            scale = max(np.max(np.abs(J_fd)), 1e-12)
+            assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale, (name, CONDITIONS[s].label)
 
 
 def test_residual_reaches_exact_equilibrium_when_one_exists(tmp_path):
@@ -62,23 +115,27 @@ def test_residual_reaches_exact_equilibrium_when_one_exists(tmp_path):
     problem = _small(tmp_path, "free", "residual")
     nlp = ResidualNLP(problem)
     rng = np.random.default_rng(0)
-    best = min((nlp.solve(nlp.start(rng.random(nlp.sample_dim))) for _ in range(4)), key=lambda d: d.objective)
-    assert best.objective < 1e-12
-    diag = step_diagnostics(problem, best.directions, best.step_fields_T)
+    best = min((nlp.solve(nlp.start(rng.random(nlp.sample_dim))) for _ in range(4)), key=lambda d: d[2])
+    p, b, objective = best[:3]
+    assert objective < 1e-12
+    directions = nlp.profile.directions_array(p)
+    step_fields = nlp.fields.row_fields(b)[problem.segments_per_link - 1::problem.segments_per_link]
     k = problem.robot.mean_bending_stiffness
-    for step in diag:
+    for step in step_diagnostics(problem, directions, step_fields):
         assert np.max(step["residual_Nm"]) < 1e-6 * k
-    assert np.allclose(np.linalg.norm(best.directions, axis=1), 1.0)
-    assert np.all(np.abs(best.step_fields_T) <= problem.max_field_T + 1e-12)
+    assert np.allclose(np.linalg.norm(directions, axis=1), 1.0)
+    assert np.all(np.abs(step_fields) <= problem.max_field_T + 1e-12)
 
 
-def test_stability_margin_makes_design_steps_stable(tmp_path):
-    problem = load_problem(ROOT / "problems" / "bile_duct.toml")
+def test_stability_margin_makes_design_steps_stable():
+    problem = settle(load_problem(ROOT / "problems" / "bile_duct.toml"))
     nlp = ResidualNLP(problem, stability_margin=0.05)
     rng = np.random.default_rng(1)
-    d = nlp.solve(nlp.start(rng.random(nlp.sample_dim)))
-    eigs = [s["min_hessian_eig"] for s in step_diagnostics(problem, d.directions, d.step_fields_T)]
-    assert d.success
+    p, b, _, success, *_ = nlp.solve(nlp.start(rng.random(nlp.sample_dim)))
+    S = problem.segments_per_link
+    eigs = [s["min_hessian_eig"] for s in step_diagnostics(
+        problem, nlp.profile.directions_array(p), nlp.fields.row_fields(b)[S - 1::S])]
+    assert success
     assert min(eigs) > 0.05 - 1e-6
 
 
@@ -88,17 +145,63 @@ def test_same_seed_same_answer_any_worker_count(tmp_path):
     b, rb, _ = multistart(replace(problem, workers=2), progress=False)
     assert a.index == b.index
     np.testing.assert_array_equal(a.directions, b.directions)
-    assert [r.objective for r in ra] == [r.objective for r in rb]
+    assert [r.design.objective for r in ra] == [r.design.objective for r in rb]
     c, _, _ = multistart(replace(problem, seed=7, workers=1), progress=False)
     assert not np.array_equal(a.directions, c.directions)
 
 
-def test_continuation_improves_on_its_start(tmp_path):
-    problem = _small(tmp_path, "free", "continuation", starts=1)
-    best, _, _ = multistart(replace(problem, workers=1, max_evaluations=30), progress=False)
-    stage1 = replace(problem, formulation="residual", workers=1)
-    base, _, _ = multistart(stage1, progress=False)
-    assert best.replay.mean_spatial_error_mm <= base.replay.mean_spatial_error_mm + 1e-9
+@pytest.mark.parametrize("formulation", ["insertion", "least_squares"])
+def test_insertion_design_improves_on_its_start(tmp_path, formulation):
+    """The whole-insertion design ends no worse (replayed) than the stage-1 design it
+    starts from, stays within the coil limit and keeps the field change per row."""
+    problem = replace(_small(tmp_path, "free", formulation, starts=1), workers=1, max_evaluations=20)
+    form = formulation_for(problem)
+    start = form.start(np.random.default_rng(0).random(form.sample_dim))
+    p, b, *_ = form.stage1.solve(start)
+    from mcr_opt.design.chain import chain_design
+    from mcr_opt.design.paths import path_points_world
+    from mcr_opt.simulate.replay import replay
+
+    path = path_points_world(problem)
+    base = replay(chain_design(problem, form.profile.unit_directions(p)[0]), form.stage1.fields.schedule(b), 2, path)
+    result = form.solve(start)
+    after = replay(chain_design(problem, result.directions), result.schedule, 2, path)
+    assert after.mean_spatial_error_mm <= base.mean_spatial_error_mm + 1e-9
+    fields = np.array([B for _, B in result.schedule])
+    assert np.all(np.abs(fields) <= problem.max_field_T + 1e-9)
+    if formulation == "insertion":
+        change = np.abs(np.diff(np.vstack([np.zeros(3), fields]), axis=0))
+        assert np.all(change <= problem.max_field_change_T + 1e-6)
+
+
+def test_robust_design_is_no_worse_than_nominal_in_its_worst_condition(tmp_path):
+    """The active-scenario stage never trades a better worst case away, and says which
+    conditions it carried in the NLP."""
+    text = _small_text("free", "insertion", 1) + "[robust]\nstray_field_mT = 1.0\nstiffness = 0.2\n"
+    path = tmp_path / "robust.toml"
+    path.write_text(text)
+    problem = replace(settle(load_problem(path)), workers=1, max_evaluations=15)
+    from mcr_opt.design.multistart import design_conditions
+
+    form = InsertionFormulation(problem, design_conditions(problem))
+    start = form.start(np.random.default_rng(0).random(form.sample_dim))
+    nominal = form.solve(start)
+    robust = form.robustify(nominal)
+    worst_nominal = np.max(form.condition_errors(nominal.variables))
+    worst_robust = np.max(form.condition_errors(robust.variables))
+    assert worst_robust <= worst_nominal + 1e-9
+    assert robust.info["active"][0] == "nominal" and len(robust.info["active"]) > 1
+
+
+def test_unknown_formulation_or_field_parametrization_exits_2_naming_the_key(tmp_path, capsys):
+    for text, key in ((_small_text("free", "genetic", 1), "solver.formulation"),
+                      (_small_text("free", "insertion", 1, field="knots"), "field.parametrization")):
+        path = tmp_path / "bad.toml"
+        path.write_text(text)
+        assert main(["solve", str(path), "-o", str(tmp_path / "out"), "--no-progress"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and key in err[0] and str(path) in err[0]
+        assert not (tmp_path / "out").exists()
 
 
 REQUIRED = {
@@ -114,7 +217,7 @@ REQUIRED = {
 @pytest.mark.parametrize("problem_file", PROBLEMS, ids=[p.stem for p in PROBLEMS])
 def test_named_problem_solves_end_to_end(tmp_path, capsys, problem_file):
     out = tmp_path / "out"
-    code = main(["solve", str(problem_file), "-o", str(out), "--starts", "2", "--max-evaluations", "6",
+    code = main(["solve", str(problem_file), "-o", str(out), "--starts", "1", "--max-evaluations", "6",
                  "--no-progress"])
     printed = capsys.readouterr().out
     assert code == 0

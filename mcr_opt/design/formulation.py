@@ -3,9 +3,10 @@
 A formulation is built once per problem shape (in each worker process of the multistart)
 and solved from many starts:
 
-    form = formulation_for(problem)          # the problem's [solver] formulation
-    start = form.start(unit_sample)          # a point in [0, 1)^form.sample_dim
-    result = form.solve(start)               # a DesignResult
+    form = formulation_for(problem, conditions)  # the problem's [solver] formulation
+    start = form.start(unit_sample)              # a point in [0, 1)^form.sample_dim
+    result = form.solve(start)                   # a nominal DesignResult
+    result = form.robustify(result)              # designed against the rig conditions
 
 ``DesignResult.converged`` is the solver's own success flag (a bool, never a parsed
 message). The multistart replays every result and chooses by replay; a formulation does
@@ -32,6 +33,7 @@ class DesignResult:
     objective: float
     iterations: int
     info: dict = field(default_factory=dict)  # formulation-specific extras (robust worst case...)
+    variables: np.ndarray | None = None  # the formulation's own variables, to continue from
 
 
 class Formulation(ABC):
@@ -57,6 +59,14 @@ class Formulation(ABC):
     @abstractmethod
     def solve(self, start) -> DesignResult:
         """Solve from one start."""
+
+    def robustify(self, result: DesignResult) -> DesignResult:
+        """Continue a nominal design against the rig conditions it was built with.
+
+        The multistart calls this on its best nominal starts only (a robust solve costs a
+        multiple of a nominal one). The default designs nominal only: the result as is.
+        """
+        return result
 
     @property
     def field_parametrization(self) -> str:

@@ -46,6 +46,7 @@ TIKHONOV = 1e-3
 ROBUST_ROUNDS = 3  # active-scenario rounds of a robust design
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first round
 ACTIVE_MORE = 2  # added in later rounds (those worse than the NLP's worst)
+ROBUST_MAX_ITER = 15  # IPOPT iterations per round (from a good nominal design)
 INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3,
                    "acceptable_obj_change_tol": 1e-3,
                    "mu_strategy": "adaptive", "bound_push": 1e-6, "bound_frac": 1e-6}
@@ -122,7 +123,7 @@ class InsertionNLP:
     """Built once per problem shape and set of conditions; solved from many starts."""
 
     def __init__(self, problem, fields, profile, conditions=(NOMINAL,), objective=None, *,
-                 margin: float = MARGIN, jump_limit_rad: float = JUMP_LIMIT_RAD):
+                 margin: float = MARGIN, jump_limit_rad: float = JUMP_LIMIT_RAD, max_iter: int | None = None):
         self.problem, self.fields, self.profile = problem, fields, profile
         self.conditions = tuple(conditions)
         self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin)
@@ -171,7 +172,7 @@ class InsertionNLP:
         self.lbx = np.concatenate([np.full(m.n_theta, -1.0)] + [np.full(v.numel(), lo) for v, lo, _, _ in extra_vars])
         self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars])
         self._extra_start = [(v.numel(), x0) for v, _, _, x0 in extra_vars]
-        ours = {**INSERTION_IPOPT, **({"max_iter": problem.max_evaluations} if problem.max_evaluations else {})}
+        ours = {**INSERTION_IPOPT, "max_iter": max_iter or problem.max_evaluations or INSERTION_IPOPT["max_iter"]}
         self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g}, ipopt_options(problem, **ours))
 
     # the model, stacked over conditions, for the CasADi Function
@@ -260,19 +261,25 @@ class InsertionFormulation(Formulation):
     def _robust_nlp(self, active: tuple) -> InsertionNLP:
         if active not in self._robust_nlps:
             self._robust_nlps[active] = InsertionNLP(self.problem, self.fields, self.profile,
-                                                     [self.conditions[i] for i in active], self.objective)
+                                                     [self.conditions[i] for i in active], self.objective,
+                                                     max_iter=min(ROBUST_MAX_ITER, self.problem.max_evaluations or ROBUST_MAX_ITER))
         return self._robust_nlps[active]
 
-    def solve(self, start) -> DesignResult:
-        theta0 = self.stage1_theta(start)
-        theta, f, ok, iters, status = self.nlp.solve(theta0)
-        info = {}
-        if len(self.conditions) > 1:
-            theta, f, ok, iters, status, info = self._robustify(theta, f, ok, iters, status)
+    def _result(self, theta, f, ok, iters, status, info=None) -> DesignResult:
         m = self.nlp.model
-        return DesignResult(m.directions(theta), m.schedule(theta), ok, status, f, iters, info)
+        return DesignResult(m.directions(theta), m.schedule(theta), ok, status, f, iters, info or {}, theta)
 
-    def _robustify(self, theta, f, ok, iters, status):
+    def solve(self, start) -> DesignResult:
+        """Stages 1 and 2: the nominal design."""
+        theta, f, ok, iters, status = self.nlp.solve(self.stage1_theta(start))
+        return self._result(theta, f, ok, iters, status)
+
+    def robustify(self, result: DesignResult) -> DesignResult:
+        """Stage 3: the active-scenario rounds from a nominal design."""
+        if len(self.conditions) == 1:
+            return result
+        theta, f, ok, iters = result.variables, result.objective, result.converged, result.iterations
+        status = result.status
         active = (0,)
         rounds = []
         errors = self.condition_errors(theta)
@@ -285,16 +292,16 @@ class InsertionFormulation(Formulation):
                 [int(i) for i in np.argsort(-errors) if int(i) not in active][:ACTIVE_FIRST]
             active = tuple(sorted(set(active) | set(add)))
             nlp = self._robust_nlp(active)
-            theta_new, f_new, ok, it, status = nlp.solve(theta)
+            theta_new, f_new, ok_new, it, status_new = nlp.solve(theta)
             iters += it
             errors_new = self.condition_errors(theta_new)
             rounds.append({"active": [self.conditions[i].label for i in active], "iterations": it,
                            "worst_mm": float(np.max(errors_new))})
             if self._value(errors_new) <= self._value(errors):  # never trade a better design away
-                theta, f, errors = theta_new, f_new, errors_new
+                theta, f, errors, ok, status = theta_new, f_new, errors_new, ok_new, status_new
         info = {"rounds": rounds, "condition_errors_mm": [float(e) for e in errors],
                 "active": [self.conditions[i].label for i in active]}
-        return theta, f, ok, iters, status, info
+        return self._result(theta, f, ok, iters, status, info)
 
     def _value(self, errors) -> float:
         return self.objective.value(errors) if self.objective is not None else float(np.max(errors))

@@ -95,11 +95,25 @@ def _formulation(problem):
     return _CACHE[key]
 
 
+ROBUST_STARTS_PER_WORKER = 1  # best nominal starts carried on to the robust stage, per process
+
+
 def run_start(problem, index: int, sample: np.ndarray) -> StartResult:
-    """One start, end to end: formulation, then the replay under every condition."""
+    """One start: the formulation's nominal design, then its replay under every condition."""
     t0 = time.perf_counter()
     form = _formulation(problem)
-    design = form.solve(form.start(sample))
+    return _checked(problem, index, form.solve(form.start(sample)), t0)
+
+
+def robustify_start(problem, start: StartResult) -> StartResult:
+    """Carry one start's nominal design on to the robust stage, and check it again."""
+    t0 = time.perf_counter()
+    result = _checked(problem, start.index, _formulation(problem).robustify(start.design), t0)
+    result.seconds += start.seconds
+    return result
+
+
+def _checked(problem, index, design, t0) -> StartResult:
     chain, path = chain_design(problem, design.directions), path_points_world(problem)
     replays = [replay(chain, design.schedule, REPLAY_SEGMENTS, path, condition=c) for c in design_conditions(problem)]
     errors = [r.mean_spatial_error_mm for r in replays]
@@ -141,6 +155,11 @@ def _run_indexed(args):
     return run_start(problem, index, sample)
 
 
+def _robustify_indexed(args):
+    problem, start = args
+    return robustify_start(problem, start)
+
+
 class Stopped(Exception):
     """SIGTERM or SIGHUP during a solve (the workers have been ended)."""
 
@@ -167,12 +186,19 @@ def multistart(problem, progress: bool = True):
         bar = tqdm(total=len(jobs), desc=f"{problem.name} [{problem.formulation}]", unit="start",
                    dynamic_ncols=True, leave=False)
     try:
-        if workers <= 1 or len(jobs) == 1:
-            for job in jobs:
-                results.append(_run_indexed(job))
-                _tick(bar, results)
-        else:
-            _run_pool(jobs, workers, results, bar)
+        _run(_run_indexed, jobs, workers, results, bar)
+        if problem.robust is not None:
+            # the robust stage costs several nominal solves: only the best nominal
+            # starts (by their replay under every condition) are carried on to it
+            chosen = sorted(results, key=lambda r: r.rank_key)[:max(1, workers * ROBUST_STARTS_PER_WORKER)]
+            if bar is not None:
+                bar.total += len(chosen)
+                bar.set_description(f"{problem.name} [{problem.formulation}, robust]")
+            robust: list[StartResult] = []
+            _run(_robustify_indexed, [(problem, r) for r in chosen], workers, robust, bar)
+            by_index = {r.index: r for r in results}
+            by_index.update({r.index: r for r in robust})
+            results = list(by_index.values())
     finally:
         if bar is not None:
             bar.close()
@@ -181,12 +207,22 @@ def multistart(problem, progress: bool = True):
     return best, results, time.perf_counter() - t0
 
 
-def _run_pool(jobs, workers, results, bar):
+def _run(fn, jobs, workers, results, bar):
+    """fn(job) for every job, in this process or a pool; appends to results."""
+    if workers <= 1 or len(jobs) == 1:
+        for job in jobs:
+            results.append(fn(job))
+            _tick(bar, results)
+    else:
+        _run_pool(fn, jobs, workers, results, bar)
+
+
+def _run_pool(fn, jobs, workers, results, bar):
     ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
     old = {s: signal.signal(s, _raise_stop) for s in (signal.SIGTERM, signal.SIGHUP)}
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
     try:
-        futures = [pool.submit(_run_indexed, job) for job in jobs]
+        futures = [pool.submit(fn, job) for job in jobs]
         for fut in as_completed(futures):
             results.append(fut.result())
             _tick(bar, results)
