@@ -217,8 +217,10 @@ REQUIRED = {
 @pytest.mark.parametrize("problem_file", PROBLEMS, ids=[p.stem for p in PROBLEMS])
 def test_named_problem_solves_end_to_end(tmp_path, capsys, problem_file):
     out = tmp_path / "out"
+    # a smoke test of the whole command: nominal designs (the robust stage has its own
+    # tests and the headline test runs it at default settings)
     code = main(["solve", str(problem_file), "-o", str(out), "--starts", "1", "--max-evaluations", "6",
-                 "--no-progress"])
+                 "--no-robust", "--no-progress"])
     printed = capsys.readouterr().out
     assert code == 0
     assert "mean error" in printed and "stable throughout" in printed

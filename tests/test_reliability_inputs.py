@@ -16,6 +16,7 @@ import pytest
 from mcr_opt.cli import main
 from mcr_opt.errors import InputError, OutputError
 from mcr_opt.fileio import OutputFolder, atomic_write_json, refuse_overwrite
+from mcr_opt.design.formulations import settle
 from mcr_opt.problem_files import load_problem
 from problem_text import braided_problem
 
@@ -319,9 +320,10 @@ def test_field_keys_and_override(tmp_path, capsys):
     assert load_problem(prob, {"field_parametrization": "steps"}).field_parametrization == "steps"
     prob.write_text(TINY.replace("[path]", "[field]\nmax_mT = 1.0\n[path]"))
     p = load_problem(prob)  # the default change (2 mT) is clipped to a smaller coil limit
-    assert (p.field_parametrization, p.max_field_change_T, p.robust) == ("steps", pytest.approx(1e-3), None)
+    assert (p.field_parametrization, p.max_field_change_T, p.robust) == (None, pytest.approx(1e-3), None)
+    assert settle(p).field_parametrization == "steps"  # the design's default, filled in at its door
     with pytest.raises(InputError, match="--field"):
-        load_problem(prob, {"field_parametrization": "spline"})
+        settle(load_problem(prob, {"field_parametrization": "spline"}), {"field_parametrization": "--field"})
     with pytest.raises(InputError, match="--starts"):
         load_problem(prob, {"starts": 10**9})
     with pytest.raises(SystemExit) as info:  # argparse's own refusal of a choice

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -29,6 +30,9 @@ def add_arguments(p):
                    help="override [solver] max_evaluations (per start: IPOPT iterations for "
                         "insertion, replays for least_squares)")
     p.add_argument("--workers", type=int, help="processes for the multistart (default: one per core)")
+    p.add_argument("--no-robust", action="store_true",
+                   help="ignore the problem's [robust] table: a nominal design (faster; still checked "
+                        "against the rig errors afterwards)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -48,6 +52,8 @@ def run(args) -> int:
                                           "field_parametrization": args.field_parametrization})
     flags = {"formulation": "--formulation", "field_parametrization": "--field"}
     problem = settle(problem, {k: v for k, v in flags.items() if getattr(args, k, None)})
+    if args.no_robust:
+        problem = dataclasses.replace(problem, robust=None)
     out = Path(args.out)
     # checked now, before the long computation: a file in the way, foreign files in
     # the folder or an unwritable parent are refused at once (exit 2)

@@ -25,7 +25,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import Section, check_number, read_toml
-from ..problem import DEFAULT_STARTS, FORMULATIONS, MAX_FIELD_MT, MODULI_KPA, STARTS, Problem
+from ..design.formulations import FORMULATIONS, settle
+from ..problem import MAX_FIELD_MT, MODULI_KPA, STARTS, Problem
 from ..problem_files import load_problem
 
 # every metric is written to the CSV; these names can be mapped
@@ -108,15 +109,15 @@ def load_sweep(path) -> SweepSpec:
     problem = load_problem(base_path)
     # applied here, not through load_problem's overrides: a [solver] formulation in the
     # base file would otherwise be reported as an unknown key
-    changes = {"workers": 1}
+    changes = {"workers": 1, "robust": None}  # a study of nominal designs: one process per point
     if formulation is not None and formulation != problem.formulation:
         changes["formulation"] = formulation
-        changes["starts"] = DEFAULT_STARTS[formulation]
+        changes["starts"] = FORMULATIONS[formulation].default_starts
     if starts is not None:
         changes["starts"] = starts
     if seed is not None:
         changes["seed"] = seed
-    problem = dataclasses.replace(problem, **changes)
+    problem = settle(dataclasses.replace(problem, **changes))
     ex_kPa = problem.robot.moduli_Pa[0] * 1e-3
     for i, r in enumerate(ratios):
         if not MODULI_KPA[0] <= r * ex_kPa <= MODULI_KPA[1]:
