@@ -3,7 +3,7 @@
 For each design and each rig error of the robust-design list (and two at once), runs the
 real ``mcr-opt run`` (in this process, real pyserial on pseudo-terminals) against
 ``SimulatedRig`` whose plant is the quasi-static replay under that error, once open loop
-and once with ``--closed-loop``; the error is the plant's (CONTRACTS 2 metric: link ends
+and once with ``--closed-loop``; the error is the plant's (the Fig. 8 metric of docs/conventions.md: link ends
 against the path at every whole-link insertion, mean over the five steps). Writes
 benchmarks/results/closed_loop_table.json and docs/figures/closed_loop_<design>.png.
 

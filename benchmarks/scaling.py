@@ -3,7 +3,7 @@
 The bile-duct path (joint angles 0, 30, 50, 60, 40 deg about y on 5 x 10 mm links) is
 spread over N links of 50/N mm: each of the five joints becomes N/5 joints of 5/N of its
 angle, so the total bend stays 180 deg and the robot 50 mm long. The increment is
-link length / 10, so the replay keeps 10 segments per link (the contract's resolution):
+link length / 10, so the replay keeps 10 segments per link (the replay's default, docs/conventions.md):
 10 N segments and 10 N schedule rows.
 
 Solve: the ``residual`` formulation (IPOPT; NLP build and the solve of ``--starts``

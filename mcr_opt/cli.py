@@ -3,7 +3,7 @@
 Each subcommand lives in its own module, which provides ``add_arguments(parser)`` and
 ``run(args) -> int``; only the module of the command being run is imported, so start-up
 stays fast and one room's heavy imports (cvxpy, scipy) never slow another's. Bad input
-(:class:`InputError`) prints one line and exits 2 (CONTRACTS 4a); an output refused by its
+(:class:`InputError`) prints one line and exits 2 (docs/file-formats.md, errors); an output refused by its
 writer (:class:`OutputError`, e.g. a NaN bound for a JSON file) prints one line and exits 1;
 running out of memory prints one line and exits 1; any other failure prints one line and
 exits 1 (set MCR_OPT_DEBUG=1 for the traceback).

@@ -1,4 +1,4 @@
-"""The error types the CLI turns into one line (CONTRACTS 4a).
+"""The error types the CLI turns into one line (docs/file-formats.md, errors).
 
 :class:`InputError` is bad user input: exit 2, naming the file and the key.
 :class:`OutputError` is an output the toolkit refuses to write (a NaN or infinity in a

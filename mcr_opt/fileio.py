@@ -8,7 +8,7 @@ so that no half-written output is ever left behind. Three guards every command u
 * :class:`OutputFolder` -- a folder of outputs (``solve``, ``sweep``) is replaced as a
   unit, checked for writability before the long computation;
 * :func:`atomic_write_json` refuses NaN and infinity (:class:`~mcr_opt.errors.OutputError`
-  naming the key path), since no reader of ours or of the contract's accepts them.
+  naming the key path), since no reader of ours, nor a strict reader of these formats, accepts them.
 
 Readers bound what they take (:data:`MAX_INPUT_BYTES`) so that no input file can make a
 command take more than a few hundred MB.
@@ -112,7 +112,7 @@ def json_text(obj, path="<json>") -> str:
     """``obj`` as indented JSON; NaN or infinity raise :class:`OutputError` naming the key.
 
     JSON has no NaN (``json.dumps`` would write the non-standard ``NaN`` token, which
-    strict parsers and the contract's readers refuse); a NaN in an output is always a
+    strict parsers and the formats' readers refuse, docs/file-formats.md); a NaN in an output is always a
     numerical failure upstream, and is better stopped here, by name, than shipped.
     """
     found = nonfinite_key(obj)

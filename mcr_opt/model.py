@@ -1,4 +1,4 @@
-"""The rigid-link chain model of CONTRACTS 1 in numpy: kinematics, energy, analytic derivatives.
+"""The rigid-link chain model of docs/conventions.md in numpy: kinematics, energy, analytic derivatives.
 
 Frames and signs: every quantity here is in the *base frame* (origin at the insertion
 point, the unbent robot along +z); callers rotate the world field into it with

@@ -1,4 +1,4 @@
-"""The chain model of CONTRACTS 1 as CasADi expressions and Functions (for the NLPs).
+"""The chain model of docs/conventions.md as CasADi expressions and Functions (for the NLPs).
 
 The same chain as :mod:`mcr_opt.model` (same frames, signs and flattening: see there),
 built symbolically so that CasADi's automatic differentiation gives the NLPs their

@@ -1,4 +1,4 @@
-"""Problem files (CONTRACTS 4): read once, check every value at the door, freeze.
+"""Problem files (docs/file-formats.md): read once, check every value at the door, freeze.
 
 This module parses and validates *text* only, and imports nothing above the core
 (fileio, robot). Two keys name other files whose resolution needs higher layers:
@@ -7,7 +7,7 @@ This module parses and validates *text* only, and imports nothing above the core
 entry point, :func:`mcr_opt.problem_files.load_problem`, passes the toolkit's own, so
 the dependency arrows point down only.
 
-Beyond the contract's keys (all of which mean exactly what it says) a problem may hold:
+Beyond the binding keys (docs/file-formats.md; all of them mean exactly what it says) a problem may hold:
 ``[base_frame] origin_mm, rotation``; ``[magnetization] directions`` (profile "fixed":
 one body-frame direction per link, normalised on reading, zero rows for unmagnetised
 links); ``[robot] material_group`` (default "reinforced" with a braid core, else
@@ -128,7 +128,7 @@ class Problem:
     ipopt_options: dict = field(default_factory=dict)
     report: RampReport | None = None
     planning_report: dict | None = None  # set when the path came from a centerline
-    field_parametrization: str = "steps"  # "steps" | "rows" (CONTRACTS 2, design)
+    field_parametrization: str = "steps"  # "steps" | "rows" (docs/file-formats.md, design)
     max_field_change_T: float = DEFAULT_MAX_CHANGE_MT_PER_ROW * 1e-3  # per component, per row
     robust: Any = None  # rig_errors.RobustSpec, or None without a [robust] table
 

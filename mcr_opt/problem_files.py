@@ -27,7 +27,7 @@ from .robot import Robot
 
 
 def load_problem(path, overrides: dict | None = None, *, check_solver_options: bool = True) -> Problem:
-    """Read, validate and resolve a problem file (CONTRACTS 4).
+    """Read, validate and resolve a problem file (docs/file-formats.md).
 
     ``overrides`` as for :func:`mcr_opt.problem.parse_problem` (``formulation``,
     ``starts``, ``seed``, ``workers``, ``max_evaluations``, ``field_parametrization``).
@@ -41,7 +41,7 @@ def load_problem(path, overrides: dict | None = None, *, check_solver_options: b
 
 
 def material_moduli_kPa(material_path: Path, group: str, problem_path: Path, key: str):
-    """(Ex, Ey, Ez) [kPa] of ``group`` in a calibration MATERIAL.toml (CONTRACTS 5)."""
+    """(Ex, Ey, Ez) [kPa] of ``group`` in a calibration MATERIAL.toml (docs/calibration.md)."""
     from .calibration.material import load_material_moduli
 
     return load_material_moduli(material_path, group, problem_path, key)

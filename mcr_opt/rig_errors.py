@@ -3,7 +3,7 @@
 A :class:`RigCondition` is one way the rig can be: the field the coils really make for a
 commanded field ``B`` (world = coil frame) is ``gain * R_mis @ B + offset``, the robot's
 moduli are ``stiffness_scale`` times the design's, and within a 1 mm row the rig either
-sets the new field first and then advances (CONTRACTS 6, ``advance_first = False``) or the
+sets the new field first and then advances (docs/conventions.md, ``advance_first = False``) or the
 other way round. ``imperfection_rad`` gives every emerging segment a small random
 starting angle (seeded, all three axes): a real robot is never perfectly straight, and a
 symmetric fold can hide from a perfect one.
@@ -345,7 +345,7 @@ def robust_spec_from_section(sec, present: bool | None = None) -> RobustSpec | N
 
 
 # ----------------------------------------------------------------------------- defaults
-# The rig errors a design is judged against when nobody declared any (FINDINGS 9): what a
+# The rig errors a design is judged against when nobody declared any (docs/findings.md, second branch): what a
 # Helmholtz rig of this kind really has. The one place this default lives.
 DEFAULT_ROBUST: dict = {"stray_field_mT": 0.5, "gain": 0.05, "misalignment_deg": 2.0, "stiffness": 0.10,
                         "advance_first": True}
@@ -383,7 +383,7 @@ def robust_spec_from_json(obj, file="<json>", key: str = "design.robust"):
     """Read a spec written into a JSON file (a solution's ``design.robust``), tolerantly.
 
     Accepts what :meth:`RobustSpec.to_json` writes (``{"classes": {...}, "objective": ...}``),
-    CONTRACTS 2's ``{"scenarios": [RigCondition.to_json(), ...], ...}``, or both, plus any
+    docs/file-formats.md's ``{"scenarios": [RigCondition.to_json(), ...], ...}``, or both, plus any
     other keys (``worst_mm``, ...), which are ignored. Returns ``(spec, scenarios)``:
     ``scenarios`` is the listed conditions (None when the object lists none: then the
     spec's own corner scenarios apply). Without ``classes`` the classes are the smallest

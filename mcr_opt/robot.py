@@ -1,4 +1,4 @@
-"""Robot geometry and material: joint stiffness and link moments (CONTRACTS 1, paper Eq. 3)."""
+"""Robot geometry and material: joint stiffness and link moments (docs/conventions.md, paper Eq. 3)."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ class Robot:
 
     @property
     def mean_bending_stiffness(self) -> float:
-        """Mean of kx and ky: the scale for dimensionless Hessian eigenvalues (CONTRACTS 3)."""
+        """Mean of kx and ky: the scale for dimensionless Hessian eigenvalues (docs/conventions.md)."""
         k = self.joint_stiffness
         return float(0.5 * (k[0] + k[1]))
 

@@ -1,4 +1,4 @@
-"""``solution.json`` (CONTRACTS 2): built from a design, and read back with every value checked."""
+"""``solution.json`` (docs/file-formats.md): built from a design, and read back with every value checked."""
 
 from __future__ import annotations
 

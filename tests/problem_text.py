@@ -3,7 +3,7 @@
 
 def braided_problem(name: str, joint_angles_deg, *, link_length_mm=10, increment_mm=1.0,
                     tail: str = "") -> str:
-    """A complete problem file (CONTRACTS 4) as text; ``tail`` appends more tables."""
+    """A complete problem file (docs/file-formats.md) as text; ``tail`` appends more tables."""
     rows = ", ".join(f"[{qx}, {qy}, {qz}]" for qx, qy, qz in joint_angles_deg)
     return f'''name = "{name}"
 [robot]

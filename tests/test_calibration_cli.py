@@ -34,7 +34,7 @@ def test_cli_writes_material_and_figures(calibrated):
     for group, moduli in truth.items():
         g = doc["groups"][group]
         np.testing.assert_allclose(g["moduli_kPa"], moduli, rtol=0.02)
-        assert g["moduli_kPa"][0] == g["moduli_kPa"][1]  # Ey = Ex (CONTRACTS 5)
+        assert g["moduli_kPa"][0] == g["moduli_kPa"][1]  # Ey = Ex (docs/file-formats.md)
         assert np.shape(g["ci95_kPa"]) == (3, 2)
         for mode in ("bending", "twisting"):
             m = g[mode]

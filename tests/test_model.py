@@ -1,4 +1,4 @@
-"""Independent physics checks of the chain model (CONTRACTS 1, paper Eqs. 1-3).
+"""Independent physics checks of the chain model (docs/conventions.md, paper Eqs. 1-3).
 
 Everything the code under test computes is compared with something written out here:
 hand trigonometry for the kinematics, central finite differences of ``model.energy`` for
@@ -49,7 +49,7 @@ def Rz(a):
 
 
 def fk(q, l):
-    """(rotations R_i, points p_0..p_n) by the CONTRACTS recursion, written out here."""
+    """(rotations R_i, points p_0..p_n) by the recursion of docs/conventions.md, written out here."""
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     R = np.eye(3)
     p = np.zeros(3)

@@ -1,4 +1,4 @@
-"""Bad input of every kind: exit 2, one line naming file and key, nothing written (CONTRACTS 4a)."""
+"""Bad input of every kind: exit 2, one line naming file and key, nothing written (docs/file-formats.md)."""
 
 import json
 from pathlib import Path

@@ -1,7 +1,7 @@
-"""Independent physics checks of the quasi-static replay (CONTRACTS 3).
+"""Independent physics checks of the quasi-static replay (docs/conventions.md).
 
 The references are built here: the continuum elastica of a magnetized cantilever
-(FINDINGS 6, solved with scipy's solve_bvp), the buckling threshold of the discrete chain
+(docs/findings.md, elastica; solved with scipy's solve_bvp), the buckling threshold of the discrete chain
 from its Hessian at the straight pose (K - |m||B| A, A written out by hand), and
 hand-computed follow-the-leader geometry and path errors.
 """
@@ -44,7 +44,7 @@ def _single_threaded_blas():
         lib.scipy_openblas_set_num_threads64_(before)
 
 
-# --- the paper's robot (CONTRACTS 1): 5 x 10 mm, d = 2 mm, 1 mm braid core, 100 kA/m ---------
+# --- the paper's robot (docs/conventions.md): 5 x 10 mm, d = 2 mm, 1 mm braid core, 100 kA/m ---------
 N_LINKS, LINK_M = 5, 10e-3
 LENGTH_M = N_LINKS * LINK_M
 D, DC, MAG = 2e-3, 1e-3, 100e3
@@ -85,7 +85,7 @@ def tip_angle_xz(frame):
 
 
 def elastica_tip_angle(q, phi, guess=None):
-    """theta(1) of theta'' = -q sin(phi - theta), theta(0) = 0, theta'(1) = 0 (FINDINGS 6).
+    """theta(1) of theta'' = -q sin(phi - theta), theta(0) = 0, theta'(1) = 0 (docs/findings.md, elastica).
 
     A continuation in q from q/20 to q keeps the solution on the branch grown from the
     straight rod (or from ``guess``, a function of s, for a post-buckled branch).
@@ -144,7 +144,7 @@ def test_elastica_convergence(elastica_runs):
         assert theta > 0
         errs.append((theta - ref) / ref)
     errs = np.array(errs)
-    # the chain over-predicts the tip angle (FINDINGS 6) and the error falls monotonically
+    # the chain over-predicts the tip angle (docs/findings.md, elastica) and the error falls monotonically
     assert np.all(errs > 0), errs
     assert np.all(np.diff(errs) < 0), errs
     for (s1, e1), (s2, e2) in zip(zip(ELASTICA_S, errs), zip(ELASTICA_S[1:], errs[1:])):

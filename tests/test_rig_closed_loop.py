@@ -1,4 +1,4 @@
-"""Closed loop (issue 11, CONTRACTS 6b): the points-v1 tracker, its faults, the
+"""Closed loop (issue 11; docs/file-formats.md, points-v1): the points-v1 tracker, its faults, the
 correction's limits, and the loop end to end on a simulated rig whose plant is the
 quasi-static replay driven by what the instruments received."""
 

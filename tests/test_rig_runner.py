@@ -22,7 +22,7 @@ from mcr_opt.rig.transport import SerialLink
 
 FAST_HZ = 20.0
 TIMEOUT_S = 0.3
-# Slack for a loaded CI machine on top of the contract's bound (one period + timeout).
+# Slack for a loaded CI machine on top of the runner's documented bound (one period + timeout).
 LATENCY_SLACK_S = 0.25
 
 

@@ -121,7 +121,7 @@ def test_spec_from_solution_then_problem_file(solution, tmp_path):
     rb = _robustness(own, tmp_path / "own", "--draws", "2", "--no-figures")
     assert [s["label"] for s in rb["scenarios"] if s["declared"]] == ["nominal", "gain +10 %", "gain -10 %"]
     assert "design.robust" in rb["spec"]["source"]
-    # a list of scenarios (CONTRACTS 2's form) without classes: exactly those, draws within them
+    # a list of scenarios (the form of docs/file-formats.md) without classes: exactly those, draws within them
     doc["design"]["robust"] = {"scenarios": [{"label": "hot coil", "gain": 1.08}]}
     own.write_text(json.dumps(doc))
     rb = _robustness(own, tmp_path / "listed", "--draws", "3", "--no-figures")

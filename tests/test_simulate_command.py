@@ -3,7 +3,7 @@
 The solution files are written here by hand (a small 2-link robot, the paper's section
 and moduli, one field per 1 mm row), so nothing is solved. The flags are checked against
 :func:`replay` called with the :class:`RigCondition` they describe; the refusals against
-CONTRACTS 4a (exit 2, one line naming the file and the key, nothing written).
+docs/file-formats.md, errors (exit 2, one line naming the file and the key, nothing written).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``mcr-opt calibrate RAMPS.csv --specimens SPECIMENS.toml -o MATERIAL.toml`` (CONTRACTS 5).
+"""``mcr-opt calibrate RAMPS.csv --specimens SPECIMENS.toml -o MATERIAL.toml`` (docs/calibration.md).
 
 Fits one pseudo-modulus per group and mode (paper Eq. 4) and writes MATERIAL.toml plus
 two figures, ``<out stem>_fit.png`` and ``<out stem>_residuals.png``, next to the output

@@ -1,4 +1,4 @@
-"""Reading and validating RAMPS.csv and SPECIMENS.toml (CONTRACTS 5) at the door."""
+"""Reading and validating RAMPS.csv and SPECIMENS.toml (docs/calibration.md) at the door."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Robust fits of the pseudo-moduli of paper Eq. 4, ``K q / L = |m x B|``.
 
-Physics (CONTRACTS 1 and 5). A specimen of length L, outer diameter d, braid core d_core
+Physics (docs/conventions.md, docs/calibration.md). A specimen of length L, outer diameter d, braid core d_core
 and remanent magnetization M carries the moment ``m = M pi (d^2 - d_core^2)/4 L``; its
 stiffness is ``K = Ex Ix`` (bending, ``Ix = pi d^4/64``) or ``Ez Iz`` (twisting,
 ``Iz = pi d^4/32``). The field is orthogonal to the undeformed magnetization, so
@@ -8,7 +8,7 @@ stiffness is ``K = Ex Ix`` (bending, ``Ix = pi d^4/64``) or ``Ez Iz`` (twisting,
 - ``linear`` (the paper's Eq. 4 at small angles): ``q = c g`` with ``g = m B L / I`` and the
   compliance ``c = 1/E``;
 - ``large-deflection``: the specimen is one rigid link on a joint of stiffness K/L (the
-  toolkit's own rigid-link model, CONTRACTS 1, with N = 1), so the magnet turns by q
+  toolkit's own rigid-link model, docs/conventions.md, with N = 1), so the magnet turns by q
   toward B and ``|m x B| = m B cos q``: ``q = c g cos q``.
 
 The fit works in angle space: the residual of a reading is ``q_obs - q_model(c)`` in

@@ -1,4 +1,4 @@
-"""MATERIAL.toml (CONTRACTS 5): writing the calibration, reading moduli for a problem file.
+"""MATERIAL.toml (docs/calibration.md): writing the calibration, reading moduli for a problem file.
 
 Layout (``format = "mcr-opt/material"``, ``version = 1``)::
 
@@ -13,7 +13,7 @@ Layout (``format = "mcr-opt/material"``, ``version = 1``)::
     n_outliers, modulus_up_kPa, modulus_down_kPa, slope_up_deg_per_mT,
     slope_down_deg_per_mT, hysteresis_relative, specimens
 
-Readers ignore keys they do not know (keys may be added, CONTRACTS preamble).
+Readers ignore keys they do not know (keys may be added, docs/file-formats.md).
 """
 
 from __future__ import annotations

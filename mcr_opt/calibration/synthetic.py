@@ -44,7 +44,7 @@ def make_example(seed: int = 0, moduli_kPa=None, *, model: str = "large-deflecti
                  magnetization_kA_per_m: float = 100.0, max_mT: float = 25.0, groups=None):
     """Specimens and readings for each group and mode: ``(specimens, rows)``.
 
-    ``specimens`` maps names to Specimen; ``rows`` are tuples in CONTRACTS 5 column order
+    ``specimens`` maps names to Specimen; ``rows`` are tuples in RAMPS.csv column order (docs/calibration.md)
     (field in mT, angle in degrees). ``glitches_per_ramp`` readings of each repetition
     are moved by a random signed offset in ``glitch_deg``.
     """
@@ -87,7 +87,7 @@ def specimens_toml(specimens: dict[str, Specimen], header: str = "") -> str:
 
 
 def ramps_csv(rows) -> str:
-    """RAMPS.csv text: the CONTRACTS 5 header, then one reading a line."""
+    """RAMPS.csv text: the header of docs/calibration.md, then one reading a line."""
     lines = [",".join(COLUMNS)]
     lines += [f"{s},{mode},{rep},{b:.4f},{a:.3f}" for s, mode, rep, b, a in rows]
     return "\n".join(lines) + "\n"

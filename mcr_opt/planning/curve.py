@@ -181,7 +181,7 @@ def _pspline_gcv(u: np.ndarray, y: np.ndarray, spacing: float, fixed=None):
 def place_link_ends(curve: FittedCurve, n_links: int, link_length_mm: float, origin=(0.0, 0.0, 0.0)):
     """Link ends on the curve, each exactly one link length (chord) from the previous.
 
-    Link end 0 is ``origin`` (the insertion point, CONTRACTS 1), which need not lie on
+    Link end 0 is ``origin`` (the insertion point, docs/conventions.md), which need not lie on
     the curve; it starts at the curve point nearest it. Link end i+1 is the first point
     beyond link end i where the curve leaves the sphere of radius l about it: a rigid
     link is a chord of the duct, not an arc. Returns (points (n+1, 3) mm, parameters u).

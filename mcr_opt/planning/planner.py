@@ -22,7 +22,7 @@ MAX_START_OFFSET = 0.5  # of a link length: how far the curve may pass from the 
 class PlanResult:
     """A planned path. Lengths in mm (the CSV's unit) except where the name says _m."""
 
-    joint_angles_rad: np.ndarray  # (N, 3), CONTRACTS 1 convention
+    joint_angles_rad: np.ndarray  # (N, 3), docs/conventions.md convention
     link_points_mm: np.ndarray  # (N+1, 3): origin, then each link end, on the curve
     cloud_mm: np.ndarray  # the input points, as read
     curve: FittedCurve

@@ -5,7 +5,7 @@ each link frame as ``R_i = F_i Rz(phi_i)``, with F_i the parallel-transport fram
 (F_-1 = I, the base; F_i turns F_(i-1) by the smallest rotation taking d_(i-1) to d_i)
 and phi_i the free twist. Joint i's relative rotation
 ``R_(i-1)^T R_i = Rz(-phi_(i-1)) F_(i-1)^T F_i Rz(phi_i)`` depends on two neighbouring
-twists only, and (qx, qy, qz) is its x-y-z Euler decomposition (CONTRACTS 1). The
+twists only, and (qx, qy, qz) is its x-y-z Euler decomposition (docs/conventions.md). The
 strain energy 1/2 sum k q^2 is therefore a sum of pair terms along the chain, and its
 global minimum over the twists is found by dynamic programming on a grid of phi, then
 polished by BFGS; the parallel-transport start (phi = 0) is polished too and the lower

@@ -1,4 +1,4 @@
-"""Closed-loop field correction from the measured centreline (issue 11, CONTRACTS 6b).
+"""Closed-loop field correction from the measured centreline (issue 11, docs/closed_loop.md).
 
 The robot model here is the replay's segmented chain (S segments per link, the same
 physics as :mod:`mcr_opt.simulate.replay`) run as a *twin* of the real robot inside the
@@ -9,12 +9,12 @@ controller. At every row the controller
 2. **estimates the rig's error** with an extended information filter on four constant
    parameters ``theta = (d_x, d_y, d_z, s)``: the field the robot really feels is taken
    as ``B_eff = s * B_sent + d`` (world frame). ``d`` is a stray field / coil offset;
-   ``s`` a gain, and, since only M/E matters (FINDINGS 4), also a stiffness error (a
+   ``s`` a gain, and, since only M/E matters (docs/findings.md), also a stiffness error (a
    robot 10 % stiffer behaves exactly as one in a field 1/1.1 as strong). The Jacobian of
    the measured points w.r.t. theta is the model's exact one at the twin's equilibrium:
    ``dq/dB = -H^-1 dg/dB`` and the point Jacobians ``dP/dq``
    (:func:`mcr_opt.model.equilibrium_sensitivities`). The estimate accumulates over
-   the run, so errors that are constant (FINDINGS 12) are known before they snap the robot;
+   the run, so errors that are constant (docs/findings.md, the flip) are known before they snap the robot;
 3. **estimates the state**: if the twin's shape does not explain the points (the robot
    took another branch, or the twin drifted), a few Gauss-Newton iterations fit the joint
    angles to the points from the twin's state, and the twin is re-seated on the

@@ -1,6 +1,6 @@
 """The Helmholtz coil's linear model, ``B_mT = mT_per_A @ I_A + offset_mT``, and its fit.
 
-World frame = coil frame (CONTRACTS 1), so a schedule field maps straight to currents.
+World frame = coil frame (docs/conventions.md), so a schedule field maps straight to currents.
 The offset holds what the coil adds at zero current (remanence, the lab's background
 field); the matrix's off-diagonal terms are the cross-coupling of imperfect coil axes.
 """

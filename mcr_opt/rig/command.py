@@ -1,4 +1,4 @@
-"""``mcr-opt run SOLUTION.json --rig RIG.toml [--log RUN.jsonl] [--dry-run]`` (CONTRACTS 6).
+"""``mcr-opt run SOLUTION.json --rig RIG.toml [--log RUN.jsonl] [--dry-run]`` (docs/rig.md).
 
 Exit 0 when the whole schedule ran; 2 when the solution or rig file is bad, the
 schedule breaks a limit or the log path is one of the inputs (nothing is sent); 1 on a
@@ -96,7 +96,7 @@ def closed_loop_controller(solution_path, rig, rows):
     from .config import check_currents, check_field
 
     if rig.tracker is None:
-        raise InputError(rig.file, "tracker", "--closed-loop needs a [tracker] table (CONTRACTS 6b)")
+        raise InputError(rig.file, "tracker", "--closed-loop needs a [tracker] table (docs/rig.md)")
     sol = load_solution(solution_path)
     design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation,
                          sol.base_origin_m)

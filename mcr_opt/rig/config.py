@@ -1,6 +1,6 @@
-"""The rig file (CONTRACTS 6) and the checked plan of a run, both read once at the door.
+"""The rig file (docs/rig.md) and the checked plan of a run, both read once at the door.
 
-Beyond the contract's keys a rig file may hold ``[coil] file`` (a COIL.toml written by
+Beyond the binding keys (docs/file-formats.md) a rig file may hold ``[coil] file`` (a COIL.toml written by
 ``mcr-opt coil-fit``, relative to the rig file, instead of inline ``mT_per_A`` and
 ``offset_mT``), ``options`` tables for a protocol class, ``[inserter]
 max_increment_mm`` and a ``[readback]`` table; see docs/rig.md.
@@ -48,7 +48,7 @@ class RigConfig:
     reply_timeout_s: float
     readback: bool
     readback_tolerance_A: float | None
-    tracker: DeviceConfig | None = None  # [tracker] (CONTRACTS 6b), optional
+    tracker: DeviceConfig | None = None  # [tracker] (docs/file-formats.md, points-v1), optional
     max_correction_step_mT: float = 2.0  # [closed_loop]: largest change of the correction per row
     correction_deadline: float = 0.5  # [closed_loop]: fraction of the period a correction may take
 
@@ -174,9 +174,9 @@ def check_currents(currents, rig: RigConfig) -> str | None:
 def _insertion_bounds(obj: dict, file: str) -> tuple[float, float]:
     """(robot length, problem increment) [m] that bound a schedule's insertion.
 
-    The robot's length is ``robot.n_links * robot.link_length_m`` (CONTRACTS 2: both
+    The robot's length is ``robot.n_links * robot.link_length_m`` (docs/file-formats.md: both
     required); the increment is ``insertion.increment_m`` as ``solve`` writes it, or the
-    contract's default of 1 mm for a solution without that (added) key.
+    default of 1 mm for a solution without that (added) key.
     """
     robot = obj.get("robot")
     if not isinstance(robot, dict):

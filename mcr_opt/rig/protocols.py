@@ -144,7 +144,7 @@ def format_current(amps: float) -> str:
 
 @register
 class ScpiSupply(Supply):
-    """SCPI bipolar supply (CONTRACTS 6): only queries are answered, one line each."""
+    """SCPI bipolar supply (docs/file-formats.md): only queries are answered, one line each."""
 
     protocol = "scpi"
     responder = ScpiSupplySim
@@ -202,7 +202,7 @@ MAX_TRACKER_POINTS = 2000
 
 @register
 class PointsV1Tracker(Tracker):
-    """``points-v1`` (CONTRACTS 6b): ``POINTS?`` answers ``OK <n> x,y,z ...`` (mm, base
+    """``points-v1`` (docs/file-formats.md): ``POINTS?`` answers ``OK <n> x,y,z ...`` (mm, base
     frame, n points every 1 mm of arc from the insertion point) or ``ERR <reason>``."""
 
     protocol = "points-v1"

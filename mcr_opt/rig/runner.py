@@ -269,7 +269,7 @@ class Runner:
             entry = dict(row=row.index, time=wall, t_s=t_s, insertion_m=row.insertion_m)
             field_T, currents = row.field_T, row.currents_A
             if self.tracker is not None:
-                # CONTRACTS 6b: read before the row's currents are set
+                # points-v1 (docs/file-formats.md): read before the row's currents are set
                 points = self._read_tracker()
                 entry["measured_points_mm"] = None if points is None else points.tolist()
                 if self.controller is not None:
@@ -293,7 +293,7 @@ class Runner:
 
     def _read_tracker(self):
         """One tracker reading: the points (mm) or None for an ``ERR``; the second
-        ``ERR`` in a row is a fault (CONTRACTS 6b), as is a late or malformed answer."""
+        ``ERR`` in a row is a fault (docs/file-formats.md, points-v1), as is a late or malformed answer."""
         points, reason = self.tracker.read_points()
         if points is None:
             self._tracker_errors += 1

@@ -137,7 +137,7 @@ def make_plant(args):
 
 
 def plant_summary(plant, solution_path) -> str:
-    """The plant's path error (CONTRACTS 2 metric) over the rows it executed."""
+    """The plant's path error (the Fig. 8 metric of docs/conventions.md) over the rows it executed."""
     from ..simulate.replay import path_errors
     from ..solution import load_solution
 

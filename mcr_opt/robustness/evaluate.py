@@ -1,11 +1,11 @@
 """One design replayed under many rig conditions: the declared scenarios and Monte-Carlo draws.
 
-A design's nominal replay says what the model does; FINDINGS 9-14 show that what the rig
+A design's nominal replay says what the model does; docs/findings.md shows that what the rig
 does can be a different branch entirely (the pancreatic design: 0.45 mm nominal, 18.7 mm
 with a 0.5 mT stray field). So a design is judged by its replay under every corner
 scenario of the declared error classes (one error at a time, full size, both signs) and
 under random draws with every class at once (uniform within its size), each with the
-small random imperfections every real robot has (FINDINGS 14).
+small random imperfections every real robot has (docs/findings.md, imperfections).
 
 Every condition is one independent replay (0.1-0.3 s on the named problems), so they run
 in a process pool (fork: the design is inherited, not pickled per task), one BLAS thread
@@ -28,7 +28,7 @@ import numpy as np
 from ..rig_errors import Imperfection, RigCondition, RobustSpec
 from ..simulate.replay import ChainDesign, replay, whole_link_frames
 
-DEFAULT_IMPERFECTION_DEG = 0.006  # FINDINGS 14: ~1e-4 rad, what a real robot always has
+DEFAULT_IMPERFECTION_DEG = 0.006  # docs/findings.md, imperfections: ~1e-4 rad, what a real robot always has
 SERIAL_BELOW = 3  # fewer conditions than this: not worth starting processes
 
 

@@ -1,4 +1,4 @@
-"""``mcr-opt simulate SOLUTION.json -o SIM.json [--segments-per-link S] [rig errors]`` (CONTRACTS 3).
+"""``mcr-opt simulate SOLUTION.json -o SIM.json [--segments-per-link S] [rig errors]`` (docs/file-formats.md).
 
 The rig-error flags replay the schedule on a rig that is not the model, as one
 :class:`~mcr_opt.rig_errors.RigCondition` (the same one the robustness report and the

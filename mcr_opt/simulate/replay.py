@@ -1,4 +1,4 @@
-"""Quasi-static replay of an insertion schedule by continuation (CONTRACTS 3).
+"""Quasi-static replay of an insertion schedule by continuation (docs/conventions.md).
 
 Each link is split into S equal segments (moment m/S each, joint stiffness S*k). The free
 chain is the distal part of the robot that is out of the sleeve, listed base first; what
@@ -305,7 +305,7 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None, predictor=
 class Replayer:
     """The quasi-static robot, one schedule row at a time (the replay and the rig-sim plant).
 
-    ``row(insertion_m, field_T)`` executes one row as the rig does (CONTRACTS 6: the field
+    ``row(insertion_m, field_T)`` executes one row as the rig does (docs/conventions.md: the field
     first, then the advance, unless the condition says otherwise) and returns its
     :class:`Frame`. See :func:`replay` for the arguments.
     """
