@@ -13,8 +13,10 @@ FORMAT = "mcr-opt/solution"
 VERSION = 1
 
 
-def build_solution(problem, best, results, solve_time_s: float, steps: list, extra: dict | None = None) -> dict:
-    """The solution document for the chosen start ``best`` (a multistart.StartResult)."""
+def build_solution(problem, best, results, solve_time_s: float, steps: list, path_points_world,
+                   extra: dict | None = None) -> dict:
+    """The solution document for the chosen start ``best`` (a multistart.StartResult);
+    ``path_points_world`` (N+1, 3) are the desired path's link points, world frame."""
     robot = problem.robot
     replay = best.replay
     sol = {
@@ -31,7 +33,7 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, ext
             "joint_stiffness_Nm_per_rad": robot.joint_stiffness_table,
             "magnetization_Am2": robot.link_moment_Am2 * np.asarray(best.directions),
         },
-        "path": {"link_points_m": _path_world(problem)},
+        "path": {"link_points_m": path_points_world},
         "steps": steps,
         "schedule": [{"insertion_m": s, "field_T": B} for s, B in best.schedule],
         "insertion": {"increment_m": problem.increment_m, "rate_hz": problem.rate_hz},
@@ -58,12 +60,6 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, ext
     if extra:
         sol.update(extra)
     return sol
-
-
-def _path_world(problem):
-    from .design.paths import path_points_world
-
-    return path_points_world(problem)
 
 
 @dataclass(frozen=True)
@@ -114,13 +110,3 @@ def load_solution(path) -> LoadedSolution:
         B = check_array(row.get("field_T"), path, f"schedule[{i}].field_T", (3,))
         schedule.append((s, B))
     return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule)
-
-
-def design_from_solution(sol: LoadedSolution):
-    """``(ChainDesign, schedule, path_points_world)`` of a loaded solution: what every
-    replay of a solution file needs (the path is None when the file has none)."""
-    from .simulate.replay import ChainDesign
-
-    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2,
-                         sol.base_rotation, sol.base_origin_m)
-    return design, sol.schedule, sol.path_points_m

@@ -87,7 +87,7 @@ def run(args) -> int:
         text += "\n" + ramp_table(ramp)
     if problem.planning_report is not None:
         extra["planning"] = problem.planning_report
-    solution = build_solution(problem, best, results, seconds, steps, extra)
+    solution = build_solution(problem, best, results, seconds, steps, path_points_world(problem), extra)
     # every file goes into a hidden staging folder that replaces OUTDIR only when all are
     # written: a failure (or a kill) part-way leaves the previous solution intact
     with folder.staging() as tmp:

@@ -114,7 +114,8 @@ def choose_spec(args):
 
 def run(args) -> int:
     from ..fileio import atomic_write_bytes, atomic_write_json, atomic_write_text
-    from ..solution import design_from_solution, load_solution
+    from ..simulate.replay import design_from_solution
+    from ..solution import load_solution
     from .evaluate import DEFAULT_IMPERFECTION_DEG, evaluate
     from .report import describe_classes, table
 

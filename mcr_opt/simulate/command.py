@@ -125,8 +125,8 @@ def check_replayable(path, sol, segments_per_link: int, condition) -> None:
 
 
 def run(args) -> int:
-    from ..solution import design_from_solution, load_solution
-    from .replay import replay
+    from ..solution import load_solution
+    from .replay import design_from_solution, replay
 
     if not 1 <= args.segments_per_link <= 200:
         raise InputError("--segments-per-link", None, f"must be 1..200, got {args.segments_per_link}")

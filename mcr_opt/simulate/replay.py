@@ -58,6 +58,15 @@ class ChainDesign:
         return float(np.mean(self.joint_stiffness[:, :2]))
 
 
+def design_from_solution(sol):
+    """``(ChainDesign, schedule, path_points_world)`` of a loaded solution file
+    (:class:`mcr_opt.solution.LoadedSolution`): what every replay of a solution needs
+    (the path is None when the file has none)."""
+    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2,
+                         sol.base_rotation, sol.base_origin_m)
+    return design, sol.schedule, sol.path_points_m
+
+
 @dataclass
 class Frame:
     insertion_m: float
