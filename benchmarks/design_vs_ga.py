@@ -5,8 +5,12 @@ The objective is the paper's Eq. 2 residual of ``problems/bile_duct.toml``
 |lambda_t / k_bar|^2, with the directions and one field per design step as variables.
 
 - IPOPT: :class:`mcr_opt.design.residual.ResidualNLP`, started from the multistart's own
-  Latin hypercube (``start_samples``), solved one start after another in this process,
-  unit directions as equality constraints, fields in [-1, 1] x max field.
+  Latin hypercube (the samples of ``start_samples``), solved one start after another,
+  unit directions as equality constraints, fields in [-1, 1] x max field. Timed in two
+  fresh processes on an empty NLP cache (``mcr_opt/design/nlp_cache.py``) of its own:
+  first *cold* (the solver is built and written to the cache), then *warm* (the solver
+  is loaded from it, as on every solve of this problem shape after the first). Each
+  clock starts before ``ResidualNLP(problem)``, so the build or the load is counted.
 - GA (pymoo 0.6): the same expression rebuilt here from ``mcr_opt.model.chain_functions``
   (checked against IPOPT's objective at IPOPT's optimum), each direction parametrised by
   spherical angles so the GA is bounded but unconstrained, evaluated a whole population
@@ -14,7 +18,8 @@ The objective is the paper's Eq. 2 residual of ``problems/bile_duct.toml``
   allows (see ``GA_SETTINGS`` and BENCHMARKS.md).
 
 Reported: each one's best objective, the wall time each needs to reach the GA's final
-objective, and their ratio.
+objective, and their ratio (headline: IPOPT warm, the cached solver's load counted; also
+cold, the build counted).
 
     python benchmarks/design_vs_ga.py [--seeds 0 1 2] [--starts 32]
 """
@@ -24,16 +29,24 @@ from __future__ import annotations
 import mcr_opt  # noqa: F401  first: one BLAS thread, set before numpy loads OpenBLAS
 import argparse
 import dataclasses
+import json
 import math
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from mcr_opt import model
-from mcr_opt.design import multistart as ms
+from scipy.stats import qmc
+
+from mcr_opt import model_symbolic
+from mcr_opt.design import nlp_cache
+from mcr_opt.design.fields import Steps
+from mcr_opt.design.magnetization import profile_for
 from mcr_opt.design.residual import ResidualNLP
 from mcr_opt.problem_files import load_problem
 
@@ -63,7 +76,7 @@ def residual_function(problem) -> ca.Function:
     J = 0
     for idx, t in enumerate(steps):
         B_base = ca.mtimes(problem.base_rotation.T, problem.max_field_T * b[3 * idx:3 * idx + 3])
-        lam = model.chain_functions(t)["residual"](q_path[:t].reshape(-1), m_all[3 * (n - t):],
+        lam = model_symbolic.chain_functions(t)["residual"](q_path[:t].reshape(-1), m_all[3 * (n - t):],
                                                    k_all[3 * (n - t):], B_base) / k_bar
         J += ca.sumsqr(lam)
     return ca.Function("J", [u, b], [J], ["u", "b"], ["J"])
@@ -80,19 +93,40 @@ def spherical_function(problem, J: ca.Function) -> ca.Function:
 
 
 # ----------------------------------------------------------------------------- IPOPT
+def samples(problem) -> np.ndarray:
+    """The multistart's starts (``start_samples``' Latin hypercube), without building anything."""
+    dim = profile_for(problem).sample_dim + Steps(problem).sample_dim
+    return qmc.LatinHypercube(d=dim, seed=problem.seed).random(problem.starts)
+
+
 def run_ipopt(problem):
+    """IPOPT in this process: the NLP made (built or loaded, as the cache has it), then every start."""
+    starts = samples(problem)
+    built, loaded = nlp_cache.STATS["built"], nlp_cache.STATS["loaded"]
     t0 = time.perf_counter()
-    nlp = ResidualNLP(problem)  # built once; its build time counts
-    build = time.perf_counter() - t0
-    samples = ms.start_samples(problem)
+    nlp = ResidualNLP(problem)  # built or loaded once; its time counts
+    make = time.perf_counter() - t0
+    how = "built" if nlp_cache.STATS["built"] > built else "loaded" if nlp_cache.STATS["loaded"] > loaded else "?"
+    assert nlp.sample_dim == starts.shape[1]
     trace = []  # (seconds since t0, objective, success)
     best = None
-    for s in samples:
-        d = nlp.solve(nlp.start(s))
-        trace.append((time.perf_counter() - t0, d.objective, d.success))
-        if d.success and (best is None or d.objective < best.objective):
-            best = d
-    return nlp, best, trace, build
+    for s in starts:
+        p, b, f, ok, *_ = nlp.solve(nlp.start(s))
+        trace.append((time.perf_counter() - t0, f, ok))
+        if ok and (best is None or f < best["objective"]):
+            best = {"objective": f, "directions": nlp.profile.directions_array(p).reshape(-1).tolist(),
+                    "b": np.asarray(b).tolist()}
+    return {"nlp": how, "nlp_s": make, "starts": len(trace), "converged": sum(ok for _, _, ok in trace),
+            "best": best["objective"], "best_design": best, "total_s": trace[-1][0],
+            "trace": [{"s": t, "objective": f, "success": ok} for t, f, ok in trace]}
+
+
+def ipopt_in_fresh_process(starts: int, cache: str) -> dict:
+    """``run_ipopt`` in a new interpreter with MCR_OPT_CACHE=cache (imports not timed)."""
+    env = {**os.environ, "MCR_OPT_CACHE": cache}
+    out = subprocess.run([sys.executable, __file__, "--ipopt-only", "--starts", str(starts)], env=env,
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
 
 
 # ----------------------------------------------------------------------------- GA
@@ -189,50 +223,57 @@ def run_ga(problem, J_sph: ca.Function, seed: int):
 
 
 def ipopt_time_to(trace, target):
-    """Seconds (from before the NLP build) until a converged start reached ``target``."""
-    return next((t for t, f, ok in trace if ok and f <= target * (1 + 1e-9)), None)
+    """Seconds (from before the NLP is made) until a converged start reached ``target``."""
+    return next((t["s"] for t in trace if t["success"] and t["objective"] <= target * (1 + 1e-9)), None)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="GA seeds (first is the headline)")
     ap.add_argument("--starts", type=int, default=32, help="IPOPT starts (the residual default)")
+    ap.add_argument("--ipopt-only", action="store_true", help=argparse.SUPPRESS)  # the timed child process
     args = ap.parse_args()
-    load = os.getloadavg()
     problem = residual_problem(args.starts)
-
-    nlp, best, trace, build = run_ipopt(problem)
+    if args.ipopt_only:
+        print(json.dumps(run_ipopt(problem)))
+        return
+    load = os.getloadavg()
+    with tempfile.TemporaryDirectory() as cache:  # an empty cache of this run's own
+        cold = ipopt_in_fresh_process(args.starts, cache)
+        warm = ipopt_in_fresh_process(args.starts, cache)
+    assert (cold["nlp"], warm["nlp"]) == ("built", "loaded"), (cold["nlp"], warm["nlp"])
+    # the loaded solver gives the built one's answers, start by start, to the last bit
+    assert [t["objective"] for t in warm["trace"]] == [t["objective"] for t in cold["trace"]]
+    best = warm["best_design"]
     J = residual_function(problem)
     # same objective: our rebuild against IPOPT's own f at its optimum
-    check = float(J(best.directions.reshape(-1), (best.step_fields_T / problem.max_field_T).reshape(-1)))
-    assert abs(check - best.objective) <= 1e-9 * max(1.0, best.objective), (check, best.objective)
+    check = float(J(best["directions"], best["b"]))
+    assert abs(check - best["objective"]) <= 1e-9 * max(1.0, best["objective"]), (check, best["objective"])
     J_sph = spherical_function(problem, J)
 
-    out = {"problem": str(PROBLEM.relative_to(ROOT)),
-           "ipopt": {"starts": len(trace), "converged": sum(ok for _, _, ok in trace), "best": best.objective,
-                     "build_s": build, "total_s": trace[-1][0],
-                     "trace": [{"s": t, "objective": f, "success": ok} for t, f, ok in trace]},
+    out = {"problem": str(PROBLEM.relative_to(ROOT)), "ipopt_warm": warm, "ipopt_cold": cold,
            "ga_settings": GA_SETTINGS, "ga": []}
-    print(f"IPOPT: {len(trace)} starts in {trace[-1][0]:.3f} s (build {build:.3f} s), "
-          f"{out['ipopt']['converged']} converged, best {best.objective:.6g}")
+    for name, r in (("cold (NLP built)", cold), ("warm (NLP loaded from the cache)", warm)):
+        print(f"IPOPT {name}: {r['starts']} starts in {r['total_s']:.3f} s (NLP {r['nlp']} in {r['nlp_s']:.3f} s), "
+              f"{r['converged']} converged, best {r['best']:.6g}")
     for seed in args.seeds:
         ga = run_ga(problem, J_sph, seed)
-        t_ip = ipopt_time_to(trace, ga["best"])
-        ga["ipopt_reach_s"] = t_ip
-        ga["speedup_reach"] = ga["reach_final_s"] / t_ip if t_ip else None
-        ga["speedup_total"] = ga["total_s"] / t_ip if t_ip else None
-        # the NLP build is once per problem shape (cacheable, issue 6 item 2); the solves are per start
-        ga["ipopt_reach_without_build_s"] = t_ip - build if t_ip else None
-        ga["speedup_reach_without_build"] = ga["reach_final_s"] / (t_ip - build) if t_ip else None
-        ga["ipopt_better_or_equal"] = best.objective <= ga["best"] * (1 + 1e-9)
+        for tag, r in (("", warm), ("_cold", cold)):
+            t_ip = ipopt_time_to(r["trace"], ga["best"])
+            ga["ipopt_reach_s" + tag] = t_ip
+            ga["speedup_reach" + tag] = ga["reach_final_s"] / t_ip if t_ip else None
+            ga["speedup_total" + tag] = ga["total_s"] / t_ip if t_ip else None
+        ga["ipopt_better_or_equal"] = warm["best"] <= ga["best"] * (1 + 1e-9)
         out["ga"].append(ga)
+        t_ip = ga["ipopt_reach_s"]
         print(f"GA seed {seed}: best {ga['best']:.6g} after {ga['generations']} generations "
               f"({ga['evaluations']} evaluations, {'stalled' if ga['stalled'] else 'generation limit'}), "
               f"{ga['total_s']:.2f} s, reached its final value at {ga['reach_final_s']:.2f} s; "
-              + (f"IPOPT reached it at {t_ip:.3f} s -> {ga['speedup_reach']:.0f}x ({ga['speedup_total']:.0f}x on "
-                 f"GA's total; {ga['speedup_reach_without_build']:.0f}x without the NLP build)"
+              + (f"IPOPT (NLP loaded) reached it at {t_ip:.3f} s -> {ga['speedup_reach']:.0f}x "
+                 f"({ga['speedup_total']:.0f}x on GA's total; NLP built: {ga['ipopt_reach_s_cold']:.3f} s, "
+                 f"{ga['speedup_reach_cold']:.0f}x)"
                  if t_ip else "IPOPT never reached it")
-              + f"; IPOPT best / GA best = {best.objective / ga['best']:.3g}")
+              + f"; IPOPT best / GA best = {warm['best'] / ga['best']:.3g}", flush=True)
     write_result("design_vs_ga", out, load)
 
 

@@ -1,11 +1,16 @@
 """Multistart: speed-up from 1 to 2 worker processes on the same problem and starts.
 
 ``multistart(problem)`` with the problem's ``workers`` set to 1 (in process) and to 2
-(a process pool), same starts, same seed; each configuration from a cold cache (the NLP
-is built inside the timing, as a user's run would), alternated ``--repeat`` times, the
-median reported. Both must choose the same start (the multistart is deterministic).
+(a process pool), same starts, same seed; each configuration from a cold in-process cache
+(the formulation is made inside the timing, as a user's run would), alternated
+``--repeat`` times, the median reported. Both must choose the same start (the multistart
+is deterministic). The NLP disk cache (``mcr_opt/design/nlp_cache.py``) is a temporary
+folder of this run's own: ``--nlp-cache warm`` (default) fills it once, untimed, so every
+timed run loads the built solvers, as every solve after a problem shape's first does;
+``cold`` empties it before each run, so every run builds them.
 
-    python benchmarks/multistart_speedup.py [--formulation residual] [--starts 16] [--repeat 3]
+    python benchmarks/multistart_speedup.py [--formulation residual|insertion|least_squares]
+                                            [--starts 16] [--repeat 3] [--nlp-cache warm|cold]
 """
 
 from __future__ import annotations
@@ -16,11 +21,14 @@ import argparse
 import dataclasses
 import multiprocessing
 import os
+import shutil
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
 from mcr_opt.design import multistart as ms
+from mcr_opt.design.formulations import FORMULATIONS, settle
 from mcr_opt.problem_files import load_problem
 
 from common import write_result
@@ -53,19 +61,28 @@ def capacity() -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problem", default=str(ROOT / "problems" / "bile_duct.toml"))
-    ap.add_argument("--formulation", default="residual", choices=("residual", "continuation"))
+    ap.add_argument("--formulation", default="residual", choices=tuple(FORMULATIONS))
     ap.add_argument("--starts", type=int, default=16)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--nlp-cache", choices=("warm", "cold"), default="warm")
     args = ap.parse_args()
     load = os.getloadavg()
-    base = dataclasses.replace(load_problem(args.problem), formulation=args.formulation, starts=args.starts)
+    # nominal (robust=None): the multistart itself, not the robust stage on its best starts
+    base = settle(dataclasses.replace(load_problem(args.problem), formulation=args.formulation,
+                                      starts=args.starts, robust=None))
+    cache = tempfile.mkdtemp(prefix="mcr-opt-cache-")
+    os.environ["MCR_OPT_CACHE"] = cache
+    if args.nlp_cache == "warm":
+        ms._formulation(base)  # fills the disk cache, untimed
     ceiling = [capacity()]
     times = {1: [], 2: []}
     per_start = {1: [], 2: []}  # sum of the starts' own wall times: grows if the cores are shared
     chosen = {1: set(), 2: set()}
     for _ in range(args.repeat):
         for workers in (1, 2):
-            ms._CACHE.clear()  # cold: each run builds its NLP, as `mcr-opt solve` does
+            ms._CACHE.clear()  # each run makes its formulation, as `mcr-opt solve` does
+            if args.nlp_cache == "cold":
+                shutil.rmtree(cache, ignore_errors=True)
             best, results, seconds = ms.multistart(dataclasses.replace(base, workers=workers), progress=False)
             times[workers].append(seconds)
             per_start[workers].append(sum(r.seconds for r in results))
@@ -75,7 +92,9 @@ def main() -> None:
                   f"{best.replay.mean_spatial_error_mm:.3f} mm)", flush=True)
     ceiling.append(capacity())
     med = {w: statistics.median(t) for w, t in times.items()}
+    shutil.rmtree(cache, ignore_errors=True)
     out = {"problem": args.problem, "formulation": args.formulation, "starts": args.starts,
+           "nlp_cache": args.nlp_cache, "robust": None,
            "cpu_count": os.cpu_count(), "seconds": times, "median_s": med,
            "start_seconds_sum": per_start, "two_process_ceiling": ceiling, "speedup": med[1] / med[2],
            "same_answer": chosen[1] == chosen[2] and len(chosen[1]) == 1}

@@ -1,18 +1,26 @@
-"""Scaling: solve and replay time for 5, 10, 20 and 40 links on a path of the same shape.
+"""Scaling: design and replay time for 5, 10 and 20 links on a path of the same shape.
 
 The bile-duct path (joint angles 0, 30, 50, 60, 40 deg about y on 5 x 10 mm links) is
 spread over N links of 50/N mm: each of the five joints becomes N/5 joints of 5/N of its
 angle, so the total bend stays 180 deg and the robot 50 mm long. The increment is
-link length / 10, so the replay keeps 10 segments per link (the replay's default, docs/conventions.md):
-10 N segments and 10 N schedule rows.
+link length / 10, so the replay keeps 10 segments per link (the replay's default,
+docs/conventions.md): 10 N segments and 10 N schedule rows.
 
-Solve: the ``residual`` formulation (IPOPT; NLP build and the solve of ``--starts``
-starts, timed apart). Replay: the replay of that design's schedule at 10 segments per
-link. The default ``continuation`` formulation is timed for one start at the sizes in
-``--continuation`` (default 5 links only: it takes minutes per start there already).
+Design: the default formulation, ``insertion``, nominal (no ``[robust]`` table), fields
+``steps``, one start (the multistart's first), in this process. Timed apart, each on an
+empty NLP cache of this run's own (``MCR_OPT_CACHE``, a temporary folder):
+
+- stage 1's residual NLP (with its link-level stability margin) built, and then loaded
+  from the cache (what every later solve of that shape pays);
+- the rest of the formulation (the insertion NLP and models), with stage 1 loaded;
+- the eigenvalue-gradient Function of the 10 N-segment chain (built on the first solve);
+- one start: stage 1's solve, then stage 2 (the insertion NLP, at most
+  ``--max-evaluations`` IPOPT iterations, the formulation's default 30 unless given).
+
+Replay: the replay call on that design's schedule at 10 segments per link.
 Growth exponents: least squares of log(time) on log(N).
 
-    python benchmarks/scaling.py [--links 5 10 20 40] [--starts 1] [--continuation 5]
+    python benchmarks/scaling.py [--links 5 10 20] [--max-evaluations E]
 """
 
 from __future__ import annotations
@@ -26,11 +34,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import qmc
 
-from mcr_opt.design import multistart as ms
+from mcr_opt.design import nlp_cache
+from mcr_opt.design.chain import chain_design
+from mcr_opt.design.eigen import eigen_directional
+from mcr_opt.design.formulations import formulation_for, settle
+from mcr_opt.design.insertion import STAGE1_MARGIN
+from mcr_opt.design.paths import path_points_world
 from mcr_opt.design.residual import ResidualNLP
-from mcr_opt.design.schedule import interpolated_schedule
 from mcr_opt.problem_files import load_problem
+from mcr_opt.simulate.replay import replay
 
 from common import write_result
 
@@ -64,24 +78,38 @@ seed = 0
     return load_problem(path)
 
 
-def solve_residual(problem, starts: int):
-    """(best design, NLP build seconds, solve seconds for all starts)."""
-    problem = dataclasses.replace(problem, formulation="residual", starts=starts, workers=1)
-    t0 = time.perf_counter()
-    nlp = ResidualNLP(problem)
-    build = time.perf_counter() - t0
-    samples = ms.start_samples(problem) if starts > 0 else None
-    t0 = time.perf_counter()
-    designs = [nlp.solve(nlp.start(s)) for s in samples]
-    solve = time.perf_counter() - t0
-    return min(designs, key=lambda d: d.objective), build, solve
+def design_problem(problem, max_evaluations):
+    return settle(dataclasses.replace(problem, formulation="insertion", field_parametrization="steps",
+                                      robust=None, starts=1, workers=1, max_evaluations=max_evaluations))
 
 
-def replay_time(problem, design):
-    schedule = interpolated_schedule(problem, design.step_fields_T)
+def timed(fn):
     t0 = time.perf_counter()
-    result = ms.replay_schedule(problem, design.directions, schedule, segments=10)
-    return time.perf_counter() - t0, result.mean_spatial_error_mm, len(schedule)
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def measure(problem) -> dict:
+    """One size: the builds, one start of ``insertion``, the replay (see the module docstring)."""
+    built = nlp_cache.STATS["built"]
+    _, stage1_build = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
+    assert nlp_cache.STATS["built"] == built + 1, "stage 1 was not built (the cache was not empty)"
+    loaded = nlp_cache.STATS["loaded"]
+    _, stage1_load = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
+    form, form_s = timed(lambda: formulation_for(problem))
+    assert nlp_cache.STATS["loaded"] == loaded + 2, "stage 1 was not loaded from the cache"
+    n_total = problem.robot.n_links * problem.segments_per_link
+    _, eigen_s = timed(lambda: eigen_directional(n_total))
+    sample = qmc.LatinHypercube(d=form.sample_dim, seed=problem.seed).random(1)[0]  # start_samples' first
+    result, solve_s = timed(lambda: form.solve(form.start(sample)))
+    chain, path = chain_design(problem, result.directions), path_points_world(problem)
+    rep, replay_s = timed(lambda: replay(chain, result.schedule, 10, path))
+    return {"stage1_build_s": stage1_build, "stage1_load_s": stage1_load,
+            "formulation_warm_s": form_s, "eigen_function_s": eigen_s,
+            "solve_one_start_s": solve_s, "iterations": result.iterations, "status": result.status,
+            "converged": result.converged, "replay_s": replay_s, "replay_rows": len(result.schedule),
+            "replay_mean_error_mm": rep.mean_spatial_error_mm, "stable_throughout": rep.stable_throughout,
+            "max_evaluations": problem.max_evaluations}
 
 
 def exponent(ns, ts) -> float | None:
@@ -94,46 +122,31 @@ def exponent(ns, ts) -> float | None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--links", type=int, nargs="+", default=[5, 10, 20, 40])
-    ap.add_argument("--starts", type=int, default=1)
-    ap.add_argument("--continuation", type=int, nargs="*", default=[5],
-                    help="sizes at which to time one start of the default formulation")
-    ap.add_argument("--max-replay-s", type=float, default=150.0,
-                    help="skip replays at larger sizes once one took longer than this")
+    ap.add_argument("--links", type=int, nargs="+", default=[5, 10, 20])
+    ap.add_argument("--max-evaluations", type=int, default=None,
+                    help="IPOPT iterations of stage 2 (default: the formulation's own, 30)")
     args = ap.parse_args()
     load = os.getloadavg()
     rows = []
-    skip_replay = False
     with tempfile.TemporaryDirectory() as tmp:
+        os.environ["MCR_OPT_CACHE"] = str(Path(tmp) / "cache")  # empty: every build is cold
         for n in args.links:
-            problem = make_problem(n, tmp)
-            design, build, solve = solve_residual(problem, args.starts)
-            row = {"n_links": n, "link_length_mm": 50 / n, "increment_mm": 5 / n,
-                   "nlp_build_s": build, "solve_s": solve, "solve_per_start_s": solve / args.starts,
-                   "objective": design.objective}
-            if not skip_replay:
-                t, err, n_rows = replay_time(problem, design)
-                row.update(replay_s=t, replay_rows=n_rows, replay_mean_error_mm=err)
-                skip_replay = t > args.max_replay_s
-            if n in args.continuation:
-                p = dataclasses.replace(problem, starts=1, workers=1)
-                t0 = time.perf_counter()
-                r = ms.run_start(p, 0, ms.start_samples(p)[0])
-                row.update(continuation_start_s=time.perf_counter() - t0,
-                           continuation_mean_error_mm=r.replay.mean_spatial_error_mm)
+            problem = design_problem(make_problem(n, tmp), args.max_evaluations)
+            row = {"n_links": n, "link_length_mm": 50 / n, "increment_mm": 5 / n, **measure(problem)}
             rows.append(row)
-            print(f"N={n:3d}: NLP build {build:7.3f} s, solve {solve:7.3f} s ({args.starts} start(s)), "
-                  f"replay {row.get('replay_s', float('nan')):8.3f} s ({row.get('replay_rows', 0)} rows, "
-                  f"{row.get('replay_mean_error_mm', float('nan')):.2f} mm)"
-                  + (f", continuation start {row['continuation_start_s']:.1f} s" if "continuation_start_s" in row else ""),
-                  flush=True)
+            print(f"N={n:3d}: stage 1 build {row['stage1_build_s']:.3f} s (load {row['stage1_load_s']:.3f} s), "
+                  f"rest of the formulation {row['formulation_warm_s']:.3f} s, eigen Function "
+                  f"{row['eigen_function_s']:.3f} s; one start {row['solve_one_start_s']:.2f} s "
+                  f"({row['iterations']} iterations, {row['status']}); replay {row['replay_s']:.3f} s "
+                  f"({row['replay_rows']} rows, {row['replay_mean_error_mm']:.2f} mm, "
+                  f"{'stable' if row['stable_throughout'] else 'UNSTABLE'})", flush=True)
     ns = [r["n_links"] for r in rows]
-    fits = {key: exponent(ns, [r.get(key, np.nan) for r in rows])
-            for key in ("nlp_build_s", "solve_s", "replay_s")}
-    fits["build_plus_solve_s"] = exponent(ns, [r["nlp_build_s"] + r["solve_s"] for r in rows])
+    fits = {key: exponent(ns, [r[key] for r in rows])
+            for key in ("stage1_build_s", "stage1_load_s", "formulation_warm_s", "solve_one_start_s", "replay_s")}
     print("growth exponents (time ~ N^p, log-log least squares; goal p <= 3): "
           + ", ".join(f"{k} {v:.2f}" for k, v in fits.items() if v is not None))
-    write_result("scaling", {"starts": args.starts, "rows": rows, "exponents": fits, "goal_exponent": 3}, load)
+    write_result("scaling", {"formulation": "insertion", "field": "steps", "robust": None, "starts": 1,
+                             "rows": rows, "exponents": fits, "goal_exponent": 3}, load)
 
 
 if __name__ == "__main__":

@@ -15,15 +15,27 @@ get from one to the next on that branch is what ``insertion`` adds.
 
 from __future__ import annotations
 
+import sys
+from functools import lru_cache
+
 import casadi as ca
 import numpy as np
 
 from .. import model, model_symbolic
+from . import nlp_cache
 from .affine import affine
 from .fields import FixedField, Steps
 from .formulation import DesignResult, Formulation
 from .magnetization import profile_for
 from .solver_options import ipopt_options
+
+
+@lru_cache(maxsize=None)
+def _source_digest() -> str:
+    """The code the residual NLP is built from (a key part of its disk cache)."""
+    return nlp_cache.source_digest(*(sys.modules[name] for name in (
+        __name__, model_symbolic.__name__, affine.__module__, Steps.__module__, profile_for.__module__,
+        ipopt_options.__module__)))
 
 
 class ResidualNLP:
@@ -39,40 +51,59 @@ class ResidualNLP:
         n, S = robot.n_links, problem.segments_per_link
         self.k_bar = robot.mean_bending_stiffness
         R0 = problem.base_rotation
+        options = ipopt_options(problem)
 
-        p = ca.SX.sym("p", self.profile.n_vars)
-        b = ca.SX.sym("b", self.fields.n_vars)
-        m_all = robot.link_moment_Am2 * self.profile.directions(p)
-        k_all = robot.joint_stiffness_table.reshape(-1)
-        q_path = problem.path_joint_angles_rad
-        J = 0
-        cons = list(self.profile.unit_residuals(p))
-        chol_vars, self._chol_slices = [], []
+        # the Cholesky factor variables of the stability constraints follow p and b
+        self._chol_slices = []
         offset = self.profile.n_vars + self.fields.n_vars
-        for t in self.steps:
-            fns = model_symbolic.chain_functions(t)
-            B_base = affine(R0.T, self.fields.fields_at_rows(b, [t * S]))
-            args = (q_path[:t].reshape(-1), m_all[3 * (n - t):], k_all[3 * (n - t):], B_base)
-            J += ca.sumsqr(fns["residual"](*args) / self.k_bar)
-            if stability_margin is not None:
-                H = fns["hessian"](*args) / self.k_bar
+        if stability_margin is not None:
+            for t in self.steps:
                 d = 3 * t
-                L = ca.SX.sym(f"L{t}", d * (d + 1) // 2)
-                Lm = ca.SX.zeros(d, d)
-                pos = 0
-                for i in range(d):
-                    for j in range(i + 1):
-                        Lm[i, j] = L[pos]
-                        pos += 1
-                resid = H - stability_margin * ca.SX.eye(d) - ca.mtimes(Lm, Lm.T)
-                cons += [resid[i, j] for i in range(d) for j in range(i + 1)]
-                chol_vars.append(L)
-                self._chol_slices.append((offset, offset + L.numel(), d))
-                offset += L.numel()
-        x = ca.vertcat(p, b, *chol_vars)
-        self.n_x = x.numel()
-        g = ca.vertcat(*cons) if cons else ca.SX(0, 1)
-        self.solver = ca.nlpsol("residual", "ipopt", {"x": x, "f": J, "g": g}, ipopt_options(problem))
+                self._chol_slices.append((offset, offset + d * (d + 1) // 2, d))
+                offset += d * (d + 1) // 2
+        self.n_x = offset
+
+        def build() -> ca.Function:
+            p = ca.SX.sym("p", self.profile.n_vars)
+            b = ca.SX.sym("b", self.fields.n_vars)
+            m_all = robot.link_moment_Am2 * self.profile.directions(p)
+            k_all = robot.joint_stiffness_table.reshape(-1)
+            q_path = problem.path_joint_angles_rad
+            J = 0
+            cons = list(self.profile.unit_residuals(p))
+            chol_vars = []
+            for t in self.steps:
+                fns = model_symbolic.chain_functions(t)
+                B_base = affine(R0.T, self.fields.fields_at_rows(b, [t * S]))
+                args = (q_path[:t].reshape(-1), m_all[3 * (n - t):], k_all[3 * (n - t):], B_base)
+                J += ca.sumsqr(fns["residual"](*args) / self.k_bar)
+                if stability_margin is not None:
+                    H = fns["hessian"](*args) / self.k_bar
+                    d = 3 * t
+                    L = ca.SX.sym(f"L{t}", d * (d + 1) // 2)
+                    Lm = ca.SX.zeros(d, d)
+                    pos = 0
+                    for i in range(d):
+                        for j in range(i + 1):
+                            Lm[i, j] = L[pos]
+                            pos += 1
+                    resid = H - stability_margin * ca.SX.eye(d) - ca.mtimes(Lm, Lm.T)
+                    cons += [resid[i, j] for i in range(d) for j in range(i + 1)]
+                    chol_vars.append(L)
+            x = ca.vertcat(p, b, *chol_vars)
+            assert x.numel() == self.n_x
+            g = ca.vertcat(*cons) if cons else ca.SX(0, 1)
+            return ca.nlpsol("residual", "ipopt", {"x": x, "f": J, "g": g}, options)
+
+        # built once per problem shape on this machine, then loaded (mcr_opt/design/nlp_cache.py)
+        self.solver = nlp_cache.cached_function(
+            {"kind": "residual_nlp", "source": _source_digest(), "robot": robot, "profile": problem.profile,
+             "profile_class": type(self.profile).__name__, "fixed_directions": problem.fixed_directions,
+             "max_field_T": problem.max_field_T, "fixed_field_T": problem.fixed_field_T,
+             "fields_class": type(self.fields).__name__,
+             "path_joint_angles_rad": problem.path_joint_angles_rad, "design_steps": problem.design_steps,
+             "increment_m": problem.increment_m, "base_rotation": problem.base_rotation,
+             "stability_margin": stability_margin, "options": options}, build)
         n_box = self.profile.n_vars + self.fields.n_vars
         self.lbx = np.full(self.n_x, -np.inf)
         self.ubx = np.full(self.n_x, np.inf)
