@@ -123,7 +123,7 @@ class InsertionModel:
         return ev
 
     def _evaluate(self, theta, cond, jacobian):
-        pr, robot = self.problem, self.problem.robot
+        pr = self.problem
         p, b = self.split(theta)
         u, du_dp = self.profile.unit_directions(p)
         result = replay(chain_design(pr, u), self.fields.schedule(b), self.S, self.path_world, condition=cond)

@@ -9,7 +9,7 @@ replay's default resolution, under every rig condition designed against, and the
 is chosen by that replay, never by an NLP objective.
 
 A stopped solve (Ctrl-C, SIGTERM, SIGHUP) terminates its workers at once; workers also
-die with their parent (Linux ``PR_SET_PDEATHSIG``), so none is left orphaned.
+die with their parent, so none is left orphaned (:mod:`mcr_opt.workers`).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from scipy.stats import qmc
 
 from ..rig_errors import NOMINAL
 from ..simulate.replay import ReplayResult, replay
+from ..workers import init_worker, terminate
 from .chain import chain_design
 from .formulation import DesignResult
 from .formulations import formulation_for
@@ -129,25 +130,8 @@ def start_samples(problem) -> np.ndarray:
 
 
 def _worker_init():
-    # one BLAS thread per worker: the workers already use every core
-    from .. import limit_blas_threads
-
-    limit_blas_threads(1)
-    # the parent decides when to stop: a Ctrl-C on the terminal reaches the whole
-    # process group, and workers must not die with a traceback each
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
+    init_worker()
     _CACHE.clear()
-
-
-def _die_with_parent():
-    """Ask Linux to SIGTERM this worker when its parent dies, even by SIGKILL."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass  # not Linux: the pool's own shutdown still applies
 
 
 def _run_indexed(args):
@@ -227,10 +211,7 @@ def _run_pool(fn, jobs, workers, results, bar):
             results.append(fut.result())
             _tick(bar, results)
     except BaseException:
-        # stopped or failed: end the workers now rather than after their current start
-        for proc in list(getattr(pool, "_processes", {}).values()):
-            proc.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)
+        terminate(pool)  # stopped or failed: end the workers now, not after their current start
         raise
     else:
         pool.shutdown(wait=True)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
@@ -26,6 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..rig_errors import Imperfection, RigCondition, RobustSpec
+from ..workers import init_worker, terminate
 from ..simulate.replay import ChainDesign, replay, whole_link_frames
 
 DEFAULT_IMPERFECTION_DEG = 0.006  # docs/findings.md, imperfections: ~1e-4 rad, what a real robot always has
@@ -113,10 +113,7 @@ _JOB: tuple | None = None  # (design, schedule, path, S) in a worker, set by _wo
 
 def _worker_init(job):
     global _JOB
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides; no traceback per worker
-    from .. import limit_blas_threads
-
-    limit_blas_threads(1)
+    init_worker()
     _JOB = job
 
 
@@ -175,22 +172,10 @@ def _run_pool(design, schedule, path, conditions, S, workers, bar) -> list[Condi
             if bar is not None:
                 bar.update(1)
     except BaseException:
-        _terminate(pool)
+        terminate(pool)
         raise
     pool.shutdown(wait=True)
     return results
-
-
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    """Stop a pool now: pending work cancelled, running workers terminated (the executor
-    has no public way to do this before Python 3.14)."""
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        if p.is_alive():
-            p.terminate()
-    for p in procs:
-        p.join(timeout=2.0)
 
 
 # ----------------------------------------------------------------------------- the evaluation
