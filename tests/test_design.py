@@ -258,3 +258,31 @@ def test_named_problem_solves_end_to_end(tmp_path, capsys, problem_file):
         assert len(ramp["materials"]) == 1 + len(problem.report.compare_moduli_Pa)
         assert (out / "ramp.png").exists()
         assert all(len(m["tip_bend_deg"]) == problem.report.ramp_rows for m in ramp["materials"])
+
+
+@pytest.mark.parametrize("name, expected", [("worst", 0.0), ("mean", 0.0), ("quantile", 0.0)])
+def test_robust_objective_epigraphs_solve_a_known_min_max(name, expected):
+    """min over x of the aggregate of E1 = (x-1)^2 + 1 and E2 = (x+1)^2 + 1: symmetric, so
+    every aggregate is least at x = 0 (worst 2, mean 2, CVaR 2), and the epigraph form
+    in IPOPT finds it; each objective's value() agrees with the NLP's optimum."""
+    import casadi as ca
+
+    from mcr_opt.rig_errors import OBJECTIVES
+
+    obj = OBJECTIVES[name](0.5)
+    x = ca.MX.sym("x")
+    E = [(x - 1) ** 2 + 1, (x + 1) ** 2 + 1]
+    f, cons, extra = obj.epigraph(E, lambda n, k: ca.MX.sym(n, k))
+    X = ca.vertcat(x, *[v for v, *_ in extra])
+    g = ca.vertcat(*[c for c, _, _ in cons]) if cons else ca.MX(0, 1)
+    solver = ca.nlpsol("s", "ipopt", {"x": X, "f": f, "g": g}, {"ipopt.print_level": 0, "print_time": False,
+                                                               "ipopt.sb": "yes"})
+    lbx = [-10.0] + [lo for v, lo, _, _ in extra for _ in range(v.numel())]
+    ubx = [10.0] + [hi for v, _, hi, _ in extra for _ in range(v.numel())]
+    x0 = [0.7] + [s0 for v, _, _, s0 in extra for _ in range(v.numel())]
+    x0[1:] = [max(x0[1:] + [3.0])] * len(x0[1:]) if name == "worst" else x0[1:]
+    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=[lo for c, lo, _ in cons for _ in range(c.numel())],
+                 ubg=[hi for c, _, hi in cons for _ in range(c.numel())])
+    xs = float(sol["x"][0])
+    assert xs == pytest.approx(expected, abs=1e-5)
+    assert float(sol["f"]) == pytest.approx(obj.value([(xs - 1) ** 2 + 1, (xs + 1) ** 2 + 1]), abs=1e-5)
