@@ -7,7 +7,7 @@ and once with ``--closed-loop``; the error is the plant's (the Fig. 8 metric of 
 against the path at every whole-link insertion, mean over the five steps). Writes
 benchmarks/results/closed_loop_table.json and docs/figures/closed_loop_<design>.png.
 
-    python benchmarks/closed_loop_table.py [--rate-hz 10] [--designs pancreatic_duct bile_duct]
+    python benchmarks/closed_loop_table.py --solutions out [--tag _x] [--rate-hz 10] [--designs pancreatic_duct bile_duct]
 """
 
 from __future__ import annotations
@@ -105,7 +105,9 @@ def main_(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rate-hz", type=float, default=10.0)
     p.add_argument("--designs", nargs="+", default=["pancreatic_duct", "bile_duct"])
-    p.add_argument("--solutions", default="/tmp/ref", help="folder with <design>/solution.json")
+    p.add_argument("--solutions", default="out", help="folder with <design>/solution.json "
+                   "(e.g. from `mcr-opt solve problems/<design>.toml -o out/<design>`)")
+    p.add_argument("--tag", default="", help="suffix of the result and figure names (another set of designs)")
     args = p.parse_args(argv)
     results = {"rate_hz": args.rate_hz, "tracker_noise_mm": 0.2, "machine": platform.platform(),
                "python": sys.version.split()[0], "designs": {}}
@@ -129,10 +131,11 @@ def main_(argv=None):
                       flush=True)
                 runs = row.pop("_runs", None)
                 if runs:
-                    figure(name, runs, ROOT / "docs" / "figures" / f"closed_loop_{name}.png")
+                    figure(name, runs, ROOT / "docs" / "figures" / f"closed_loop_{name}{args.tag}.png")
                 table.append(row)
             results["designs"][name] = table
-    out = ROOT / "benchmarks" / "results" / "closed_loop_table.json"
+    results["solutions"] = {n: str(Path(args.solutions) / n / "solution.json") for n in args.designs}
+    out = ROOT / "benchmarks" / "results" / f"closed_loop_table{args.tag}.json"
     out.write_text(json.dumps(results, indent=1))
     print(f"wrote {out}")
 

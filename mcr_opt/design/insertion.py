@@ -109,6 +109,15 @@ class _JacobianFunction(ca.Callback):
     def has_jacobian(self):
         return True
 
+    def has_jac_sparsity(self, oind, iind):
+        return True
+
+    def get_jac_sparsity(self, oind, iind, symmetric):
+        # structurally zero: without this, CasADi assumes dense (outputs*theta) x outputs
+        # patterns, O(outputs^2 theta): gigabytes for a robust NLP
+        n_in = self.nlp.model.n_theta if iind == 0 else self.nlp.n_out
+        return ca.Sparsity(self.nlp.n_out * self.nlp.model.n_theta, n_in)
+
     def get_jacobian(self, name, inames, onames, opts):
         n_out, n_theta = self.nlp.n_out, self.nlp.model.n_theta
         x = ca.MX.sym("x", n_theta)
@@ -136,13 +145,19 @@ class InsertionNLP:
         theta = ca.MX.sym("theta", m.n_theta)
         y = self._fn(theta)
         p, b = theta[:m.n_p], theta[m.n_p:]
-        costs, cons = [], []
+        # the per-condition path costs 1/2 |r_s|^2 as one SX Function of the outputs: its
+        # Hessian in y is sparse (diagonal), which keeps CasADi's Gauss-Newton assembly
+        # J^T H_yy J from forming dense (outputs x outputs) intermediates in MX
+        y_sx = ca.SX.sym("y", self.n_out)
+        cost_fn = ca.Function("path_costs", [y_sx], [ca.vertcat(*[
+            0.5 * ca.sumsqr(y_sx[s * self.block:s * self.block + m.n_res]) for s in range(K)])])
+        cost_y = cost_fn(y)
+        costs = [cost_y[s] for s in range(K)]
+        cons = []
         for s in range(K):
             o = s * self.block
-            r = y[o:o + m.n_res]
             eig = y[o + m.n_res:o + m.n_res + m.rows]
             jump = y[o + m.n_res + m.rows:o + self.block]
-            costs.append(0.5 * ca.sumsqr(r))
             cons += [(eig, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
         extra_vars = []
         if K == 1:
