@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS_FILE = ROOT / "benchmarks" / "results" / "named_problems.json"
 PROBLEMS = ["bile_duct", "pancreatic_duct", "bile_duct_tip_driven", "bile_duct_unreinforced", "free_space_bend"]
 # name -> extra flags for `mcr-opt solve` (the default: the problem file as shipped)
 VARIANTS = {
@@ -102,6 +103,12 @@ def main() -> None:
                 continue  # the default is already nominal
             rows.append(record(problem, variant, args.out, args.draws))
             print(table(rows[-1:]).splitlines()[-1], flush=True)
+    # rows of problems and variants not run this time are kept from the last run
+    old = RESULTS_FILE.exists() and json.loads(RESULTS_FILE.read_text()).get("rows", [])
+    done = {(r["problem"], r["variant"]) for r in rows}
+    kept = [r for r in (old or []) if (r["problem"], r["variant"]) not in done]
+    order = {(p, v): i for i, (p, v) in enumerate((p, v) for p in PROBLEMS for v in VARIANTS)}
+    rows = sorted(rows + kept, key=lambda r: order.get((r["problem"], r["variant"]), len(order)))
     write_result("named_problems", {"rows": rows, "draws": args.draws}, load)
     print(table(rows))
 

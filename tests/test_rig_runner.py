@@ -335,33 +335,8 @@ def test_port_that_cannot_be_opened(sim, tmp_path):
         assert sim.supplies[axis].commands() == ["CURR 0", "OUTP OFF"]
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_signal_to_a_running_subprocess(sim, tmp_path, signum):
-    sol = write_solution(tmp_path / "sol.json", ramp(60))
-    log = tmp_path / "run.jsonl"
-    rig = write_rig(sim, tmp_path)
-    proc = subprocess.Popen([sys.executable, "-m", "mcr_opt", "run", str(sol), "--rig", str(rig),
-                             "--log", str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 20
-        while len(sim.inserter.times("G0")) < 6 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        sent_at = time.monotonic()
-        proc.send_signal(signum)
-        out, err = proc.communicate(timeout=10)
-        sim.settle()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 128 + signum, err
-    assert len(err.strip().splitlines()) == 1 and "stopped" in err
-    entries = read_log(log)
-    end = entries[-1]
-    assert end["outcome"] == "stopped" and end["reason"] == f"stopped by {signal.Signals(signum).name}"
-    assert_log_complete(entries, end["rows_done"])
-    assert 4 <= end["rows_done"] < 60
-    assert_switched_off(sim)
-    assert switch_off_time(sim) - sent_at < 1 / FAST_HZ + TIMEOUT_S + LATENCY_SLACK_S
+# SIGTERM and SIGINT to a running subprocess: tests/test_rig_safety.py, with every other
+# signal that stops a run.
 
 
 def test_normal_2hz_period(sim, tmp_path):
