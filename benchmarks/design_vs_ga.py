@@ -11,6 +11,8 @@ The objective is the paper's Eq. 2 residual of ``problems/bile_duct.toml``
   first *cold* (the solver is built and written to the cache), then *warm* (the solver
   is loaded from it, as on every solve of this problem shape after the first). Each
   clock starts before ``ResidualNLP(problem)``, so the build or the load is counted.
+  ``--ipopt-repeat`` such pairs (default 5); the run with the median time to its first
+  start's end is the one reported.
 - GA (pymoo 0.6): the same expression rebuilt here from ``mcr_opt.model.chain_functions``
   (checked against IPOPT's objective at IPOPT's optimum), each direction parametrised by
   spherical angles so the GA is bounded but unconstrained, evaluated a whole population
@@ -21,7 +23,7 @@ Reported: each one's best objective, the wall time each needs to reach the GA's 
 objective, and their ratio (headline: IPOPT warm, the cached solver's load counted; also
 cold, the build counted).
 
-    python benchmarks/design_vs_ga.py [--seeds 0 1 2] [--starts 32]
+    python benchmarks/design_vs_ga.py [--seeds 0 1 2] [--starts 32] [--ipopt-repeat 5]
 """
 
 from __future__ import annotations
@@ -231,6 +233,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="GA seeds (first is the headline)")
     ap.add_argument("--starts", type=int, default=32, help="IPOPT starts (the residual default)")
+    ap.add_argument("--ipopt-repeat", type=int, default=5,
+                    help="IPOPT runs, cold and warm, each in a fresh process (the median run is reported)")
     ap.add_argument("--ipopt-only", action="store_true", help=argparse.SUPPRESS)  # the timed child process
     args = ap.parse_args()
     problem = residual_problem(args.starts)
@@ -238,12 +242,17 @@ def main() -> None:
         print(json.dumps(run_ipopt(problem)))
         return
     load = os.getloadavg()
-    with tempfile.TemporaryDirectory() as cache:  # an empty cache of this run's own
-        cold = ipopt_in_fresh_process(args.starts, cache)
-        warm = ipopt_in_fresh_process(args.starts, cache)
-    assert (cold["nlp"], warm["nlp"]) == ("built", "loaded"), (cold["nlp"], warm["nlp"])
-    # the loaded solver gives the built one's answers, start by start, to the last bit
-    assert [t["objective"] for t in warm["trace"]] == [t["objective"] for t in cold["trace"]]
+    colds, warms = [], []
+    for _ in range(args.ipopt_repeat):  # pairs: an empty cache of its own, built, then loaded
+        with tempfile.TemporaryDirectory() as cache:
+            colds.append(ipopt_in_fresh_process(args.starts, cache))
+            warms.append(ipopt_in_fresh_process(args.starts, cache))
+    for cold, warm in zip(colds, warms):
+        assert (cold["nlp"], warm["nlp"]) == ("built", "loaded"), (cold["nlp"], warm["nlp"])
+        # the loaded solver gives the built one's answers, start by start, to the last bit
+        assert [t["objective"] for t in warm["trace"]] == [t["objective"] for t in cold["trace"]]
+    # the headline IPOPT runs: the ones with the median time to the end of the first start
+    cold, warm = (sorted(runs, key=lambda r: r["trace"][0]["s"])[len(runs) // 2] for runs in (colds, warms))
     best = warm["best_design"]
     J = residual_function(problem)
     # same objective: our rebuild against IPOPT's own f at its optimum
@@ -252,10 +261,15 @@ def main() -> None:
     J_sph = spherical_function(problem, J)
 
     out = {"problem": str(PROBLEM.relative_to(ROOT)), "ipopt_warm": warm, "ipopt_cold": cold,
+           "ipopt_repeat": args.ipopt_repeat,
+           "ipopt_first_start_s": {"cold": [r["trace"][0]["s"] for r in colds],
+                                   "warm": [r["trace"][0]["s"] for r in warms]},
+           "ipopt_nlp_s": {"cold": [r["nlp_s"] for r in colds], "warm": [r["nlp_s"] for r in warms]},
            "ga_settings": GA_SETTINGS, "ga": []}
-    for name, r in (("cold (NLP built)", cold), ("warm (NLP loaded from the cache)", warm)):
-        print(f"IPOPT {name}: {r['starts']} starts in {r['total_s']:.3f} s (NLP {r['nlp']} in {r['nlp_s']:.3f} s), "
-              f"{r['converged']} converged, best {r['best']:.6g}")
+    for name, r, runs in (("cold (NLP built)", cold, colds), ("warm (NLP loaded from the cache)", warm, warms)):
+        print(f"IPOPT {name}, median of {len(runs)}: {r['starts']} starts in {r['total_s']:.3f} s (NLP {r['nlp']} "
+              f"in {r['nlp_s']:.3f} s), {r['converged']} converged, best {r['best']:.6g}; first start done at "
+              + ", ".join(f"{x['trace'][0]['s']:.3f}" for x in runs) + " s")
     for seed in args.seeds:
         ga = run_ga(problem, J_sph, seed)
         for tag, r in (("", warm), ("_cold", cold)):

@@ -1,4 +1,4 @@
-"""Scaling: design and replay time for 5, 10 and 20 links on a path of the same shape.
+"""Scaling: design and replay time for 5, 10, 15 and 20 links on a path of the same shape.
 
 The bile-duct path (joint angles 0, 30, 50, 60, 40 deg about y on 5 x 10 mm links) is
 spread over N links of 50/N mm: each of the five joints becomes N/5 joints of 5/N of its
@@ -14,13 +14,20 @@ empty NLP cache of this run's own (``MCR_OPT_CACHE``, a temporary folder):
   from the cache (what every later solve of that shape pays);
 - the rest of the formulation (the insertion NLP and models), with stage 1 loaded;
 - the eigenvalue-gradient Function of the 10 N-segment chain (built on the first solve);
-- one start: stage 1's solve, then stage 2 (the insertion NLP, at most
-  ``--max-evaluations`` IPOPT iterations, the formulation's default 30 unless given).
+- one start: stage 1's solve (also timed alone), then stage 2 (the insertion NLP, at most
+  ``--max-evaluations`` IPOPT iterations, the formulation's default 30 unless given; a
+  long chain can be capped alone, ``--max-evaluations 20:5``), and the time per stage-2
+  iteration (comparable across caps).
+
+A size at which a step fails (before commit cdaa710 CasADi could not build the insertion NLP
+at 20 links: std::bad_alloc while forming its Hessian) keeps what was measured before it and
+records the error; the replay is then timed on stage 1's design (its first start) instead.
+The JSON is rewritten after every size; ``--keep`` keeps the rows of sizes not run now.
 
 Replay: the replay call on that design's schedule at 10 segments per link.
 Growth exponents: least squares of log(time) on log(N).
 
-    python benchmarks/scaling.py [--links 5 10 20] [--max-evaluations E]
+    python benchmarks/scaling.py [--links 5 10 15 20] [--max-evaluations [N:]E ...] [--keep]
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ from __future__ import annotations
 import mcr_opt  # noqa: F401  first: one BLAS thread, set before numpy loads OpenBLAS
 import argparse
 import dataclasses
+import json
 import os
 import tempfile
 import time
@@ -46,7 +54,7 @@ from mcr_opt.design.residual import ResidualNLP
 from mcr_opt.problem_files import load_problem
 from mcr_opt.simulate.replay import replay
 
-from common import write_result
+from common import RESULTS, write_result
 
 BILE_DEG = [0, 30, 50, 60, 40]
 
@@ -89,27 +97,63 @@ def timed(fn):
     return out, time.perf_counter() - t0
 
 
-def measure(problem) -> dict:
-    """One size: the builds, one start of ``insertion``, the replay (see the module docstring)."""
+def measure(problem, row: dict) -> None:
+    """One size, into ``row`` as it goes: the builds, one start of ``insertion``, the replay
+    (see the module docstring). A step that fails leaves what was measured before it."""
     built = nlp_cache.STATS["built"]
-    _, stage1_build = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
+    _, row["stage1_build_s"] = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
     assert nlp_cache.STATS["built"] == built + 1, "stage 1 was not built (the cache was not empty)"
     loaded = nlp_cache.STATS["loaded"]
-    _, stage1_load = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
-    form, form_s = timed(lambda: formulation_for(problem))
+    _, row["stage1_load_s"] = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
+    form, row["formulation_warm_s"] = timed(lambda: formulation_for(problem))
     assert nlp_cache.STATS["loaded"] == loaded + 2, "stage 1 was not loaded from the cache"
     n_total = problem.robot.n_links * problem.segments_per_link
-    _, eigen_s = timed(lambda: eigen_directional(n_total))
+    _, row["eigen_function_s"] = timed(lambda: eigen_directional(n_total))
     sample = qmc.LatinHypercube(d=form.sample_dim, seed=problem.seed).random(1)[0]  # start_samples' first
-    result, solve_s = timed(lambda: form.solve(form.start(sample)))
+    _, row["stage1_solve_s"] = timed(lambda: form.stage1_theta(form.start(sample)))  # stage 1 alone, once more
+    result, row["solve_one_start_s"] = timed(lambda: form.solve(form.start(sample)))
+    row.update(iterations=result.iterations, status=result.status, converged=result.converged,
+               stage2_per_iteration_s=(row["solve_one_start_s"] - row["stage1_solve_s"]) / max(result.iterations, 1),
+               load_1min=os.getloadavg()[0])
     chain, path = chain_design(problem, result.directions), path_points_world(problem)
-    rep, replay_s = timed(lambda: replay(chain, result.schedule, 10, path))
-    return {"stage1_build_s": stage1_build, "stage1_load_s": stage1_load,
-            "formulation_warm_s": form_s, "eigen_function_s": eigen_s,
-            "solve_one_start_s": solve_s, "iterations": result.iterations, "status": result.status,
-            "converged": result.converged, "replay_s": replay_s, "replay_rows": len(result.schedule),
-            "replay_mean_error_mm": rep.mean_spatial_error_mm, "stable_throughout": rep.stable_throughout,
-            "max_evaluations": problem.max_evaluations}
+    rep, row["replay_s"] = timed(lambda: replay(chain, result.schedule, 10, path))
+    row.update(replay_rows=len(result.schedule), replay_mean_error_mm=rep.mean_spatial_error_mm,
+               stable_throughout=rep.stable_throughout)
+
+
+def replay_stage1(problem, row: dict) -> None:
+    """The replay timed on stage 1's design (its first start), when stage 2 cannot be had."""
+    nlp = ResidualNLP(problem, STAGE1_MARGIN)  # loaded from the cache
+    sample = qmc.LatinHypercube(d=nlp.sample_dim, seed=problem.seed).random(1)[0]
+    (p, b, *_), row["stage1_solve_s"] = timed(lambda: nlp.solve(nlp.start(sample)))
+    schedule = nlp.fields.schedule(b)
+    chain, path = chain_design(problem, nlp.profile.directions_array(p)), path_points_world(problem)
+    rep, row["replay_s"] = timed(lambda: replay(chain, schedule, 10, path))
+    row.update(replay_of="stage 1 design", replay_rows=len(schedule), replay_mean_error_mm=rep.mean_spatial_error_mm,
+               stable_throughout=rep.stable_throughout)
+
+
+def sizes(problem) -> dict:
+    """The insertion NLP's dimensions: design variables and model outputs (nominal)."""
+    from mcr_opt.design.fields import field_parametrization_for
+    from mcr_opt.design.insertion_model import InsertionModel
+    from mcr_opt.design.magnetization import profile_for
+
+    m = InsertionModel(problem, profile_for(problem), field_parametrization_for(problem))
+    return {"n_theta": m.n_theta, "model_outputs": m.n_res + 2 * m.rows - 1}
+
+
+def show(row) -> str:
+    def f(key, fmt=".3f"):
+        return "-" if key not in row else format(row[key], fmt)
+
+    text = (f"N={row['n_links']:3d}: stage 1 build {f('stage1_build_s')} s (load {f('stage1_load_s')} s), "
+            f"rest of the formulation {f('formulation_warm_s')} s, eigen Function {f('eigen_function_s')} s; "
+            f"one start {f('solve_one_start_s', '.2f')} s (stage 1 {f('stage1_solve_s', '.2f')} s; "
+            f"{row.get('iterations', '-')} iterations, {f('stage2_per_iteration_s', '.2f')} s each, "
+            f"{row.get('status', '-')}); replay {f('replay_s')} s ({row.get('replay_rows', '-')} rows, "
+            f"{f('replay_mean_error_mm', '.2f')} mm)")
+    return text + (f"; FAILED: {row['error']}" if "error" in row else "")
 
 
 def exponent(ns, ts) -> float | None:
@@ -122,27 +166,44 @@ def exponent(ns, ts) -> float | None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--links", type=int, nargs="+", default=[5, 10, 20])
-    ap.add_argument("--max-evaluations", type=int, default=None,
-                    help="IPOPT iterations of stage 2 (default: the formulation's own, 30)")
+    ap.add_argument("--links", type=int, nargs="+", default=[5, 10, 15, 20])
+    ap.add_argument("--max-evaluations", nargs="+", default=[], metavar="[N:]E",
+                    help="IPOPT iterations of stage 2: E for every size, N:E for N links only "
+                         "(default: the formulation's own, 30)")
+    ap.add_argument("--keep", action="store_true",
+                    help="keep the rows of benchmarks/results/scaling.json for sizes not run now")
     args = ap.parse_args()
+    budget = {}
+    for item in args.max_evaluations:
+        n, _, e = item.rpartition(":")
+        budget[int(n) if n else None] = int(e)
     load = os.getloadavg()
+    kept = []
+    if args.keep and (RESULTS / "scaling.json").exists():
+        kept = [r for r in json.loads((RESULTS / "scaling.json").read_text())["rows"] if r["n_links"] not in args.links]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["MCR_OPT_CACHE"] = str(Path(tmp) / "cache")  # empty: every build is cold
         for n in args.links:
-            problem = design_problem(make_problem(n, tmp), args.max_evaluations)
-            row = {"n_links": n, "link_length_mm": 50 / n, "increment_mm": 5 / n, **measure(problem)}
+            problem = design_problem(make_problem(n, tmp), budget.get(n, budget.get(None)))
+            row = {"n_links": n, "link_length_mm": 50 / n, "increment_mm": 5 / n,
+                   "max_evaluations": problem.max_evaluations, **sizes(problem)}
             rows.append(row)
-            print(f"N={n:3d}: stage 1 build {row['stage1_build_s']:.3f} s (load {row['stage1_load_s']:.3f} s), "
-                  f"rest of the formulation {row['formulation_warm_s']:.3f} s, eigen Function "
-                  f"{row['eigen_function_s']:.3f} s; one start {row['solve_one_start_s']:.2f} s "
-                  f"({row['iterations']} iterations, {row['status']}); replay {row['replay_s']:.3f} s "
-                  f"({row['replay_rows']} rows, {row['replay_mean_error_mm']:.2f} mm, "
-                  f"{'stable' if row['stable_throughout'] else 'UNSTABLE'})", flush=True)
+            try:
+                measure(problem, row)
+            except (RuntimeError, MemoryError) as exc:  # e.g. CasADi's std::bad_alloc building an NLP
+                row["error"] = str(exc).strip().splitlines()[-1][:300]
+                if "replay_s" not in row and "stage1_build_s" in row:
+                    replay_stage1(problem, row)  # the replay still gets timed, on stage 1's design
+            print(show(row), flush=True)
+            save(sorted(kept + rows, key=lambda r: r["n_links"]), load)  # after every size: a long run can stop
+
+
+def save(rows, load) -> None:
     ns = [r["n_links"] for r in rows]
-    fits = {key: exponent(ns, [r[key] for r in rows])
-            for key in ("stage1_build_s", "stage1_load_s", "formulation_warm_s", "solve_one_start_s", "replay_s")}
+    keys = ("stage1_build_s", "stage1_load_s", "formulation_warm_s", "stage1_solve_s", "solve_one_start_s",
+            "stage2_per_iteration_s", "replay_s")
+    fits = {key: exponent(ns, [r.get(key, np.nan) for r in rows]) for key in keys}
     print("growth exponents (time ~ N^p, log-log least squares; goal p <= 3): "
           + ", ".join(f"{k} {v:.2f}" for k, v in fits.items() if v is not None))
     write_result("scaling", {"formulation": "insertion", "field": "steps", "robust": None, "starts": 1,
