@@ -20,6 +20,7 @@ from mcr_opt.rig_errors import RigCondition
 from mcr_opt.simulate.replay import ChainDesign, replay
 from mcr_opt.solution import load_solution
 from test_rig_runner import LATENCY_SLACK_S, assert_log_complete, assert_switched_off, read_log
+from test_rig_runner import write_rig as runner_rig
 
 RATE_HZ, TIMEOUT_S = 10.0, 0.3
 
@@ -54,11 +55,10 @@ def plant_rig(solution, condition=None, noise_mm=0.2, **kw):
 
 
 def write_rig(sim, tmp_path, **kw) -> Path:
+    """The runner tests' rig file, at this file's rate and timeout."""
     kw.setdefault("rate_hz", RATE_HZ)
     kw.setdefault("reply_timeout_s", TIMEOUT_S)
-    path = tmp_path / "rig.toml"
-    path.write_text(sim.rig_toml(**kw))
-    return path
+    return runner_rig(sim, tmp_path, **kw)
 
 
 def run(sol, rig, log, *extra, sim=None) -> int:
