@@ -67,8 +67,3 @@ class Formulation(ABC):
         multiple of a nominal one). The default designs nominal only: the result as is.
         """
         return result
-
-    @property
-    def field_parametrization(self) -> str:
-        """The name of the field parametrization the schedule follows."""
-        return self.fields.name  # every formulation keeps its FieldParametrization as .fields
