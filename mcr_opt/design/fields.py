@@ -65,14 +65,16 @@ class FieldParametrization:
         return np.clip(b, -1.0, 1.0)
 
     def change_matrix(self) -> np.ndarray:
-        """C with (C b) the field change of every row from the previous one [T] (row 1
-        from zero field), for the per-row field-change limit."""
-        D = np.eye(3 * self.rows) - np.eye(3 * self.rows, k=-3)
-        return D @ self.T
+        """C with (C b + change_offset()) the field change of every row from the previous
+        one [T] (row 1 from zero field), for the per-row field-change limit."""
+        return self._row_difference() @ self.T
 
     def change_offset(self) -> np.ndarray:
-        D = np.eye(3 * self.rows) - np.eye(3 * self.rows, k=-3)
-        return D @ self.c
+        return self._row_difference() @ self.c
+
+    def _row_difference(self) -> np.ndarray:
+        """F_r - F_(r-1) of the stacked row fields, F_0 = 0."""
+        return np.eye(3 * self.rows) - np.eye(3 * self.rows, k=-3)
 
     def random_start(self, unit_sample) -> np.ndarray:
         return 2 * np.asarray(unit_sample, dtype=float) - 1

@@ -244,8 +244,7 @@ class InsertionFormulation(Formulation):
         self.fields = field_parametrization_for(problem)
         self.profile = self.stage1.profile
         self.conditions = tuple(conditions) if conditions else (NOMINAL,)
-        spec = getattr(problem, "robust", None)
-        self.objective = spec.robust_objective if spec is not None else None
+        self.objective = problem.robust.robust_objective if problem.robust is not None else None
         self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1])
         self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=MARGIN)
         self._robust_nlps: dict = {}
