@@ -172,6 +172,61 @@ def _skew(b) -> np.ndarray:
     return np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
 
 
+def _generators(axes, M, B):
+    """The rank-4 generators (a, b), each (3n, 4), of the Hessian's magnetic part:
+    -d tau_e / d q_f = a_e . b_f for f <= e (see :func:`energy_derivatives`). Built
+    contiguous, then joined: cheaper than writing into column slices."""
+    wb = axes @ B
+    wm = np.einsum("ej,ej->e", axes, M)
+    a3 = np.multiply.outer(wm, B)
+    a3 += (M @ B)[:, None] * axes
+    a3 -= M * wb[:, None]
+    return np.concatenate((a3, -wm[:, None]), axis=1), np.concatenate((axes, wb[:, None]), axis=1)
+
+
+def hessian_generators(q, k, m_body, B, frames=None):
+    """(a, b, k): the energy Hessian as diag(k) plus the semiseparable lower triangle
+    H_ef = a_e . b_f (f <= e), mirrored; a and b are (3n, 4)."""
+    q = np.asarray(q, dtype=float).reshape(-1, 3)
+    B = np.asarray(B, dtype=float)
+    axes, M, _, _ = _moment_terms(q, m_body, B, frames)
+    a, b = _generators(axes, M, B)
+    return a, b, np.asarray(k, dtype=float).reshape(-1)
+
+
+def ldl_pivots(a, b, k, mu: float = 0.0) -> np.ndarray:
+    """The LDL^T pivots of H - mu I for H = diag(k) + (a_e . b_f mirrored), in O(n).
+
+    Eliminating the joints from the base, the multipliers of row e are L_ef = a_e . c_f,
+    so everything eliminated so far is the 4x4 matrix P = sum_f D_f c_f c_f^T:
+    D_e = k_e - mu + a_e . b_e - a_e^T P a_e, c_e = (b_e - P a_e) / D_e,
+    P <- P + D_e c_e c_e^T. By Sylvester's law of inertia, the number of negative pivots
+    is the number of eigenvalues of H below mu, so all pivots > 0 is lambda_min > mu
+    (docs/design.md). A pivot that is exactly zero is reported as zero and its row is
+    left out of P (the matrix is then singular at mu).
+    """
+    return ldl_recursion(a, b, k, mu)[0]
+
+
+def ldl_recursion(a, b, k, mu: float = 0.0):
+    """(D (n,), C (n, 4), P (n, 4, 4)) of :func:`ldl_pivots`: the pivots, the multiplier
+    vectors c_e and the state P_e *before* joint e (P_0 = 0): the values of the lifted
+    stability constraints of :func:`mcr_opt.model_symbolic.lifted_pivot_residuals`."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    k = np.asarray(k, dtype=float).reshape(-1)
+    n = len(k)
+    P = np.zeros((4, 4))
+    D, C, Ps = np.empty(n), np.zeros((n, 4)), np.empty((n, 4, 4))
+    for e in range(n):
+        Ps[e] = P
+        Pa = P @ a[e]
+        D[e] = k[e] - mu + a[e] @ b[e] - a[e] @ Pa
+        if D[e] != 0.0:
+            C[e] = (b[e] - Pa) / D[e]
+            P = P + D[e] * np.outer(C[e], C[e])
+    return D, C, Ps
+
+
 def energy_gradient(q, k, m_body, B, frames=None):
     """(U, grad) of the chain energy, without the Hessian (O(n))."""
     q = np.asarray(q, dtype=float).reshape(-1, 3)
@@ -208,15 +263,7 @@ def energy_derivatives(q, k, m_body, B, symmetric: bool = True, frames=None):
     U = 0.5 * float(k @ qf**2) - mB
     grad = k * qf - tau
     ne = len(qf)
-    wb = axes @ B
-    wm = np.einsum("ej,ej->e", axes, M)
-    # -a_e, so that the product is -d tau / dq directly (built contiguous, then joined:
-    # cheaper than writing into column slices)
-    a3 = np.multiply.outer(wm, B)
-    a3 += (M @ B)[:, None] * axes
-    a3 -= M * wb[:, None]
-    a = np.concatenate((a3, -wm[:, None]), axis=1)
-    b = np.concatenate((axes, wb[:, None]), axis=1)
+    a, b = _generators(axes, M, B)
     H = a @ b.T  # -d tau_e / d q_f, valid for f <= e
     H.flat[::ne + 1] += k
     if symmetric:

@@ -66,3 +66,123 @@ def chain_functions(n: int) -> dict[str, ca.Function]:
         "hessian": ca.Function("hessian", args, [H], names, ["H"], {"cse": True}),
         "points": ca.Function("points", [q, lengths], [pts], ["q", "l"], ["points"]),
     }
+
+
+def symbolic_generators(q, m_body, B):
+    """CasADi (a, b), each 3n x 4: the Hessian's magnetic part, -d tau_e/d q_f = a_e . b_f
+    for f <= e, as :func:`mcr_opt.model.hessian_generators` (same formula, same signs)."""
+    n = q.shape[0] // 3
+    r = ca.SX.eye(3)
+    axes, m_world = [], []
+    for i in range(n):
+        rx = r @ _ca_rot(0, q[3 * i])
+        rxy = rx @ _ca_rot(1, q[3 * i + 1])
+        axes += [r[:, 0], rx[:, 1], rxy[:, 2]]  # each elementary axis before it turns
+        r = rxy @ _ca_rot(2, q[3 * i + 2])
+        m_world.append(r @ m_body[3 * i:3 * i + 3])
+    distal = [None] * n
+    acc = ca.SX.zeros(3, 1)
+    for i in reversed(range(n)):
+        acc = acc + m_world[i]
+        distal[i] = acc
+    a_rows, b_rows = [], []
+    for e, w in enumerate(axes):
+        M = distal[e // 3]
+        wb, wm = ca.dot(w, B), ca.dot(w, M)
+        a3 = wm * B + ca.dot(M, B) * w - M * wb
+        a_rows.append(ca.vertcat(a3, -wm).T)
+        b_rows.append(ca.vertcat(w, wb).T)
+    return ca.vertcat(*a_rows), ca.vertcat(*b_rows)
+
+
+def symbolic_pivots(a, b, k, mu, eps: float = 0.0):
+    """The LDL^T pivots of H - mu I as CasADi expressions: the O(n) recursion of
+    :func:`mcr_opt.model.ldl_pivots` (a 4x4 state carried from the base).
+
+    The recursion divides by each pivot, so as constraints its later pivots have poles
+    where an earlier one crosses zero, and a solver started at an unstable design would
+    have to cross them. With ``eps`` > 0 the division is regularised, 1/D ->
+    D / (D^2 + eps^2): smooth everywhere, the same inertia wherever every |D| >> eps, and
+    within (eps/D)^2 of the exact pivots there (so a constraint D >= 10 eps holds the
+    exact pivots to 1 %).
+    """
+    P = ca.SX.zeros(4, 4)
+    D = []
+    for e in range(a.shape[0]):
+        ae, be = a[e, :].T, b[e, :].T
+        Pa = P @ ae
+        d = k[e] - mu + ca.dot(ae, be) - ca.dot(ae, Pa)
+        r = be - Pa
+        P = P + (r @ r.T) * (1 / d if eps == 0 else d / (d * d + eps * eps))
+        D.append(d)
+    return ca.vertcat(*D)
+
+
+@lru_cache(maxsize=None)
+def pivot_function(n: int, eps: float = 0.0) -> ca.Function:
+    """pivots(q, m, k, B, mu) -> the n*3 LDL^T pivots of the energy Hessian minus mu I
+    (regularised by ``eps``, see :func:`symbolic_pivots`)."""
+    q, m, k, B, mu = _pivot_args(n)
+    a, b = symbolic_generators(q, m, B)
+    return ca.Function("pivots", [q, m, k, B, mu], [symbolic_pivots(a, b, k, mu, eps)],
+                       ["q", "m", "k", "B", "mu"], ["D"])
+
+
+@lru_cache(maxsize=None)
+def lifted_pivot_function(n: int) -> ca.Function:
+    """lifted_pivots(q, m, k, B, mu, d, c, P) -> the residuals of
+    :func:`lifted_pivot_residuals` for an n-link chain (3n joints): d (3n) the pivots,
+    c (12n) the multipliers (4 per joint), P (10 (3n - 1)) the packed symmetric 4x4
+    states after every joint but the last."""
+    q, m, k, B, mu = _pivot_args(n)
+    ne = 3 * n
+    d, c, P = ca.SX.sym("d", ne), ca.SX.sym("c", 4 * ne), ca.SX.sym("P", 10 * (ne - 1))
+    a, b = symbolic_generators(q, m, B)
+    return ca.Function("lifted_pivots", [q, m, k, B, mu, d, c, P],
+                       [lifted_pivot_residuals(a, b, k, mu, d, ca.reshape(c, 4, ne).T, P)],
+                       ["q", "m", "k", "B", "mu", "d", "c", "P"], ["residuals"])
+
+
+PACKED = [(i, j) for i in range(4) for j in range(i, 4)]  # a symmetric 4x4, packed as 10
+
+
+def unpack_symmetric(v):
+    """A symmetric 4x4 CasADi matrix from its 10 packed entries (:data:`PACKED`)."""
+    M = ca.SX.zeros(4, 4)
+    for s, (i, j) in enumerate(PACKED):
+        M[i, j] = v[s]
+        M[j, i] = v[s]
+    return M
+
+
+def lifted_pivot_residuals(a, b, k, mu, d, c, P_packed):
+    """The pivot recursion with every quantity it carries as an unknown.
+
+    Written as explicit functions of the design, the later pivots have poles where an
+    earlier one crosses zero, and their derivatives grow like 1/D near an active
+    stability constraint: an ill-conditioned single shooting of the recursion. Lifted
+    like a multiple shooting, joint e contributes the local polynomial residuals
+    d_e - (k_e - mu + a_e . b_e - a_e^T P_e a_e), d_e c_e - (b_e - P_e a_e) and
+    P_(e+1) - (P_e + d_e c_e c_e^T), P_0 = 0: no division, 15 unknowns per joint (O(n);
+    a Cholesky factor has O(n^2)), banded Jacobians. Where they vanish, d are the exact
+    pivots of H - mu I, so d >= 0 (a bound) is lambda_min(H) >= mu.
+    """
+    ne = a.shape[0]
+    P = ca.SX.zeros(4, 4)
+    out = []
+    for e in range(ne):
+        ae, be, ce = a[e, :].T, b[e, :].T, c[e, :].T
+        Pa = P @ ae
+        out.append(d[e] - (k[e] - mu + ca.dot(ae, be) - ca.dot(ae, Pa)))
+        out.append(d[e] * ce - (be - Pa))
+        if e < ne - 1:
+            nxt = unpack_symmetric(P_packed[10 * e:10 * e + 10])
+            update = P + d[e] * (ce @ ce.T)
+            out.append(ca.vertcat(*[nxt[i, j] - update[i, j] for i, j in PACKED]))
+            P = nxt
+    return ca.vertcat(*out)
+
+
+def _pivot_args(n: int):
+    return (ca.SX.sym("q", 3 * n), ca.SX.sym("m", 3 * n), ca.SX.sym("k", 3 * n), ca.SX.sym("B", 3),
+            ca.SX.sym("mu"))

@@ -348,3 +348,61 @@ def test_lower_triangle_hessian_and_gradient_only(n, seed):
     assert U3 == pytest.approx(U, rel=1e-14)
     np.testing.assert_allclose(g3, g, rtol=0, atol=1e-14 * np.max(np.abs(g)))
     assert model.energy(q, k, m, B, frames=model.elementary_frames(q)) == model.energy(q, k, m, B)
+
+
+# --- the Hessian's semiseparable structure and its O(n) pivots ----------------------------
+PIVOT_RTOL = 1e-10  # O(n) recursion vs a dense Cholesky: round-off of a few 4x4 products per joint
+
+
+def _random_chain(n, seed, scale=1.0):
+    rng = np.random.default_rng(seed)
+    return (rng.normal(0, 0.6, (n, 3)), rng.uniform(0.5, 2.0, (n, 3)), scale * rng.normal(0, 1, (n, 3)),
+            rng.normal(0, 1, 3))
+
+
+@pytest.mark.parametrize("n, seed", [(1, 0), (4, 1), (30, 2)])
+def test_hessian_generators_rebuild_the_hessian(n, seed):
+    q, k, m, B = _random_chain(n, seed)
+    a, b, kk = model.hessian_generators(q, k, m, B)
+    H_lower = np.tril(a @ b.T) + np.diag(kk)
+    H = H_lower + np.tril(H_lower, -1).T
+    np.testing.assert_allclose(H, model.energy_derivatives(q, k, m, B)[2], rtol=0, atol=1e-12 * np.abs(H).max())
+
+
+@pytest.mark.parametrize("n, seed", [(3, 3), (30, 4)])
+def test_ldl_pivots_equal_the_cholesky_diagonal_squared(n, seed):
+    """Where H - mu I is positive definite, its pivots are diag(L)^2 of numpy's Cholesky."""
+    q, k, m, B = _random_chain(n, seed, scale=0.3)
+    H = model.energy_derivatives(q, k, m, B)[2]
+    mu = np.linalg.eigvalsh(H)[0] - 0.05
+    pivots = model.ldl_pivots(*model.hessian_generators(q, k, m, B), mu)
+    L = np.linalg.cholesky(H - mu * np.eye(len(H)))
+    np.testing.assert_allclose(pivots, np.diag(L) ** 2, rtol=PIVOT_RTOL)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_negative_pivots_count_the_eigenvalues_below_mu(seed):
+    """Sylvester's law of inertia: as many negative pivots as eigenvalues below mu, for
+    shifts between the eigenvalues of an indefinite chain Hessian."""
+    q, k, m, B = _random_chain(20, 10 + seed, scale=2.0)
+    H = model.energy_derivatives(q, k, m, B)[2]
+    w = np.linalg.eigvalsh(H)
+    a, b, kk = model.hessian_generators(q, k, m, B)
+    for mu in 0.5 * (w[:-1] + w[1:])[:: 7]:
+        assert np.sum(model.ldl_pivots(a, b, kk, mu) < 0) == np.sum(w < mu)
+
+
+@pytest.mark.parametrize("n, seed", [(1, 5), (6, 6)])
+def test_symbolic_pivots_and_lifted_residuals_match_numpy(n, seed):
+    """The CasADi recursion gives the numpy pivots, and the lifted residuals vanish at the
+    numpy recursion's own (D, c, P): the stability constraints mean what they say."""
+    q, k, m, B = _random_chain(n, seed, scale=0.3)
+    a, b, kk = model.hessian_generators(q, k, m, B)
+    mu = 0.1
+    D, C, P = model.ldl_recursion(a, b, kk, mu)
+    args = (q.reshape(-1), m.reshape(-1), k.reshape(-1), B, mu)
+    np.testing.assert_allclose(np.array(model_symbolic.pivot_function(n)(*args)).ravel(), D,
+                               rtol=PIVOT_RTOL, atol=PIVOT_RTOL)
+    packed = np.array([[Pe[i, j] for i, j in model_symbolic.PACKED] for Pe in P[1:]]).reshape(-1)
+    residuals = np.array(model_symbolic.lifted_pivot_function(n)(*args, D, C.reshape(-1), packed)).ravel()
+    assert np.max(np.abs(residuals)) < 1e-12 * max(1.0, np.abs(D).max())

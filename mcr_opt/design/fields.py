@@ -72,6 +72,22 @@ class FieldParametrization:
     def change_offset(self) -> np.ndarray:
         return self._row_difference() @ self.c
 
+    def distinct_changes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(C, c) of :meth:`change_matrix` / :meth:`change_offset` with repeated rows kept
+        once: with ``steps`` every row between two design steps changes the field by the
+        same amount, and a limit stated many times over makes the constraint Jacobian
+        rank-deficient where it is active. Rows that cannot vary (no variables) are dropped."""
+        C, c = self.change_matrix(), self.change_offset()
+        keep, seen = [], set()
+        for i in range(len(C)):
+            if not np.any(C[i]):
+                continue
+            key = (np.round(C[i], 12).tobytes(), round(float(c[i]), 15))
+            if key not in seen:
+                seen.add(key)
+                keep.append(i)
+        return C[keep], c[keep]
+
     def _row_difference(self) -> np.ndarray:
         """F_r - F_(r-1) of the stacked row fields, F_0 = 0."""
         return np.eye(3 * self.rows) - np.eye(3 * self.rows, k=-3)

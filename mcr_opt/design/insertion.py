@@ -39,7 +39,11 @@ from .residual import ResidualNLP
 from .solver_options import ipopt_options
 
 STAGE1_MARGIN = 0.05  # link-level stability margin of the starting design (residual NLP)
-MARGIN = 0.1  # row eigenvalue margin, in units of the mean bending joint stiffness
+# Row stability margin as a fraction of the segmented chain's zero-field smallest
+# eigenvalue (S k_min for S segments per link): the robot must keep this fraction of the
+# stiffness it has without a field, in every row. (Stated in units of k_bar it would be
+# 1 % of that eigenvalue, a margin that never binds.)
+MARGIN_FRACTION = 0.1
 JUMP_LIMIT_RAD = np.radians(6.0)  # RMS joint-angle change per row that counts as a snap
 FIELD_STEP_MT_PER_MM = 1.5  # rows parametrization: field change that costs like 1 mm
 TIKHONOV = 1e-3
@@ -50,6 +54,14 @@ ROBUST_MAX_ITER = 15  # IPOPT iterations per round (from a good nominal design)
 INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3,
                    "acceptable_obj_change_tol": 1e-3,
                    "mu_strategy": "adaptive", "bound_push": 1e-6, "bound_frac": 1e-6}
+
+
+def row_margin(problem) -> float:
+    """The rows' eigenvalue margin in the replay's units (smallest Hessian eigenvalue / k_bar):
+    :data:`MARGIN_FRACTION` of the segmented chain's zero-field smallest eigenvalue."""
+    robot = problem.robot
+    zero_field = problem.segments_per_link * float(np.min(robot.joint_stiffness_table)) / robot.mean_bending_stiffness
+    return MARGIN_FRACTION * zero_field
 
 
 class _ModelFunction(ca.Callback):
@@ -132,13 +144,15 @@ class InsertionNLP:
     """Built once per problem shape and set of conditions; solved from many starts."""
 
     def __init__(self, problem, fields, profile, conditions=(NOMINAL,), objective=None, *,
-                 margin: float = MARGIN, jump_limit_rad: float = JUMP_LIMIT_RAD, max_iter: int | None = None):
+                 margin: float | None = None, jump_limit_rad: float = JUMP_LIMIT_RAD,
+                 max_iter: int | None = None):
+        margin = row_margin(problem) if margin is None else margin
         self.problem, self.fields, self.profile = problem, fields, profile
         self.conditions = tuple(conditions)
         self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin)
         m = self.model
         K = len(self.conditions)
-        self.block = m.n_res + m.rows + (m.rows - 1)  # outputs per condition
+        self.block = m.n_res + m.rows + m.n_jump  # outputs per condition
         self.n_out = K * self.block
         self._fn = _ModelFunction("insertion_model", self)
 
@@ -169,17 +183,24 @@ class InsertionNLP:
         if fields.n_vars and fields.name == "rows":
             w = 1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)
             f += 0.5 * ca.sumsqr(w * ca.mtimes(ca.DM(fields.change_matrix()[3:]), b))
-        # a tie-break toward weaker fields: it also gives the one exact invariance of the
-        # model (found in the Gauss-Newton spectrum) curvature, so IPOPT needs no
-        # inertia correction; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
-        f += 0.5 * TIKHONOV * ca.sumsqr(theta)
+        # a tie-break toward weaker fields; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
+        f += 0.5 * TIKHONOV * ca.sumsqr(b)
+        # |p_i| is a gauge (the model normalises each link's direction). Fixed by a penalty,
+        # not by unit equalities: their multipliers would add an indefinite curvature
+        # (-2 lambda I) on p during the iterations, and cancel any tie-break on p.
         unit = profile.unit_residuals(p)
-        if unit:  # |p_i| is a gauge (the model normalises each link's direction): fix it
-            cons.append((ca.vertcat(*unit), 0.0, 0.0))
+        if unit:
+            f += 0.5 * ca.sumsqr(ca.vertcat(*unit))
+        # a planar path's rotation gauge (all directions and fields turned together about
+        # the bending axis leave every planar equilibrium unchanged): a tie-break that is
+        # not invariant to it makes the minimiser isolated
+        gauge = profile.gauge_component(problem)
+        if gauge is not None:
+            f += 0.5 * TIKHONOV * p[gauge] ** 2
         if fields.n_vars:
             dB = problem.max_field_change_T
-            change = ca.mtimes(ca.DM(fields.change_matrix()), b) + ca.DM(fields.change_offset())
-            cons.append((change, -dB, dB))
+            C, c0 = fields.distinct_changes()  # each limit once (LICQ)
+            cons.append((ca.mtimes(ca.DM(C), b) + ca.DM(c0), -dB, dB))
         x = ca.vertcat(theta, *[v for v, *_ in extra_vars])
         g = ca.vertcat(*[c for c, _, _ in cons])
         self.lbg = np.concatenate([np.broadcast_to(lo, (c.numel(),)) for c, lo, _ in cons])
@@ -246,7 +267,7 @@ class InsertionFormulation(Formulation):
         self.conditions = tuple(conditions) if conditions else (NOMINAL,)
         self.objective = problem.robust.robust_objective if problem.robust is not None else None
         self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1])
-        self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=MARGIN)
+        self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         self._robust_nlps: dict = {}
 
     @property

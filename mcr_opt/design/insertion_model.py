@@ -15,8 +15,10 @@ What it returns, per condition:
   polyline (weight ``w_between``: follow-the-leader, the body should slide along the
   duct), in mm;
 - ``eig``: every row's smallest energy-Hessian eigenvalue / k_bar (stability margin);
-- ``jump``: every row's mean squared joint-angle change from the previous row, with the
-  new segment emerging at zero [rad^2]: a snap onto another branch is a jump.
+- ``jump``: per row and per link that is out, the mean squared joint-angle change of
+  that link's segments from the previous row, with a new segment emerging at zero
+  [rad^2]: a snap onto another branch is a jump. Per link, so that one link's snap is
+  not averaged away over the whole chain.
 
 Derivatives are exact, by the implicit-function theorem at each row's equilibrium
 g(q*, theta) = 0: dq*/dtheta = -H^-1 dg/dtheta, with H the (positive definite) Hessian.
@@ -41,7 +43,6 @@ from .eigen import eigen_directional
 from .paths import path_points_base, path_points_world, polyline_point
 
 MM = 1e-3
-EIG_ACTIVE = 4.0  # eigenvalue gradients are computed below this many margins (cost)
 
 
 @dataclass
@@ -50,11 +51,11 @@ class ConditionEval:
 
     residuals: np.ndarray  # (n_res,) [mm]
     eig: np.ndarray  # (rows,) min Hessian eigenvalue / k_bar
-    jump: np.ndarray  # (rows - 1,) mean squared joint-angle change [rad^2]
+    jump: np.ndarray  # (n_jump,) per (row, link out) mean squared joint-angle change [rad^2]
     replay: ReplayResult
     J_residuals: np.ndarray | None = None  # (n_res, n_theta)
     J_eig: np.ndarray | None = None  # (rows, n_theta)
-    J_jump: np.ndarray | None = None  # (rows - 1, n_theta)
+    J_jump: np.ndarray | None = None  # (n_jump, n_theta)
 
 
 class InsertionModel:
@@ -74,6 +75,9 @@ class InsertionModel:
         self.path_world = path_points_world(problem)
         self.k_bar = robot.mean_bending_stiffness
         self.targets = self._targets(w_between)
+        # the (row, free-chain segment slice) of every per-link jump, rows 2.. (1-based)
+        self.jump_slices = [(r, sl) for r in range(2, self.rows + 1) for sl in self._link_slices(r)]
+        self.n_jump = len(self.jump_slices)
         self.n_res = sum(3 * len(t) for t in self.targets)
         self._cache: dict = {}
 
@@ -95,6 +99,15 @@ class InsertionModel:
                     world = pr.base_origin_m + pr.base_rotation @ polyline_point(P, l, a)
                     row.append((int(round(a / seg)), world, np.sqrt(weight / len(arcs))))
             out.append(row)
+        return out
+
+    def _link_slices(self, r: int) -> list[slice]:
+        """Free-chain segment slices (base first) of each link that is out at row r."""
+        first = self.n_total - r  # robot segment index of the free chain's base segment
+        out = []
+        for link in range(first // self.S, self.problem.robot.n_links):
+            lo, hi = max(link * self.S, first), (link + 1) * self.S
+            out.append(slice(lo - first, hi - first))
         return out
 
     # ----------------------------------------------------------------- pieces of theta
@@ -135,9 +148,9 @@ class InsertionModel:
                 res[i:i + 3] = w * (frame.points_m[col] - world) / MM
                 i += 3
         eig = np.array([f.min_hessian_eig for f in frames])
-        jump = np.array([np.mean((frames[r].joint_angles_rad - _emerged(frames[r - 1].joint_angles_rad,
-                                                                        len(frames[r].joint_angles_rad))) ** 2)
-                         for r in range(1, len(frames))])
+        deltas = {r: frames[r - 1].joint_angles_rad - _emerged(frames[r - 2].joint_angles_rad, r)
+                  for r in range(2, self.rows + 1)}
+        jump = np.array([np.mean(deltas[r][sl] ** 2) for r, sl in self.jump_slices])
         ev = ConditionEval(res, eig, jump, result)
         if jacobian:
             self._jacobians(ev, u, du_dp, cond)
@@ -152,9 +165,12 @@ class InsertionModel:
         A = cond.field_matrix
         J_res = np.zeros((self.n_res, n_theta))
         J_eig = np.zeros((self.rows, n_theta))
-        J_jump = np.zeros((self.rows - 1, n_theta))
+        J_jump = np.zeros((self.n_jump, n_theta))
         i = 0
         dq_prev = None
+        jumps = {}  # row -> [(index into jump, slice)]
+        for j, (r, sl) in enumerate(self.jump_slices):
+            jumps.setdefault(r, []).append((j, sl))
         for r, (frame, targets) in enumerate(zip(ev.replay.frames, self.targets), start=1):
             links = np.arange(n_total - r, n_total) // S
             k = robot.joint_stiffness_table[links] * S * cond.stiffness_scale
@@ -176,12 +192,14 @@ class InsertionModel:
             for col, world, w in targets:
                 J_res[i:i + 3] = w * (R0 @ dP[col] @ dq) / MM
                 i += 3
-            if ev.eig[r - 1] < EIG_ACTIVE * self.margin:
-                J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta)
+            J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta)
             if dq_prev is not None:
-                delta = (q - _emerged(ev.replay.frames[r - 2].joint_angles_rad, r)).reshape(-1)
+                delta = q - _emerged(ev.replay.frames[r - 2].joint_angles_rad, r)
                 shifted = np.vstack([np.zeros((3 * (r - len(dq_prev) // 3), n_theta)), dq_prev])
-                J_jump[r - 2] = 2.0 / delta.size * delta @ (dq - shifted)
+                d_delta = (dq - shifted).reshape(r, 3, n_theta)
+                for j, sl in jumps[r]:
+                    part = delta[sl]
+                    J_jump[j] = 2.0 / part.size * np.einsum("sa,sat->t", part, d_delta[sl])
             dq_prev = dq
         ev.J_residuals, ev.J_eig, ev.J_jump = J_res, J_eig, J_jump
 

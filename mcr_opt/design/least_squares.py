@@ -19,7 +19,7 @@ from scipy.optimize import least_squares
 from ..rig_errors import NOMINAL
 from .fields import field_parametrization_for
 from .formulation import DesignResult, Formulation
-from .insertion import FIELD_STEP_MT_PER_MM, JUMP_LIMIT_RAD, MARGIN, STAGE1_MARGIN
+from .insertion import FIELD_STEP_MT_PER_MM, JUMP_LIMIT_RAD, STAGE1_MARGIN, row_margin
 from .insertion_model import InsertionModel
 from .residual import ResidualNLP
 
@@ -35,7 +35,7 @@ class LeastSquaresFormulation(Formulation):
         self.profile = self.stage1.profile
         self.fields = field_parametrization_for(problem)
         self.conditions = tuple(conditions) if conditions else (NOMINAL,)
-        self.model = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=MARGIN)
+        self.model = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         rows_free = self.fields.name == "rows"
         self.smooth = (1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)) * self.fields.change_matrix()[3:] if rows_free else None
 
@@ -53,7 +53,7 @@ class LeastSquaresFormulation(Formulation):
         for s in range(K):
             ev = m.evaluate(theta, s, jacobian)
             w = 1.0 / np.sqrt(K)  # the mean of E over the conditions
-            hinge_eig = np.maximum(MARGIN - ev.eig, 0.0)
+            hinge_eig = np.maximum(self.model.margin - ev.eig, 0.0)
             hinge_jump = np.maximum(ev.jump - JUMP_LIMIT_RAD ** 2, 0.0) / JUMP_LIMIT_RAD ** 2
             parts += [w * ev.residuals, HINGE_WEIGHT * hinge_eig, HINGE_WEIGHT * hinge_jump]
             if jacobian:

@@ -6,9 +6,12 @@ limit). Objective: sum_t |lambda_t / k_bar|^2, with lambda_t = J^T tau - K q at 
 desired joint angles of step t (links N-t .. N-1 out, matching path joints 0 .. t-1).
 The rows between design steps follow the linear interpolation of the schedule.
 
-With ``stability_margin`` set, each design step also requires the scaled energy Hessian
-minus margin*I to be positive semidefinite, as H/k_bar - margin*I = L L^T with L lower
-triangular: cheap at the link level, and the start of the ``insertion`` formulation.
+With ``stability_margin`` set, each design step also requires the energy Hessian's
+smallest eigenvalue to be at least margin * k_bar (k_bar the mean bending joint stiffness,
+the zero-field eigenvalue of the link chain), as 3t smooth inequalities: every LDL^T
+pivot of H - margin k_bar I is >= 0 (Sylvester's law of inertia; the O(n) recursion of
+:func:`mcr_opt.model_symbolic.symbolic_pivots`, no factor variables). That is the start
+of the ``insertion`` formulation.
 It only asks that the desired shapes be (stable) equilibria; whether the rig's 1 mm rows
 get from one to the next on that branch is what ``insertion`` adds.
 """
@@ -28,6 +31,9 @@ from .fields import FixedField, Steps
 from .formulation import DesignResult, Formulation
 from .magnetization import profile_for
 from .solver_options import ipopt_options
+
+PIVOT_FLOOR = 0.01  # pivots >= this (units of k_bar): keeps the multipliers c = r / d bounded
+START_PIVOT = 0.05  # a start's fields are halved until every pivot is >= this (units of k_bar)
 
 
 @lru_cache(maxsize=None)
@@ -53,14 +59,19 @@ class ResidualNLP:
         R0 = problem.base_rotation
         options = ipopt_options(problem)
 
-        # the Cholesky factor variables of the stability constraints follow p and b
-        self._chol_slices = []
-        offset = self.profile.n_vars + self.fields.n_vars
+        # the pivot recursion in units where it is O(1): H / k_bar, the field in units of
+        # the coil limit s (a's and b's fourth components then carry |m| s / k_bar and B / s)
+        self._s = problem.max_field_T
+        self._k_tilde = robot.joint_stiffness_table.reshape(-1) / self.k_bar
+        self.n_design = self.profile.n_vars + self.fields.n_vars
+        # after p and b: per design step t, the lifted recursion's d (3t), c (12t), P (10 (3t - 1))
+        self._lifted = []
+        offset = self.n_design
         if stability_margin is not None:
             for t in self.steps:
-                d = 3 * t
-                self._chol_slices.append((offset, offset + d * (d + 1) // 2, d))
-                offset += d * (d + 1) // 2
+                size = 15 * 3 * t - 10
+                self._lifted.append((t, offset))
+                offset += size
         self.n_x = offset
 
         def build() -> ca.Function:
@@ -71,26 +82,20 @@ class ResidualNLP:
             q_path = problem.path_joint_angles_rad
             J = 0
             cons = list(self.profile.unit_residuals(p))
-            chol_vars = []
+            lifted = []
             for t in self.steps:
                 fns = model_symbolic.chain_functions(t)
                 B_base = affine(R0.T, self.fields.fields_at_rows(b, [t * S]))
                 args = (q_path[:t].reshape(-1), m_all[3 * (n - t):], k_all[3 * (n - t):], B_base)
                 J += ca.sumsqr(fns["residual"](*args) / self.k_bar)
                 if stability_margin is not None:
-                    H = fns["hessian"](*args) / self.k_bar
-                    d = 3 * t
-                    L = ca.SX.sym(f"L{t}", d * (d + 1) // 2)
-                    Lm = ca.SX.zeros(d, d)
-                    pos = 0
-                    for i in range(d):
-                        for j in range(i + 1):
-                            Lm[i, j] = L[pos]
-                            pos += 1
-                    resid = H - stability_margin * ca.SX.eye(d) - ca.mtimes(Lm, Lm.T)
-                    cons += [resid[i, j] for i in range(d) for j in range(i + 1)]
-                    chol_vars.append(L)
-            x = ca.vertcat(p, b, *chol_vars)
+                    ne = 3 * t
+                    d, c, P = ca.SX.sym(f"d{t}", ne), ca.SX.sym(f"c{t}", 4 * ne), ca.SX.sym(f"P{t}", 10 * (ne - 1))
+                    cons.append(model_symbolic.lifted_pivot_function(t)(
+                        args[0], args[1] * (self._s / self.k_bar), self._k_tilde[3 * (n - t):], B_base / self._s,
+                        stability_margin, d, c, P))
+                    lifted += [d, c, P]
+            x = ca.vertcat(p, b, *lifted)
             assert x.numel() == self.n_x
             g = ca.vertcat(*cons) if cons else ca.SX(0, 1)
             return ca.nlpsol("residual", "ipopt", {"x": x, "f": J, "g": g}, options)
@@ -104,25 +109,60 @@ class ResidualNLP:
              "path_joint_angles_rad": problem.path_joint_angles_rad, "design_steps": problem.design_steps,
              "increment_m": problem.increment_m, "base_rotation": problem.base_rotation,
              "stability_margin": stability_margin, "options": options}, build)
-        n_box = self.profile.n_vars + self.fields.n_vars
         self.lbx = np.full(self.n_x, -np.inf)
         self.ubx = np.full(self.n_x, np.inf)
-        self.lbx[:n_box], self.ubx[:n_box] = -1.0, 1.0
+        self.lbx[:self.n_design], self.ubx[:self.n_design] = -1.0, 1.0
+        for t, offset in self._lifted:  # the pivots d > 0: lambda_min > margin k_bar
+            self.lbx[offset:offset + 3 * t] = PIVOT_FLOOR
 
     @property
     def sample_dim(self) -> int:
         return self.profile.sample_dim + self.fields.sample_dim
 
     def start(self, unit_sample: np.ndarray) -> np.ndarray:
-        """x0 from uniform samples in [0, 1)^sample_dim."""
+        """x0 from uniform samples in [0, 1)^sample_dim (with the lifted pivots filled in)."""
         nu = self.profile.sample_dim
         x0 = np.zeros(self.n_x)
         x0[:self.profile.n_vars] = self.profile.random_start(unit_sample[:nu])
-        x0[self.profile.n_vars:self.profile.n_vars + self.fields.n_vars] = \
-            self.fields.random_start(unit_sample[nu:nu + self.fields.n_vars])
-        for lo, hi, d in self._chol_slices:
-            x0[lo:hi] = [1.0 if i == j else 0.0 for i in range(d) for j in range(i + 1)]
+        x0[self.profile.n_vars:self.n_design] = self.fields.random_start(unit_sample[nu:nu + self.fields.n_vars])
+        if self.margin is not None:
+            x0 = self._stable_start(x0)
         return x0
+
+    def _recursions(self, x) -> list:
+        """Per design step, (D, C, P) of the scaled pivot recursion at design x."""
+        pr, robot = self.problem, self.problem.robot
+        n, S, n_p = robot.n_links, pr.segments_per_link, self.profile.n_vars
+        u = self.profile.directions_array(x[:n_p])
+        m_tilde = robot.link_moment_Am2 * u * (self._s / self.k_bar)
+        k_tilde = self._k_tilde.reshape(-1, 3)
+        fields = self.fields.row_fields(x[n_p:self.n_design])
+        out = []
+        for t in self.steps:
+            B_tilde = pr.base_rotation.T @ fields[t * S - 1] / self._s
+            a, b, k = model.hessian_generators(pr.path_joint_angles_rad[:t], k_tilde[n - t:], m_tilde[n - t:], B_tilde)
+            out.append(model.ldl_recursion(a, b, k, self.margin))
+        return out
+
+    def _stable_start(self, x0: np.ndarray) -> np.ndarray:
+        """The start with its fields halved until every design step is stable with the
+        margin (zero field always is), and the lifted recursion's unknowns set to their
+        values there: every constraint then holds at the start."""
+        x = x0.copy()
+        n_p = self.profile.n_vars
+        if n_p:  # the unit constraints hold at the start too
+            u = self.profile.directions_array(x[:n_p])
+            x[:n_p] = self.profile.from_directions(u / np.linalg.norm(u, axis=1, keepdims=True))
+        for _ in range(30):
+            recursions = self._recursions(x)
+            if min(D.min() for D, _, _ in recursions) >= START_PIVOT:
+                break
+            x[n_p:self.n_design] *= 0.5
+        for (t, offset), (D, C, P) in zip(self._lifted, recursions):
+            ne = 3 * t
+            packed = np.array([[Pe[i, j] for i, j in model_symbolic.PACKED] for Pe in P[1:]]).reshape(-1)
+            x[offset:offset + 15 * ne - 10] = np.concatenate([np.maximum(D, PIVOT_FLOOR), C.reshape(-1), packed])
+        return x
 
     def solve(self, x0: np.ndarray):
         """(p, b, objective, success, iterations, status) from one start."""
@@ -156,8 +196,9 @@ class ResidualFormulation(Formulation):
         return DesignResult(self.profile.directions_array(p), self.fields.schedule(b), ok, status, f, iters)
 
 
-def step_diagnostics(problem, directions, step_fields_T):
-    """Per design step: |lambda| per joint [N m] and min Hessian eigenvalue / k_bar."""
+def step_diagnostics(problem, directions, step_fields_T, mu: float = 0.0):
+    """Per design step: |lambda| per joint [N m], min Hessian eigenvalue / k_bar, and the
+    LDL^T pivots of H / k_bar - mu I."""
     robot = problem.robot
     n = robot.n_links
     m_all = robot.link_moment_Am2 * np.asarray(directions).reshape(-1, 3)
@@ -171,5 +212,7 @@ def step_diagnostics(problem, directions, step_fields_T):
         out.append({"inserted_links": t, "field_T": np.asarray(B),
                     "joint_angles_desired_rad": q,
                     "residual_Nm": np.linalg.norm(lam, axis=1),
-                    "min_hessian_eig": float(np.linalg.eigvalsh(H)[0]) / robot.mean_bending_stiffness})
+                    "min_hessian_eig": float(np.linalg.eigvalsh(H)[0]) / robot.mean_bending_stiffness,
+                    "pivots": model.ldl_pivots(*model.hessian_generators(q, k_all[n - t:], m_all[n - t:], B_base),
+                                               mu * robot.mean_bending_stiffness) / robot.mean_bending_stiffness})
     return out
