@@ -1,4 +1,4 @@
-"""Closed loop (issue 11; docs/file-formats.md, points-v1): the points-v1 tracker, its faults, the
+"""Closed loop (docs/closed_loop.md; docs/file-formats.md, points-v1): the points-v1 tracker, its faults, the
 correction's limits, and the loop end to end on a simulated rig whose plant is the
 quasi-static replay driven by what the instruments received."""
 
@@ -177,6 +177,9 @@ def test_correction_never_exceeds_the_coil_limits(tmp_path):
         assert any("current" in e["closed_loop"]["limited"] for e in rows)
         steps = np.diff([e["closed_loop"]["correction_T"] for e in rows], axis=0)
         assert np.max(np.abs(steps)) <= 2e-3 + 1e-12  # the per-row limit of the correction
+        sched = np.array([r["field_T"] for r in json.loads(sol.read_text())["schedule"]])
+        sent = np.array([e["field_T"] for e in rows]) - sched  # what really went out
+        assert np.max(np.abs(np.diff(np.vstack([np.zeros(3), sent]), axis=0))) <= 2e-3 + 1e-12
 
 
 def test_controller_respects_limits_on_every_row(tmp_path):
@@ -196,7 +199,9 @@ def test_controller_respects_limits_on_every_row(tmp_path):
         ctl.sent(r, c.field_T)
 
 
-def test_late_correction_sends_the_scheduled_field(tmp_path, monkeypatch):
+def test_late_correction_goes_out_open_loop(tmp_path, monkeypatch):
+    """A correction later than its deadline is dropped: that row goes out open loop (the
+    last correction one row-limit step toward the schedule), and the next row corrects."""
     sol = small_solution(tmp_path)
     real = ClosedLoopController.step
 
@@ -211,11 +216,16 @@ def test_late_correction_sends_the_scheduled_field(tmp_path, monkeypatch):
     with sim:
         log = tmp_path / "run.jsonl"
         assert run(sol, write_rig(sim, tmp_path), log, "--closed-loop", sim=sim) == 0
-    rows = [e for e in read_log(log) if e["event"] == "row"]
-    sched = json.loads(sol.read_text())["schedule"]
-    assert rows[3]["closed_loop"]["status"].startswith("late")
-    assert rows[3]["field_T"] == sched[3]["field_T"]
-    assert rows[4]["closed_loop"]["status"] == "corrected" and rows[4]["field_T"] != sched[4]["field_T"]
+    entries = read_log(log)
+    rows = [e for e in entries if e["event"] == "row"]
+    sched = np.array([r["field_T"] for r in json.loads(sol.read_text())["schedule"]])
+    assert rows[3]["closed_loop"]["status"].startswith("open loop (late")
+    corr = np.array([e["field_T"] for e in rows]) - sched
+    expected = corr[2] - np.clip(corr[2], -2e-3, 2e-3)  # one step toward the schedule
+    np.testing.assert_allclose(corr[3], expected, atol=1e-12)
+    assert rows[4]["closed_loop"]["status"] == "corrected" and rows[4]["field_T"] != list(sched[4])
+    assert entries[-1]["closed_loop"] == {"closed_loop_rows": 19, "open_loop_rows": 1,
+                                          "open_loop_by_kind": {"late": 1}}
 
 
 # ----------------------------------------------------------------------------- end to end

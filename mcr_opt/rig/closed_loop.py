@@ -1,4 +1,4 @@
-"""Closed-loop field correction from the measured centreline (issue 11, docs/closed_loop.md).
+"""Closed-loop field correction from the measured centreline (docs/closed_loop.md).
 
 The robot model here is the replay's segmented chain (S segments per link, the same
 physics as :mod:`mcr_opt.simulate.replay`) run as a *twin* of the real robot inside the
@@ -24,8 +24,13 @@ controller. At every row the controller
    remaining error between the twin's predicted shape after this row and the reference
    (the design's own nominal replay at this row, and at the next rows' targets that this
    row's field moves), using the same sensitivities. The correction's change per row is
-   limited (``max_step_T``), every field component is clipped to the coil limit, and the
-   caller's current check must accept the result; otherwise the correction shrinks.
+   limited (``max_step_T``) on every path - correcting, a current limit that binds, and
+   :meth:`ClosedLoopController.fallback`, which ramps a correction back to the schedule
+   when a row has no usable measurement - every field component is clipped to the coil
+   limit, and the caller's current check must accept the result.
+
+Every stage of the arithmetic is checked finite (:class:`NonFinite`); a failed step
+leaves the estimator as it was.
 
 The insertion is never changed. Units inside: SI (m, T, rad); log values in mm and mT.
 """
@@ -41,6 +46,20 @@ from .. import model
 from ..simulate.replay import ChainDesign, Replayer, equilibrium
 
 MM = 1e-3
+
+
+class NonFinite(FloatingPointError):
+    """A stage of the controller's arithmetic gave a value that is not finite."""
+
+
+class NoSafeField(ArithmeticError):
+    """No field keeps both the coil limits and the row limit of the correction."""
+
+
+def _require_finite(where: str, *values) -> None:
+    for v in values:
+        if not np.all(np.isfinite(np.asarray(v, dtype=float))):
+            raise NonFinite(f"{where} is not finite")
 
 
 def resample_arcs(points, spacing: float, length: float | None = None) -> np.ndarray:
@@ -118,12 +137,12 @@ class Correction:
 
     field_T: np.ndarray  # to send
     scheduled_T: np.ndarray
-    fit_error_mm: float  # rms distance of the state estimate's points to the measured ones
-    twin_error_mm: float  # the same for the twin before the update (the innovation)
+    fit_error_mm: float | None  # rms distance of the state estimate's points to the measured ones
+    twin_error_mm: float | None  # the same for the twin before the update (the innovation); None: no measurement
     resynced: bool  # the twin was re-seated on the measured shape
     offset_T: np.ndarray  # current estimate of d
     scale: float  # current estimate of s
-    predicted_error_mm: float  # predicted rms error to the reference after this row
+    predicted_error_mm: float | None  # predicted rms error to the reference after this row
     limited: list = field(default_factory=list)  # which limits acted
     compute_s: float = 0.0
 
@@ -260,7 +279,38 @@ class ClosedLoopController:
 
     # ------------------------------------------------------------------ one row
     def step(self, r: int, measured_mm) -> Correction:
-        """Row r: the tracker's points (base frame, mm) measured before the row's field."""
+        """Row r: the tracker's points (base frame, mm) measured before the row's field,
+        already found plausible (:class:`mcr_opt.rig.plausibility.FramePlausibility`).
+
+        Raises :class:`NonFinite` (a FloatingPointError) when any stage of the arithmetic
+        (innovation, estimate, state fit, prediction, correction) is not finite, and
+        :class:`NoSafeField` when no field is within both the coil limits and the row
+        limit; on any exception the estimator's state is as before the call, so that the
+        caller can send :meth:`fallback` instead."""
+        saved = (self.theta.copy(), self.info.copy(), self.q.copy(), self.last_eig)
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # checked below
+                return self._step(r, measured_mm)
+        except BaseException:
+            self.theta, self.info, self.q, self.last_eig = saved
+            self._pending = None
+            raise
+
+    def fallback(self, r: int) -> Correction:
+        """Row r without a measurement (a missing or implausible reading, a correction
+        that was late or refused): the correction sent last moves toward zero (the
+        schedule) by at most ``max_step_T`` per axis, within the coil limits; so a
+        fallback ramps back over several rows instead of snapping."""
+        t0 = time.perf_counter()
+        _, B_sched = self.schedule[r]
+        limited: list = []
+        B = self._within_limits(B_sched, np.zeros(3), limited)
+        self._pending = None
+        return Correction(B, B_sched.copy(), None, None, False, self.theta[:3].copy(), float(self.theta[3]), None,
+                          sorted(set(limited)), time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ one row
+    def _step(self, r: int, measured_mm) -> Correction:
         t0 = time.perf_counter()
         s_prev = self.insertion
         s_r, B_sched = self.schedule[r]
@@ -288,6 +338,7 @@ class ClosedLoopController:
                 dtheta[3] = float(np.clip(dtheta[3], -0.03, 0.03))
                 self.theta = self.theta + dtheta
                 self.theta[3] = float(np.clip(self.theta[3], 0.5, 1.5))
+                _require_finite("the disturbance estimate", self.theta, info_new, twin_err)
                 self.info = info_new
                 # the twin at the new estimate: Newton from its current state
                 q_new, _ = self._settle(self.q, s_prev, self.B_sent)
@@ -301,6 +352,7 @@ class ClosedLoopController:
                     res = y[:n] - pts_new[:n]
                     fit_err = float(np.sqrt(np.mean(np.sum(res**2, axis=1)))) / MM
                     resynced = True
+                _require_finite("the state estimate", q_new, fit_err)
                 self.q = q_new
         # feed-forward: the field whose effect on the robot is the scheduled one
         s_hat, d_hat = self.theta[3], self.theta[:3]
@@ -335,10 +387,8 @@ class ClosedLoopController:
             mu = self.damping * (np.trace(JtJ) / 3 + 1e-12)
             dB = -np.linalg.solve(JtJ + mu * np.eye(3), J.T @ e)
         target_corr = B_ff - B_sched + dB
-        corr = self.correction + np.clip(target_corr - self.correction, -self.max_step_T, self.max_step_T)
-        if np.any(np.abs(target_corr - self.correction) > self.max_step_T):
-            limited.append("step")
-        B = self._within_limits(B_sched, corr, limited)
+        _require_finite("the predicted shape and correction", B_ff, q_pred, dB, pred_err, target_corr)
+        B = self._within_limits(B_sched, target_corr, limited)
         limited = sorted(set(limited))
         out = Correction(B, B_sched.copy(), fit_err, twin_err, resynced, d_hat.copy(), float(s_hat), pred_err,
                          limited)
@@ -346,18 +396,39 @@ class ClosedLoopController:
         out.compute_s = time.perf_counter() - t0
         return out
 
-    def _within_limits(self, B_sched, corr, limited) -> np.ndarray:
-        """The scheduled field plus as much of ``corr`` as the coil allows: each
-        component within max_field_T, and the currents accepted by ``allowed``."""
-        for _ in range(12):
-            B = np.clip(B_sched + corr, -self.max_field_T, self.max_field_T)
-            if np.any(B != B_sched + corr):
-                limited.append("field")
-            if self.allowed(B):
-                return B
-            limited.append("current")
-            corr = corr * 0.5
-        return B_sched.copy()  # checked at the door: always within the limits
+    def _within_limits(self, B_sched, target_corr, limited) -> np.ndarray:
+        """The field to send: ``B_sched`` plus the correction nearest ``target_corr`` that
+        keeps every limit. The correction moves from the one sent last by at most
+        ``max_step_T`` per axis on every path (the row limit), each field component stays
+        within max_field_T, and the currents must pass ``allowed``. When the current check
+        binds, the correction goes as far toward the target as it allows along the line
+        from the last correction (or, if that is no longer allowed under this row's
+        schedule, from one row-limit step toward the schedule): the feasible set is convex,
+        so the search is a bisection. Raises :class:`NoSafeField` if neither is allowed."""
+        prev, step = self.correction, self.max_step_T
+        corr = prev + np.clip(target_corr - prev, -step, step)
+        if np.any(np.abs(target_corr - prev) > step):
+            limited.append("step")
+        clipped = np.clip(B_sched + corr, -self.max_field_T, self.max_field_T) - B_sched
+        if np.any(clipped != corr):
+            limited.append("field")
+            corr = np.clip(clipped, prev - step, prev + step)
+        if self.allowed(self._field(B_sched, corr)):
+            return self._field(B_sched, corr)
+        limited.append("current")
+        for anchor in (prev, prev - np.clip(prev, -step, step)):
+            if not self.allowed(self._field(B_sched, anchor)):
+                continue
+            lo, hi = 0.0, 1.0  # the allowed part of anchor -> corr is [0, t*]
+            for _ in range(20):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if self.allowed(self._field(B_sched, anchor + mid * (corr - anchor))) else (lo, mid)
+            return self._field(B_sched, anchor + lo * (corr - anchor))
+        raise NoSafeField(f"no field within the coil limits is within {step * 1e3:g} mT per axis of the "
+                          f"last correction {np.round(prev * 1e3, 3).tolist()} mT")
+
+    def _field(self, B_sched, corr) -> np.ndarray:
+        return np.clip(B_sched + corr, -self.max_field_T, self.max_field_T)
 
     def _fit_state(self, q0, insertion, y, iterations: int = 3):
         """Joint angles that best fit the points (Gauss-Newton, Levenberg damping, a weak

@@ -76,8 +76,12 @@ def run(args) -> int:
     coils = shutdown_summary(outcome.shutdown)
     log_note = f"log {log_path}" if not (outcome.log_error or log.broken) else \
         f"log {log_path} incomplete ({outcome.log_error or log.broken})"
+    loop = ""
+    if outcome.closed_loop:  # the rows that really were closed loop (docs/closed_loop.md)
+        c = outcome.closed_loop
+        loop = f" ({c['closed_loop_rows']} closed loop, {c['open_loop_rows']} open loop)"
     if outcome.status == "completed" and not log.broken:
-        _say(f"mcr-opt run: {outcome.rows_done} rows done, {coils}", sys.stdout)
+        _say(f"mcr-opt run: {outcome.rows_done} rows done{loop}, {coils}", sys.stdout)
     else:
         at = "" if outcome.row_in_progress is None else f" at row {outcome.row_in_progress}"
         _say(f"mcr-opt run: {outcome.status}{at} after {outcome.rows_done} rows: {outcome.reason}; "

@@ -17,6 +17,7 @@ from ..errors import InputError
 from ..fileio import Section, check_array, check_number, read_json, read_toml
 from .coil import CoilModel, read_coil_file, read_coil_table
 from .protocols import Inserter, Supply, Tracker, format_current, protocol_class
+from .readings import TrackerPolicy, read_tracker_policy
 
 AXES = ("x", "y", "z")
 # A nanotesla of slack, so that a field written exactly at the limit (0.03 T against
@@ -51,6 +52,7 @@ class RigConfig:
     tracker: DeviceConfig | None = None  # [tracker] (docs/file-formats.md, points-v1), optional
     max_correction_step_mT: float = 2.0  # [closed_loop]: largest change of the correction per row
     correction_deadline: float = 0.5  # [closed_loop]: fraction of the period a correction may take
+    tracker_policy: TrackerPolicy = TrackerPolicy()  # [tracker]: plausibility, budget, missing readings
 
     @property
     def devices(self) -> tuple[DeviceConfig, ...]:
@@ -137,10 +139,11 @@ def read_rig(path) -> RigConfig:
     timeout = timing.number("reply_timeout_s", 1.0, min=0, min_exclusive=True, max=60)
     timing.finish()
 
-    tracker = None
+    tracker, tracker_policy = None, TrackerPolicy()
     if top.has("tracker"):
         tr = top.sub("tracker", required=True)
         tracker = _device(tr, "tracker", Tracker, "points-v1", 115200)
+        tracker_policy = read_tracker_policy(tr, 1.0 / rate_hz)
         tr.finish()
     cl = top.sub("closed_loop")
     max_step = cl.number("max_correction_step_mT", 2.0, min=0, min_exclusive=True, max=30)
@@ -159,7 +162,8 @@ def read_rig(path) -> RigConfig:
                      max_field_mT=max_field, supplies=tuple(supplies), inserter=inserter,
                      steps_per_mm=steps_per_mm, max_increment_mm=max_inc, rate_hz=rate_hz,
                      reply_timeout_s=timeout, readback=readback, readback_tolerance_A=tol,
-                     tracker=tracker, max_correction_step_mT=max_step, correction_deadline=deadline)
+                     tracker=tracker, max_correction_step_mT=max_step, correction_deadline=deadline,
+                     tracker_policy=tracker_policy)
 
 
 def check_currents(currents, rig: RigConfig) -> str | None:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import AXES, RigConfig, Row, check_currents, check_field
+from .readings import MissingReadings, TrackerReadings
 from .transport import BadReply, DryLink, RigFault, SerialLink, Stopped
 
 
@@ -40,6 +41,7 @@ class Outcome:
     shutdown: dict = field(default_factory=dict)  # device -> "ok" or what failed
     idn: dict = field(default_factory=dict)
     log_error: str | None = None  # why the run log is incomplete (None: every line written)
+    closed_loop: dict | None = None  # closed-loop runs: rows really closed loop, open ones by kind
 
 
 class LogFailed(RigFault):
@@ -63,7 +65,7 @@ class RunLog:
     def write(self, event: str, **fields) -> None:
         if self.broken:
             raise LogFailed(f"run log {self.path}: not written since an earlier failure ({self.broken})")
-        line = json.dumps({"event": event, **fields}) + "\n"
+        line = _json_line({"event": event, **fields})
         try:
             self._fh.write(line)
             self._fh.flush()  # to the OS: a killed run keeps every row written so far
@@ -76,6 +78,25 @@ class RunLog:
             self._fh.close()
         except OSError as exc:  # the buffered tail could not be written: already reported
             self.broken = self.broken or (exc.strerror or str(exc))
+
+
+def _json_line(obj) -> str:
+    """One valid JSON line: a value that is not finite (never meant to be there) is
+    written as null, never as the ``Infinity``/``NaN`` that JSON does not have."""
+    try:
+        return json.dumps(obj, allow_nan=False) + "\n"
+    except ValueError:
+        return json.dumps(_finite_or_null(obj), allow_nan=False) + "\n"
+
+
+def _finite_or_null(obj):
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_null(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
 
 
 # Signals whose default action ends the process (Term or Core) and that a program may
@@ -165,7 +186,9 @@ class Runner:
         if controller is not None and rig.tracker is None:
             raise ValueError("a closed-loop run needs a [tracker] in the rig file")
         self.tracker = None
-        self._tracker_errors = 0
+        self.readings: TrackerReadings | None = None  # the tracker's reads, checked (readings.py)
+        self.missing = MissingReadings(rig.tracker_policy) if controller is not None else None
+        self._inserted_steps = 0
         self.rows = rows
         self.link_factory = link_factory
         self.log = log
@@ -206,10 +229,13 @@ class Runner:
             out.shutdown = self.shutdown()
             for link in self.links.values():
                 link.close()
+            if self.missing is not None:
+                out.closed_loop = self.missing.summary()
             try:
                 self._write("end", outcome=out.status, reason=out.reason, rows_done=out.rows_done,
                             row_in_progress=out.row_in_progress, shutdown=out.shutdown,
-                            exit_code=out.exit_code, t_s=self._elapsed())
+                            exit_code=out.exit_code, t_s=self._elapsed(),
+                            **({"closed_loop": out.closed_loop} if out.closed_loop else {}))
             except LogFailed as exc:
                 out.log_error = out.log_error or str(exc)
             except BaseException as exc:  # noqa: BLE001 - the coils are off; report, never raise
@@ -239,11 +265,12 @@ class Runner:
             dev = rig.tracker
             self.links[dev.name] = self.link_factory(dev)
             self.tracker = dev.protocol(self.links[dev.name], dev.options)
+            self.readings = TrackerReadings(self.tracker, rig.tracker_policy, 1.0 / rig.rate_hz, self.clock)
         for axis, supply in zip(AXES, self.supplies):
             out.idn[axis] = supply.identify()
         self.inserter.probe()
-        if self.tracker is not None:
-            self._read_tracker()  # a dead tracker is found before any current flows
+        if self.readings is not None:
+            self.readings.probe()  # a dead or implausible tracker is found before any current flows
         for supply in self.supplies:
             supply.zero()
             supply.output(True)
@@ -268,12 +295,15 @@ class Runner:
             t_s, wall = self._elapsed(), time.time()
             entry = dict(row=row.index, time=wall, t_s=t_s, insertion_m=row.insertion_m)
             field_T, currents = row.field_T, row.currents_A
-            if self.tracker is not None:
-                # points-v1 (docs/file-formats.md): read before the row's currents are set
-                points = self._read_tracker()
-                entry["measured_points_mm"] = None if points is None else points.tolist()
+            if self.readings is not None:
+                # points-v1 (docs/file-formats.md): read before the row's currents are set,
+                # timed, and checked for plausibility at the insertion really made
+                reading = self.readings.read(self._inserted_steps / rig.steps_per_mm)
+                entry["measured_points_mm"] = reading.received
+                if reading.reason:
+                    entry["tracker"] = reading.reason
                 if self.controller is not None:
-                    field_T, currents, entry["closed_loop"] = self._correct(row, points, deadline + period *
+                    field_T, currents, entry["closed_loop"] = self._correct(row, reading, deadline + period *
                                                                             rig.correction_deadline)
             why = check_currents(currents, rig)  # last guard before the wire
             if why:
@@ -286,49 +316,65 @@ class Runner:
             if rig.readback:
                 entry["readback_A"] = self._read_back(currents)
             self.inserter.move(row.steps)
+            self._inserted_steps += row.steps
             self._write("row", **entry)
             out.rows_done += 1
         out.row_in_progress = None
         self._wait(self._t0 + len(self.rows) * period)  # the last field holds one period too
 
-    def _read_tracker(self):
-        """One tracker reading: the points (mm) or None for an ``ERR``; the second
-        ``ERR`` in a row is a fault (docs/file-formats.md, points-v1), as is a late or malformed answer."""
-        points, reason = self.tracker.read_points()
-        if points is None:
-            self._tracker_errors += 1
-            if self._tracker_errors >= 2:
-                raise BadReply(f"tracker: answered ERR twice in a row ({reason})")
-            return None
-        self._tracker_errors = 0
-        return points
-
-    def _correct(self, row: Row, points, compute_deadline: float):
-        """The closed-loop field of a row, checked against every coil limit; the
-        scheduled field (checked at the door) when the correction is late or refused."""
+    def _correct(self, row: Row, reading, compute_deadline: float):
+        """The closed-loop field of a row, checked against every coil limit. A row
+        without a usable reading, or whose correction fails, is late or is refused, goes
+        out open loop: the controller's fallback, which ramps the last correction back
+        toward the schedule within the row limit. Each open-loop row counts in the
+        missing-reading policy (readings.py), which ends the run before the row goes out."""
         t_start = self.clock()
-        info = {}
-        try:
-            proposal = self.controller.step(row.index, points if points is not None else np.zeros((0, 3)))
-        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
-            # a numerical failure of the estimator is not a rig fault: run the schedule
-            return row.field_T, row.currents_A, {"status": "failed", "reason": f"{type(exc).__name__}: {exc}",
-                                                 "compute_s": self.clock() - t_start}
-        info.update(proposal.to_log())
+        proposal, status = None, None
+        if reading.points is None:
+            status = reading.reason
+        else:
+            try:
+                proposal = self.controller.step(row.index, reading.points)
+            except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+                status = f"controller: {type(exc).__name__}: {exc}"
+            except ArithmeticError as exc:  # NoSafeField: no field within every limit
+                raise RigFault(f"row {row.index}: {exc}") from None
+        if proposal is not None and self.clock() > compute_deadline:
+            status = f"late: the correction took {self.clock() - t_start:.3f} s"
+        field_T = None
+        if proposal is not None and status is None:
+            field_T = np.asarray(proposal.field_T, dtype=float)
+            why = self._refusal(field_T)
+            if why:
+                status = f"refused: {why}"
+        info = proposal.to_log() if proposal is not None else {}
+        if status is not None:
+            self.missing.note(row.index, status)  # may end the run: this row has not gone out
+            try:
+                fallback = self.controller.fallback(row.index)
+            except ArithmeticError as exc:
+                raise RigFault(f"row {row.index}: open loop, but {exc}") from None
+            field_T = np.asarray(fallback.field_T, dtype=float)
+            why = self._refusal(field_T)
+            if why:
+                raise RigFault(f"row {row.index}: open loop, and the fallback field is refused: {why}")
+            sent = fallback.to_log()
+            if proposal is not None:  # keep the estimate's numbers; say what was proposed
+                info["proposed_correction_T"] = info["correction_T"]
+                sent = {k: sent[k] for k in ("scheduled_field_T", "correction_T", "limited")}
+            info = {**info, **sent, "status": f"open loop ({status})"}
+        else:
+            self.missing.note(row.index, None)
+            info["status"] = "corrected"
         info["compute_s"] = self.clock() - t_start
-        field_T = np.asarray(proposal.field_T, dtype=float)
-        if self.clock() > compute_deadline:
-            info["status"] = "late: scheduled field sent"
-            return row.field_T, row.currents_A, info
+        currents = self.rig.coil.currents_A(field_T * 1e3)
+        return tuple(float(b) for b in field_T), tuple(float(c) for c in currents), info
+
+    def _refusal(self, field_T) -> str | None:
+        """Why a proposed field may not go out (not finite, beyond a coil limit), or None."""
         bad = None if np.all(np.isfinite(field_T)) else (0, "not finite")
         bad = bad or check_field(field_T * 1e3, self.rig)
-        currents = self.rig.coil.currents_A(field_T * 1e3)
-        why = (bad[1] if bad else None) or check_currents(currents, self.rig)
-        if why:
-            info["status"] = f"refused ({why}): scheduled field sent"
-            return row.field_T, row.currents_A, info
-        info["status"] = "corrected"
-        return tuple(float(b) for b in field_T), tuple(float(c) for c in currents), info
+        return bad[1] if bad else check_currents(self.rig.coil.currents_A(field_T * 1e3), self.rig)
 
     def _read_back(self, currents) -> list[float]:
         values = [supply.read_current() for supply in self.supplies]
@@ -391,14 +437,22 @@ class VirtualClock:
 
 def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
     """Walk the real loop with printing links and simulated answers; open no port."""
+    from .simulator import StraightPlant
+
     clock = VirtualClock()
+    robot = StraightPlant(rig.steps_per_mm)  # what the simulated tracker sees
 
     def links(dev):
         responder = dev.protocol.responder
         if responder is None:
             raise RigFault(f"{dev.name}: protocol {dev.protocol.protocol!r} has no simulated "
                            "responder, so it cannot be dry-run")
-        return DryLink(dev.name, responder(dev.name), clock, out)
+        sim = responder(dev.name)
+        if dev is rig.inserter and hasattr(sim, "on_move"):
+            sim.on_move = robot.moved
+        if dev is rig.tracker and hasattr(sim, "plant"):
+            sim.plant = robot
+        return DryLink(dev.name, sim, clock, out)
 
     print(f"# {'t_s':>7}  {'device':<9}command", file=out)
     return Runner(rig, rows, links, clock=clock, sleep=clock.sleep, controller=controller).run()

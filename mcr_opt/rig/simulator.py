@@ -98,7 +98,7 @@ class UStepperSim:
 class PointsTrackerSim:
     """A ``points-v1`` tracker: answers ``POINTS?`` from a plant's current shape (see
     :class:`Plant`), with seeded Gaussian noise of ``noise_mm`` on every coordinate.
-    Without a plant (``--dry-run``) it sees no robot inserted: ``OK 0``."""
+    Without a plant it sees no robot: ``OK 0`` (a dry run gives it a :class:`StraightPlant`)."""
 
     def __init__(self, name: str = "tracker", plant=None, noise_mm: float = 0.0, seed: int = 0):
         self.name = name
@@ -195,6 +195,22 @@ class Plant:
             R0 = np.asarray(self.design.base_rotation, dtype=float)
             base = (self.frame.points_m - np.asarray(self.design.base_origin_m)) @ R0  # R0^T (p - o)
             return resample_arcs(base, 1e-3, self.insertion_m) * 1e3
+
+
+class StraightPlant:
+    """The robot of a dry run: straight along +z, out as far as the inserter moved it, so
+    that a simulated tracker's frames are plausible (``OK 0`` with the robot out is not)."""
+
+    def __init__(self, steps_per_mm: float):
+        self.steps_per_mm = float(steps_per_mm)
+        self.insertion_mm = 0.0
+
+    def moved(self, position_steps: int) -> None:
+        self.insertion_mm = position_steps / self.steps_per_mm
+
+    def points_base_mm(self) -> np.ndarray:
+        n = int(np.floor(self.insertion_mm + 1e-6))
+        return np.column_stack([np.zeros(n), np.zeros(n), np.arange(1.0, n + 1)])
 
 
 @dataclass
@@ -400,8 +416,9 @@ class SimulatedRig:
 
     def rig_toml(self, *, mT_per_A=None, offset_mT=(0.0, 0.0, 0.0), max_current_A=15.0,
                  max_field_mT=30.0, steps_per_mm=200, rate_hz=2.0, reply_timeout_s=1.0,
-                 readback=False, readback_tolerance_A=None) -> str:
-        """A ready rig file naming this rig's ports (inline coil, default 2 mT/A)."""
+                 readback=False, readback_tolerance_A=None, tracker_keys=None) -> str:
+        """A ready rig file naming this rig's ports (inline coil, default 2 mT/A);
+        ``tracker_keys``: more keys of the ``[tracker]`` table (docs/closed_loop.md)."""
         from ..fileio import toml_value
 
         matrix = np.eye(3) * 2.0 if mT_per_A is None else np.asarray(mT_per_A, float)
@@ -421,6 +438,7 @@ class SimulatedRig:
         if self.tracker is not None:
             lines += ["", "[tracker]", f"port = {toml_value(self.tracker.path)}", "baudrate = 115200",
                       'protocol = "points-v1"']
+            lines += [f"{k} = {toml_value(v)}" for k, v in (tracker_keys or {}).items()]
         if readback:
             lines += ["", "[readback]", "enabled = true"]
             if readback_tolerance_A is not None:
