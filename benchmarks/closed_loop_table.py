@@ -62,8 +62,11 @@ def one_run(solution: Path, condition: RigCondition, closed: bool, rate_hz: floa
     rows = [json.loads(line) for line in log.read_text().splitlines()]
     rows = [e for e in rows if e["event"] == "row"]
     compute = [e["closed_loop"]["compute_s"] for e in rows if "closed_loop" in e]
-    late = sum(1 for e in rows if e.get("closed_loop", {}).get("status", "").startswith("late"))
+    status = [e["closed_loop"]["status"] for e in rows if "closed_loop" in e]
+    late = sum("late" in s for s in status)
+    open_rows = sum(s != "corrected" for s in status)
     return {"exit": code, "mean_mm": mean, "steps_mm": steps, "compute_s": compute, "late_rows": late,
+            "open_loop_rows": open_rows,
             "frames": plant.frames, "path": sol.path_points_m, "design": design}
 
 
@@ -120,14 +123,15 @@ def main_(argv=None):
                 for closed in (False, True):
                     r = one_run(solution, cond, closed, args.rate_hz, Path(tmp))
                     key = "closed" if closed else "open"
-                    row[key] = {k: r[k] for k in ("exit", "mean_mm", "steps_mm", "late_rows")}
+                    row[key] = {k: r[k] for k in ("exit", "mean_mm", "steps_mm", "late_rows", "open_loop_rows")}
                     if closed:
                         row[key]["compute_median_ms"] = 1e3 * float(np.median(r["compute_s"]))
                         row[key]["compute_p99_ms"] = 1e3 * float(np.percentile(r["compute_s"], 99))
                     if cond.label.startswith("0.5 mT y +"):
                         row.setdefault("_runs", {})[f"{key} loop"] = r
                 print(f"{name:16s} {cond.label:28s} open {row['open']['mean_mm']:6.2f} mm  "
-                      f"closed {row['closed']['mean_mm']:6.2f} mm  (late rows {row['closed']['late_rows']})",
+                      f"closed {row['closed']['mean_mm']:6.2f} mm  (late rows {row['closed']['late_rows']}, open-loop rows "
+                      f"{row['closed']['open_loop_rows']}, exit {row['closed']['exit']})",
                       flush=True)
                 runs = row.pop("_runs", None)
                 if runs:

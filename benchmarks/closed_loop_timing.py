@@ -69,7 +69,7 @@ def main_(argv=None):
             for e in rows:
                 cl = e["closed_loop"]
                 compute.append(cl["compute_s"])
-                late += cl["status"].startswith("late")
+                late += "late" in cl["status"]
                 by_n.setdefault(len(e["measured_points_mm"] or []) // 10, []).append(cl["compute_s"])
     c = np.array(compute) * 1e3
     result = {

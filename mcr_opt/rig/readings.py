@@ -40,8 +40,6 @@ class TrackerPolicy:
     spacing_tolerance_mm: float = 2.0
     reach_tolerance_mm: float = 3.0
 
-    KEYS = ("max_missing_in_row", "missing_window_rows", "max_missing_fraction", "answer_budget_s",
-            "first_point_mm", "spacing_tolerance_mm", "reach_tolerance_mm")
     answer_budget_fraction = 0.3  # of the period, when answer_budget_s is not given
 
     def budget_s(self, period_s: float) -> float:
