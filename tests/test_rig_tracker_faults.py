@@ -144,6 +144,41 @@ def test_a_late_tracker_is_a_tracker_fault_before_the_row_goes_out(tmp_path):
     assert "suspended" not in end["reason"]
 
 
+def test_an_implausible_tracker_is_refused_before_any_current(tmp_path):
+    sol = small_solution(tmp_path)
+    sim, plant = plant_rig(sol)
+    with sim:
+        sim.tracker.responder.respond = lambda line: "OK 2 0,0,1 0,0,2"  # a robot before any insertion
+        log = tmp_path / "run.jsonl"
+        assert run(sol, write_rig(sim, tmp_path), log, "--closed-loop", sim=sim) == 1
+        for inst in sim.supplies.values():
+            assert "OUTP ON" not in inst.commands() and not any(c.startswith("CURR 0.") for c in inst.commands())
+    end = strict_log(log)[-1]
+    assert "before any insertion" in end["reason"] and "2 points" in end["reason"]
+
+
+def test_open_loop_runs_log_implausible_frames_and_go_on(tmp_path):
+    """Without --closed-loop nothing steers on the frames: they are checked and the
+    reason logged, and the run completes."""
+    sol = small_solution(tmp_path)
+    sim, plant = plant_rig(sol)
+    with sim:
+        real = sim.tracker.responder.respond
+        calls = {"n": 0}
+
+        def respond(line):
+            calls["n"] += 1
+            return "OK 0" if calls["n"] > 7 else real(line)
+
+        sim.tracker.responder.respond = respond
+        log = tmp_path / "run.jsonl"
+        assert run(sol, write_rig(sim, tmp_path), log, sim=sim) == 0
+    rows = [e for e in strict_log(log) if e["event"] == "row"]
+    assert len(rows) == 20 and all("closed_loop" not in e for e in rows)
+    assert [e["row"] for e in rows if "tracker" in e] == list(range(6, 20))
+    assert rows[6]["tracker"].startswith("implausible frame: 0 points with 6.000 mm")
+
+
 # ----------------------------------------------------------------------------- below the threshold
 def test_isolated_wrong_frames_go_out_open_loop_and_are_counted(tmp_path):
     code, entries, _ = faulty_run(
