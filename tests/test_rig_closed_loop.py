@@ -58,7 +58,8 @@ def write_rig(sim, tmp_path, **kw) -> Path:
     """The runner tests' rig file, at this file's rate and timeout."""
     kw.setdefault("rate_hz", RATE_HZ)
     kw.setdefault("reply_timeout_s", TIMEOUT_S)
-    kw.setdefault("tracker_keys", {"answer_budget_s": 0.08})  # generous for a loaded machine (period 0.1 s)
+    # nearly a period (0.1 s): a loaded machine delays the simulated tracker's answers
+    kw.setdefault("tracker_keys", {"answer_budget_s": 0.099 * 10.0 / kw["rate_hz"]})
     return runner_rig(sim, tmp_path, **kw)
 
 

@@ -22,8 +22,9 @@ from test_rig_closed_loop import design_of, plant_rig, run, small_solution, writ
 from test_rig_runner import assert_log_complete, assert_switched_off
 
 STEP_T = 2e-3  # [closed_loop] max_correction_step_mT, default
-# A generous budget for the fake tracker on a loaded machine (period 0.1 s).
-TRACKER_KEYS = {"answer_budget_s": 0.08}
+# 5 Hz and nearly a period of budget: a loaded machine delays the fake tracker's answers.
+RATE_HZ = 5.0
+TRACKER_KEYS = {"answer_budget_s": 0.19}
 STRAY = RigCondition(field_offset_T=(0.0, 2e-3, -3e-3))  # large corrections: the row limit acts
 
 
@@ -72,7 +73,8 @@ def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, fro
 
         sim.tracker.responder.respond = respond
         log = tmp_path / "run.jsonl"
-        code = run(sol, write_rig(sim, tmp_path, tracker_keys=tracker_keys), log, "--closed-loop", sim=sim)
+        code = run(sol, write_rig(sim, tmp_path, tracker_keys=tracker_keys, rate_hz=RATE_HZ), log, "--closed-loop",
+                   sim=sim)
         assert_switched_off(sim)
         commands = {axis: inst.commands() for axis, inst in sim.supplies.items()}
     entries = strict_log(log)
@@ -133,9 +135,10 @@ def test_a_late_tracker_is_a_tracker_fault_before_the_row_goes_out(tmp_path):
     sol = small_solution(tmp_path)
     sim, plant = plant_rig(sol)
     with sim:
-        sim.tracker.inject("delay", match="POINTS?", after=6, delay_s=0.15)  # the probe + rows 0-4: on time
+        sim.tracker.inject("delay", match="POINTS?", after=6, delay_s=0.4)  # the probe + rows 0-4: on time
         log = tmp_path / "run.jsonl"
-        assert run(sol, write_rig(sim, tmp_path, tracker_keys=TRACKER_KEYS), log, "--closed-loop", sim=sim) == 1
+        rig = write_rig(sim, tmp_path, tracker_keys=TRACKER_KEYS, rate_hz=RATE_HZ, reply_timeout_s=1.0)
+        assert run(sol, rig, log, "--closed-loop", sim=sim) == 1
         assert_switched_off(sim)
         for inst in sim.supplies.values():  # row 5's currents were never sent
             assert sum(c.startswith("CURR ") for c in inst.commands()) == 1 + 5 + 1
@@ -150,7 +153,7 @@ def test_an_implausible_tracker_is_refused_before_any_current(tmp_path):
     with sim:
         sim.tracker.responder.respond = lambda line: "OK 2 0,0,1 0,0,2"  # a robot before any insertion
         log = tmp_path / "run.jsonl"
-        assert run(sol, write_rig(sim, tmp_path), log, "--closed-loop", sim=sim) == 1
+        assert run(sol, write_rig(sim, tmp_path, rate_hz=RATE_HZ), log, "--closed-loop", sim=sim) == 1
         for inst in sim.supplies.values():
             assert "OUTP ON" not in inst.commands() and not any(c.startswith("CURR 0.") for c in inst.commands())
     end = strict_log(log)[-1]
@@ -172,7 +175,7 @@ def test_open_loop_runs_log_implausible_frames_and_go_on(tmp_path):
 
         sim.tracker.responder.respond = respond
         log = tmp_path / "run.jsonl"
-        assert run(sol, write_rig(sim, tmp_path), log, sim=sim) == 0
+        assert run(sol, write_rig(sim, tmp_path, rate_hz=RATE_HZ), log, sim=sim) == 0
     rows = [e for e in strict_log(log) if e["event"] == "row"]
     assert len(rows) == 20 and all("closed_loop" not in e for e in rows)
     assert [e["row"] for e in rows if "tracker" in e] == list(range(6, 20))
