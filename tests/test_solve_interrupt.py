@@ -36,6 +36,14 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _default_signals() -> None:
+    """In the child before exec: the stop signals at their defaults. A test runner started
+    with SIGINT ignored (a shell's background job) would hand that on, and a solve rightly
+    keeps a signal its caller chose to ignore, so the test sets what it tests itself."""
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_DFL)
+
+
 @pytest.mark.skipif(not Path("/proc").exists(), reason="needs /proc to see the workers")
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_stopped_solve_ends_its_workers_and_keeps_the_previous_solution(tmp_path, signum):
@@ -49,7 +57,7 @@ def test_stopped_solve_ends_its_workers_and_keeps_the_previous_solution(tmp_path
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "mcr_opt.cli", "solve", str(problem), "-o", str(out),
                              "--no-progress", "--no-figures", "--no-robust"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_default_signals)
     try:
         workers: set[int] = set()
         deadline = time.time() + 60
