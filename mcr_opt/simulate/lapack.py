@@ -27,6 +27,8 @@ import os
 
 import numpy as np
 
+from .. import model
+
 
 def _load_flapack():
     try:
@@ -47,13 +49,19 @@ def _load_flapack():
     return lapack.dpotrf, lapack.dpotrs, lapack.dsyevr
 
 
-_dpotrf, _dpotrs, _dsyevr = _load_flapack()
+_ROUTINES = []  # (dpotrf, dpotrs, dsyevr), loaded on first use
+
+
+def _lapack():
+    if not _ROUTINES:
+        _ROUTINES.extend(_load_flapack())
+    return _ROUTINES
 
 
 def cholesky_lower(H_lower: np.ndarray):
     """The Cholesky factor of the symmetric matrix in the lower triangle of ``H_lower``,
     or None where it is not positive definite (or not finite)."""
-    factor, info = _dpotrf(H_lower.T, lower=0, clean=0)
+    factor, info = _lapack()[0](H_lower.T, lower=0, clean=0)
     if info != 0 or not np.isfinite(factor[-1, -1]):
         return None
     return factor
@@ -61,7 +69,7 @@ def cholesky_lower(H_lower: np.ndarray):
 
 def cholesky_solve(factor: np.ndarray, b: np.ndarray) -> np.ndarray:
     """x with H x = b, for ``factor = cholesky_lower(H)``."""
-    x, info = _dpotrs(factor, b, lower=0)
+    x, info = _lapack()[1](factor, b, lower=0)
     if info != 0:  # only for malformed arguments, never for a valid factor
         raise ValueError(f"dpotrs: argument {-info} is invalid")
     return x
@@ -69,7 +77,75 @@ def cholesky_solve(factor: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def min_eigenvalue(H_lower: np.ndarray) -> float:
     """The smallest eigenvalue of the symmetric matrix in the lower triangle of ``H_lower``."""
-    w, _, _, _, info = _dsyevr(H_lower.T, compute_v=0, range="I", il=1, iu=1, lower=0)
+    w, _, _, _, info = _lapack()[2](H_lower.T, compute_v=0, range="I", il=1, iu=1, lower=0)
     if info != 0:
         raise np.linalg.LinAlgError(f"dsyevr failed (info {info})")
     return float(w[0])
+
+
+class DenseHessian:
+    """One Hessian as a dense matrix (its lower triangle) and its Cholesky factor: the
+    replay's path where the compiled kernel is not available (docs/replay.md)."""
+
+    __slots__ = ("H_lower", "factor", "ne")
+
+    def __init__(self, H_lower: np.ndarray):
+        self.H_lower, self.ne = H_lower, len(H_lower)
+        self.factor = cholesky_lower(H_lower) if self.ne else np.zeros((0, 0))
+
+    @property
+    def positive_definite(self) -> bool:
+        return self.factor is not None
+
+    def solve(self, g: np.ndarray) -> np.ndarray:
+        return cholesky_solve(self.factor, g)
+
+    def min_eigenvalue(self) -> float:
+        return min_eigenvalue(self.H_lower)
+
+    def dense_lower(self) -> np.ndarray:
+        return self.H_lower
+
+
+class _FrameCache:
+    """The geometry (``model.elementary_frames``) of the last pose evaluated.
+
+    The replay evaluates the same pose twice in two common cases: the previous
+    equilibrium at the next field sub-step, and a line search's accepted point when the
+    Newton iteration continues from it. The frames depend on the joint angles only, so
+    they are reused: the same numbers, one computation.
+    """
+
+    def __init__(self):
+        self._q = None
+        self._frames = None
+
+    def __call__(self, q: np.ndarray):
+        if self._q is None or self._q.shape != q.shape or not np.array_equal(self._q, q):
+            self._frames = model.elementary_frames(q)
+            self._q = q.copy()
+        return self._frames
+
+
+class DenseChain:
+    """The chain's energy and derivatives from :mod:`mcr_opt.model` (numpy, O(n^2) per
+    Hessian) with LAPACK's dense Cholesky (O(n^3))."""
+
+    name = "dense"
+
+    def __init__(self):
+        self._frames_of = _FrameCache()
+
+    def derivatives(self, q, k, m, B):
+        U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=self._frames_of(q))
+        return U, g, DenseHessian(H)
+
+    def gradient(self, q, k, m, B):
+        """(U, gradient), without the Hessian."""
+        return model.energy_gradient(q, k, m, B, frames=self._frames_of(q))
+
+    def energy(self, q, k, m, B) -> float:
+        return model.energy(q, k, m, B, frames=self._frames_of(q))
+
+    def points(self, q, lengths) -> np.ndarray:
+        return model.points_from_rotations(self._frames_of(q)[1], lengths)

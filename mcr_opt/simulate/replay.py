@@ -24,7 +24,9 @@ import numpy as np
 
 from .. import model
 from ..rig_errors import NOMINAL, RigCondition
-from .lapack import cholesky_lower, cholesky_solve, min_eigenvalue
+from .kernel import load as load_kernel
+from .lapack import DenseChain, DenseHessian
+from .semiseparable import KernelChain
 
 FIELD_SUBSTEP_T = 1e-3  # largest field change per continuation sub-step
 # Largest field per axis a row may have. Coils make tens of mT; beyond 1 T a value is a
@@ -190,6 +192,17 @@ class _Chain:
             yield
 
 
+def new_evaluator():
+    """The chain's energy and derivatives for one replay: the structured O(n) Hessian of
+    the compiled kernel (:mod:`mcr_opt.simulate.semiseparable`) where it can be had, else
+    the dense numpy/LAPACK one (docs/replay.md); the same equilibria either way."""
+    lib = load_kernel()
+    return KernelChain(lib) if lib is not None else DenseChain()
+
+
+_NO_HESSIAN = DenseHessian(np.zeros((0, 0)))  # the empty chain's
+
+
 def equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON):
     """Nearest *stable* energy minimum from q0 (see :func:`_descend`): (q, H, converged).
 
@@ -198,8 +211,8 @@ def equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON):
     the unstable eigenvector and continued, as the real robot would fall off it. The push
     goes to the side the shape already leans to, so the result stays deterministic.
     """
-    q, H_lower, _, ok = _equilibrium(q0, k, m, B, k_bar, max_iter)
-    return q, _mirror(H_lower), ok
+    q, hess, ok = _equilibrium(q0, k, m, B, k_bar, max_iter)
+    return q, _mirror(hess.dense_lower()), ok
 
 
 def _mirror(H_lower):
@@ -207,57 +220,37 @@ def _mirror(H_lower):
     return np.where(model._lower_mask(len(H_lower)), H_lower, H_lower.T)
 
 
-class _FrameCache:
-    """The geometry (``model.elementary_frames``) of the last pose evaluated.
-
-    The replay evaluates the same pose twice in two common cases: the previous
-    equilibrium at the next field sub-step, and a line search's accepted point when the
-    Newton iteration continues from it. The frames depend on the joint angles only, so
-    they are reused: the same numbers, one computation.
-    """
-
-    def __init__(self):
-        self._q = None
-        self._frames = None
-
-    def __call__(self, q: np.ndarray):
-        if self._q is None or self._q.shape != q.shape or not np.array_equal(self._q, q):
-            self._frames = model.elementary_frames(q)
-            self._q = q.copy()
-        return self._frames
-
-
-def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None, predictor=None):
-    """:func:`equilibrium` returning (q, H lower triangle, Cholesky factor or None, ok)."""
-    frames_of = frames_of or _FrameCache()
-    q, H, factor, ok = _descend(q0, k, m, B, k_bar, max_iter, frames_of, predictor)
+def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
+    """:func:`equilibrium` returning (q, Hessian object at q, ok); ``ev`` the evaluator
+    (:func:`new_evaluator`)."""
+    ev = ev or new_evaluator()
+    q, hess, ok = _descend(q0, k, m, B, k_bar, max_iter, ev, predictor)
     for _ in range(SADDLE_ESCAPES):
-        if H.size == 0 or factor is not None:
+        if hess.ne == 0 or hess.positive_definite:
             break
-        w, V = np.linalg.eigh(H)  # reads the lower triangle
+        w, V = np.linalg.eigh(hess.dense_lower())  # reads the lower triangle
         if w[0] / k_bar > -STABLE_TOL:
             break
         v = V[:, 0]
         sign = 1.0 if float(v @ q.reshape(-1)) >= 0 else -1.0
-        q, H, factor, ok = _descend(q + sign * SADDLE_PUSH_RAD * v.reshape(-1, 3), k, m, B, k_bar, max_iter,
-                                    frames_of)
-    return q, H, factor, ok
+        q, hess, ok = _descend(q + sign * SADDLE_PUSH_RAD * v.reshape(-1, 3), k, m, B, k_bar, max_iter, ev)
+    return q, hess, ok
 
 
-def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None, predictor=None):
+def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
     """Nearest energy minimum from q0: damped Newton with an eigenvalue-shifted Hessian.
 
-    Returns (q, H, factor, converged): H holds the Hessian at q in its lower triangle,
-    factor its Cholesky factor (None where H is not positive definite). Where the
-    Hessian is positive definite the step is the plain Newton step (Cholesky); elsewhere
-    the eigenvalues are mirrored and floored so the step still descends, and an Armijo
-    line search on U keeps the iterate on the branch it started from instead of jumping
-    to a saddle or a far minimum. Every Hessian is factored once, as it is computed: the
+    Returns (q, H, converged): H the Hessian at q (a :class:`StructuredHessian` or
+    :class:`DenseHessian`, with its factor). Where the Hessian is positive definite (its
+    factor's pivots are all positive) the step is the plain Newton step; elsewhere the
+    eigenvalues are mirrored and floored so the step still descends, and an Armijo line
+    search on U keeps the iterate on the branch it started from instead of jumping to a
+    saddle or a far minimum. Every Hessian is factored once, as it is computed: the
     factor serves the next step and, at the last iterate, tells the caller whether the
-    point is a minimum. ``frames_of`` (a :class:`_FrameCache`) supplies the geometry.
+    point is a minimum. ``ev`` evaluates energy and derivatives (:func:`new_evaluator`).
 
-    ``predictor``: the Cholesky factor of the Hessian at q0 for the previous field, where
-    q0 is the (stable) equilibrium of the previous field sub-step. The first step is then
+    ``predictor``: the (positive definite) Hessian at q0 for the previous field, where q0
+    is the (stable) equilibrium of the previous field sub-step. The first step is then
     the continuation's tangent predictor, -H_prev^-1 g(q0, B): the Newton step but for the
     Hessian's change with the field, and it saves evaluating that Hessian at q0. It is
     kept only where it is safe to: it lowers the energy (the same Armijo test as the line
@@ -266,32 +259,30 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None, predictor=
     """
     q = np.asarray(q0, dtype=float).reshape(-1, 3).copy()
     if q.size == 0:
-        return q, np.zeros((0, 0)), np.zeros((0, 0)), True
-    frames_of = frames_of or _FrameCache()
+        return q, _NO_HESSIAN, True
+    ev = ev or new_evaluator()
     floor = 1e-6 * k_bar
     started = False
-    if predictor is not None and predictor.shape[0] == q.size:
-        U0, g0 = model.energy_gradient(q, k, m, B, frames=frames_of(q))
+    if predictor is not None and predictor.ne == q.size and predictor.positive_definite:
+        U0, g0 = ev.gradient(q, k, m, B)
         if np.max(np.abs(g0)) / k_bar >= GRAD_TOL:
-            step = -cholesky_solve(predictor, g0)
+            step = -predictor.solve(g0)
             q_p = (q.reshape(-1) + step).reshape(-1, 3)
-            U, g, H = model.energy_derivatives(q_p, k, m, B, symmetric=False, frames=frames_of(q_p))
-            factor = cholesky_lower(H)
-            if factor is not None and U <= U0 + 1e-4 * float(g0 @ step):
+            U, g, H = ev.derivatives(q_p, k, m, B)
+            if H.positive_definite and U <= U0 + 1e-4 * float(g0 @ step):
                 q, started = q_p, True
     if not started:
-        U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=frames_of(q))
-        factor = cholesky_lower(H)
+        U, g, H = ev.derivatives(q, k, m, B)
     for _ in range(max_iter):
         if np.max(np.abs(g)) / k_bar < GRAD_TOL:
-            return q, H, factor, True
-        if factor is not None:
-            step = -cholesky_solve(factor, g)
+            return q, H, True
+        if H.positive_definite:
+            step = -H.solve(g)
         else:
-            w, V = np.linalg.eigh(H)
+            w, V = np.linalg.eigh(H.dense_lower())
             step = -(V @ ((V.T @ g) / np.maximum(np.abs(w), floor)))
         qf = q.reshape(-1)
-        if factor is not None and np.max(np.abs(step)) < 1e-3:
+        if H.positive_definite and np.max(np.abs(step)) < 1e-3:
             # convex and close: the full Newton step; the energy test would only see
             # round-off here (U changes below its last digits)
             q_try = (qf + step).reshape(-1, 3)
@@ -300,15 +291,14 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, frames_of=None, predictor=
             t = 1.0
             for _ls in range(40):
                 q_try = (qf + t * step).reshape(-1, 3)
-                if model.energy(q_try, k, m, B, frames=frames_of(q_try)) <= U + 1e-4 * t * slope:
+                if ev.energy(q_try, k, m, B) <= U + 1e-4 * t * slope:
                     break
                 t *= 0.5
             else:
                 break  # no decrease possible: at the numerical floor
         q = q_try
-        U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=frames_of(q))
-        factor = cholesky_lower(H)
-    return q, H, factor, bool(np.max(np.abs(g)) / k_bar < GRAD_TOL)
+        U, g, H = ev.derivatives(q, k, m, B)
+    return q, H, bool(np.max(np.abs(g)) / k_bar < GRAD_TOL)
 
 
 class Replayer:
@@ -339,9 +329,8 @@ class Replayer:
             self.chain.rng = np.random.default_rng(self.condition.imperfection_seed)
         for _ in self.chain.pieces_to(start_inserted_m):
             pass
-        self._H_lower = np.zeros((0, 0))  # Hessian at the current state (lower triangle)
-        self._factor = None  # its Cholesky factor (None: not positive definite, or no state yet)
-        self._frames_of = _FrameCache()
+        self._hess = _NO_HESSIAN  # the Hessian at the current state, with its factor
+        self._ev = new_evaluator()
 
     def _applied_field(self, B_commanded) -> np.ndarray:
         return self._field_matrix @ B_commanded + self._field_offset
@@ -351,9 +340,8 @@ class Replayer:
         the field changed since the last settle (same chain, same angles), so the last
         Hessian's factor serves as the continuation predictor."""
         k, m, _ = self.chain.arrays()
-        self.chain.q, self._H_lower, self._factor, ok = _equilibrium(
-            self.chain.q, k, m, B_base, self.k_bar, frames_of=self._frames_of,
-            predictor=self._factor if field_step else None)
+        self.chain.q, self._hess, ok = _equilibrium(
+            self.chain.q, k, m, B_base, self.k_bar, ev=self._ev, predictor=self._hess if field_step else None)
         return ok
 
     def row(self, insertion_m: float, field_T) -> Frame:
@@ -377,10 +365,9 @@ class Replayer:
         for _ in chain.pieces_to(s_target):
             converged &= self._settle(R0.T @ B_world)
         self.B_prev = B_world
-        min_eig = min_eigenvalue(self._H_lower) / self.k_bar if chain.n_free else np.inf
+        min_eig = self._hess.min_eigenvalue() / self.k_bar if chain.n_free else np.inf
         _, _, lengths = chain.arrays()
-        # the state's frames are cached (its Hessian was just evaluated): no kinematics again
-        pts = (self.origin + model.points_from_rotations(self._frames_of(chain.q)[1], lengths) @ R0.T
+        pts = (self.origin + self._ev.points(chain.q, lengths) @ R0.T
                if chain.n_free else self.origin[None, :].copy())
         return Frame(chain.insertion, B_commanded.copy(), chain.q.copy(), pts,
                      float(min_eig) if np.isfinite(min_eig) else 0.0,

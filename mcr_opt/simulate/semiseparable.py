@@ -1,0 +1,163 @@
+"""The chain Hessian as a semiseparable matrix: O(n) factorisation, solve and smallest
+eigenvalue, through the compiled kernel of :mod:`mcr_opt.simulate.kernel` (docs/replay.md).
+
+The lower triangle of the chain Hessian (:func:`mcr_opt.model.energy_derivatives`) is
+``H_ef = a_e . b_f`` for f < e, with 4-vectors a_e and b_f per elementary joint, and
+``H_ee = k_e + a_e . b_e``: a rank-4 generator form. Its LDL^T factor has the same form
+(``L_ef = a_e . c_f``), and the pivots follow from a 4x4 recursion over the joints from
+the base, so one factorisation, one solve and one inertia count (the number of negative
+pivots of H - mu I, which by Sylvester's law of inertia is the number of eigenvalues
+below mu) each cost O(n), and the dense Hessian is never formed.
+
+:class:`KernelChain` evaluates the chain (energy, gradient, generators and the factor at
+zero shift, in one call); :class:`StructuredHessian` holds one evaluation's Hessian.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+EIG_RTOL = 1e-10  # relative tolerance of the smallest eigenvalue (or 8 eps |H|_F, if larger)
+
+
+def _ptr(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+class StructuredHessian:
+    """One Hessian: generators a, b (ne, 4), diagonal d (ne), and the LDL^T factor of H
+    (c (ne, 4), pivots D (ne)), all views of one buffer the kernel wrote."""
+
+    __slots__ = ("_lib", "ne", "buf", "non_positive_pivots", "_base")
+
+    def __init__(self, lib, ne: int, buf: np.ndarray, non_positive_pivots: int, address: int | None = None):
+        self._lib, self.ne, self.buf, self.non_positive_pivots = lib, ne, buf, non_positive_pivots
+        self._base = _ptr(buf) if address is None else address
+
+    # views into the buffer (layout of _chain_kernel.c)
+    @property
+    def a(self) -> np.ndarray:
+        return self.buf[1 + self.ne:1 + 5 * self.ne].reshape(-1, 4)
+
+    @property
+    def b(self) -> np.ndarray:
+        return self.buf[1 + 5 * self.ne:1 + 9 * self.ne].reshape(-1, 4)
+
+    @property
+    def d(self) -> np.ndarray:
+        return self.buf[1 + 9 * self.ne:1 + 10 * self.ne]
+
+    @property
+    def pivots(self) -> np.ndarray:
+        return self.buf[1 + 14 * self.ne:1 + 15 * self.ne]
+
+    @property
+    def positive_definite(self) -> bool:
+        return self.non_positive_pivots == 0
+
+    def _addresses(self):
+        """Addresses of a, b, d, c, D in the buffer (layout of _chain_kernel.c)."""
+        base, ne = self._base, self.ne
+        return tuple(base + 8 * (1 + j * ne) for j in (1, 5, 9, 10, 14))
+
+    def solve(self, g: np.ndarray) -> np.ndarray:
+        """x with H x = g (H positive definite; otherwise the LDL^T solve of whatever the
+        factor is, which the replay never asks for)."""
+        ne = self.ne
+        g = np.ascontiguousarray(g, dtype=float)
+        x = np.empty(ne)
+        a, _, _, c, D = self._addresses()
+        self._lib.ldl_solve(ne, a, c, D, _ptr(g), _ptr(x))
+        return x
+
+    def product(self, x: np.ndarray) -> np.ndarray:
+        """H x in O(n)."""
+        x = np.ascontiguousarray(x, dtype=float)
+        y = np.empty(self.ne)
+        a, b, d, _, _ = self._addresses()
+        self._lib.hessian_product(self.ne, a, b, d, _ptr(x), _ptr(y))
+        return y
+
+    def inertia(self, mu: float) -> tuple[int, np.ndarray]:
+        """(number of eigenvalues of H at or below mu, the pivots of H - mu I)."""
+        ne = self.ne
+        c, D = np.empty(4 * ne), np.empty(ne)
+        a, b, d, _, _ = self._addresses()
+        neg = self._lib.ldl_factor(ne, a, b, d, float(mu), np.finfo(float).tiny, _ptr(c), _ptr(D))
+        return int(neg), D
+
+    def min_eigenvalue(self, rtol: float = EIG_RTOL) -> float:
+        """The smallest eigenvalue, to max(rtol |lambda|, 8 eps |H|_F): a candidate from
+        Rayleigh-quotient iteration certified by one inertia count, else bisection on the
+        counts (see ``min_eigenvalue`` in _chain_kernel.c)."""
+        return self.min_eigenvalue_counted(rtol)[0]
+
+    def min_eigenvalue_counted(self, rtol: float = EIG_RTOL) -> tuple[float, int]:
+        """:meth:`min_eigenvalue` and the number of O(n) factorisations it took."""
+        ne = self.ne
+        work = np.empty(12 * ne)
+        counts = ctypes.c_int(0)
+        lam = self._lib.min_eigenvalue(ne, *self._addresses(), int(self.positive_definite), float(rtol),
+                                       _ptr(work), ctypes.byref(counts))
+        return float(lam), counts.value
+
+    def dense_lower(self) -> np.ndarray:
+        """The Hessian with its lower triangle filled (the upper holds a_f . b_e for
+        f < e, which is not it): what LAPACK's and numpy's lower-triangle routines read."""
+        H = self.a @ self.b.T
+        H.flat[::self.ne + 1] = self.d
+        return H
+
+
+class KernelChain:
+    """The chain's energy and derivatives through the compiled kernel (O(n) each)."""
+
+    name = "structured"
+
+    def __init__(self, lib):
+        self._lib = lib
+        self._km = (None, None, 0, 0)  # the last (k, m) arrays and their addresses
+
+    def _inputs(self, q, k, m, B):
+        q = np.ascontiguousarray(q, dtype=float)
+        k_last, m_last, kp, mp = self._km
+        # the replay passes the same (unchanging) k and m arrays for a whole chain state
+        if k is not k_last or m is not m_last:
+            k_c = np.ascontiguousarray(k, dtype=float)
+            m_c = np.ascontiguousarray(m, dtype=float)
+            self._km = (k, m, _ptr(k_c), _ptr(m_c))
+            self._km_keep = (k_c, m_c)  # keeps the converted arrays alive
+            kp, mp = self._km[2], self._km[3]
+        B = np.ascontiguousarray(B, dtype=float)
+        return q, kp, mp, B
+
+    def derivatives(self, q, k, m, B):
+        """(U, gradient, :class:`StructuredHessian`) at joint angles q (n, 3)."""
+        q, kp, mp, B = self._inputs(q, k, m, B)
+        n = q.size // 3
+        ne = 3 * n
+        buf = np.empty(1 + 15 * ne)
+        address = _ptr(buf)
+        neg = self._lib.chain_eval(n, _ptr(q), kp, mp, _ptr(B), address)
+        if neg < 0:
+            raise MemoryError("chain kernel: out of memory")
+        return float(buf[0]), buf[1:1 + ne], StructuredHessian(self._lib, ne, buf, neg, address)
+
+    def gradient(self, q, k, m, B):
+        """(U, gradient): one evaluation (the Hessian and its factor cost O(n) more)."""
+        U, g, _ = self.derivatives(q, k, m, B)
+        return U, g
+
+    def energy(self, q, k, m, B) -> float:
+        q, kp, mp, B = self._inputs(q, k, m, B)
+        return float(self._lib.chain_energy(q.size // 3, _ptr(q), kp, mp, _ptr(B)))
+
+    def points(self, q, lengths) -> np.ndarray:
+        """Origin and link ends (n + 1, 3), base frame."""
+        q = np.ascontiguousarray(q, dtype=float)
+        lengths = np.ascontiguousarray(np.broadcast_to(np.asarray(lengths, dtype=float), (q.size // 3,)))
+        pts = np.empty((q.size // 3 + 1, 3))
+        self._lib.chain_points(q.size // 3, _ptr(q), _ptr(lengths), _ptr(pts))
+        return pts
