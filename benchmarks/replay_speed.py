@@ -12,7 +12,16 @@ temporary folder (not timed), or ``--solution SOL.json``.
 older commit from ``git archive``) the same way, alternating with this one repetition
 by repetition so that both see the same machine load.
 
+Scaling (``--scaling-links 5 10 20``, ``--scaling-repeat``): the replay call for longer
+robots at 10 segments per link, each the solution's links repeated to N links, inserted
+in 10 N rows of 1 mm under the solution's field schedule stretched over them (and scaled
+by (N0/N)^2, N0 the solution's links, so that the load parameter m B L^2 / (E I) and with
+it the shapes stay alike), for the structured path (the compiled kernel) and, up to
+``--dense-max-links``, the dense LAPACK path; medians and minima over fresh interpreters.
+Its cost per row and free joint shows the growth ~ rows x joints.
+
     python benchmarks/replay_speed.py [--repeat 9] [--solution SOL.json] [--compare-with DIR]
+        [--scaling-links 5 10 20] [--scaling-repeat 3] [--dense-max-links 10]
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ from common import write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG_SECONDS = 50 / 2.0  # 50 rows at 2 Hz
-GOALS_S = {"process": 0.25, "replay": 0.1}  # issue 9 item 7: >= 100x and >= 250x the rig's 25 s
+GOALS_S = {"process": 0.25, "replay": 0.03}  # >= 100x and >= 800x the rig's 25 s
 
 REPLAY_SNIPPET = """
 import sys, time, json
@@ -48,8 +57,71 @@ replay(design, sol.schedule, 10, sol.path_points_m)  # warm-up: first calls, cac
 t0, c0 = time.perf_counter(), time.process_time()
 result = replay(design, sol.schedule, 10, sol.path_points_m)
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-print(json.dumps({"wall": wall, "cpu": cpu, "error": result.mean_spatial_error_mm, "file": mcr_opt.__file__}))
+import importlib
+evaluator = getattr(importlib.import_module("mcr_opt.simulate.replay"), "new_evaluator", None)
+path = getattr(evaluator(), "name", "dense") if evaluator else "dense"
+print(json.dumps({"wall": wall, "cpu": cpu, "error": result.mean_spatial_error_mm, "file": mcr_opt.__file__,
+                  "path": path}))
 """
+
+
+SCALING_SNIPPET = """
+import sys, time, json, importlib
+import numpy as np
+from mcr_opt.simulate.replay import ChainDesign, replay
+from mcr_opt.simulate.lapack import DenseChain
+from mcr_opt.solution import load_solution
+sol = load_solution(sys.argv[1])
+n_links, path_kind = int(sys.argv[2]), sys.argv[3]
+module = importlib.import_module("mcr_opt.simulate.replay")
+if path_kind == "dense":
+    module.new_evaluator = DenseChain
+elif module.new_evaluator().name != "structured":
+    raise SystemExit("the compiled kernel is not available")
+reps = -(-n_links // sol.n_links)
+design = ChainDesign(sol.link_length_m, np.tile(sol.joint_stiffness, (reps, 1))[:n_links],
+                     np.tile(sol.moments_body_Am2, (reps, 1))[:n_links], sol.base_rotation, sol.base_origin_m)
+B0 = np.array([b for _, b in sol.schedule])
+rows_n = 10 * n_links
+s = np.linspace(0.0, len(B0) - 1.0, rows_n)
+B = np.column_stack([np.interp(s, np.arange(len(B0)), B0[:, j]) for j in range(3)]) * (sol.n_links / n_links) ** 2
+inc = n_links * sol.link_length_m / rows_n
+rows = [(inc * (i + 1), B[i]) for i in range(rows_n)]
+replay(design, rows, 10)  # warm-up
+t0 = time.perf_counter()
+result = replay(design, rows, 10)
+wall = time.perf_counter() - t0
+print(json.dumps({"wall": wall, "rows": rows_n, "joints": 30 * n_links,
+                  "row_joints": sum(3 * len(f.joint_angles_rad) for f in result.frames),
+                  "all_converged": result.all_converged, "stable_throughout": result.stable_throughout}))
+"""
+
+
+def scaling(sol_path, links, repeat: int, dense_max: int) -> list[dict]:
+    """The replay call for N-link robots (module docstring), structured and dense paths."""
+    out = []
+    for n in links:
+        for kind in ("structured", "dense"):
+            if kind == "dense" and n > dense_max:
+                continue
+            runs = []
+            for _ in range(repeat):
+                res = subprocess.run([sys.executable, "-c", SCALING_SNIPPET, str(sol_path), str(n), kind],
+                                     env=env(None), capture_output=True, text=True, cwd=tempfile.gettempdir())
+                if res.returncode != 0:
+                    raise SystemExit(f"scaling run failed ({n} links, {kind}): {res.stderr.strip()[-500:]}")
+                runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+            walls = [r["wall"] for r in runs]
+            med = statistics.median(walls)
+            row = {"n_links": n, "path": kind, "rows": runs[0]["rows"], "joints_full": runs[0]["joints"],
+                   "sum_free_joints_over_rows": runs[0]["row_joints"], "replay_s": walls,
+                   "replay_median_s": med, "replay_min_s": min(walls),
+                   "us_per_row_joint": 1e6 * med / runs[0]["row_joints"],
+                   "all_converged": runs[0]["all_converged"], "stable_throughout": runs[0]["stable_throughout"]}
+            out.append(row)
+            print(f"  {n:3d} links ({row['rows']} rows, {row['joints_full']} joints at full insertion), {kind}: "
+                  f"median {med:.4f} s (min {min(walls):.4f}), {row['us_per_row_joint']:.3f} us per row x free joint")
+    return out
 
 
 def env(root: str | None) -> dict:
@@ -99,7 +171,7 @@ def summary(runs: list[dict]) -> dict:
         "replay_speedup": RIG_SECONDS / med["wall"],
         "replay_cpu_s": [r["cpu"] for r in runs], "replay_cpu_median_s": med["cpu"],
         "mean_spatial_error_mm": runs[0]["error"], "sim_mean_spatial_error_mm": runs[0]["sim_error"],
-        "package": runs[0]["file"],
+        "package": runs[0]["file"], "hessian_path": runs[0]["path"],
     }
 
 
@@ -109,7 +181,8 @@ def report(label: str, s: dict) -> None:
           f"(goal <= {GOALS_S['process']} s); interpreter + imports {s['import_only_median_s']:.3f} s; "
           f"replay call median {s['replay_median_s']:.3f} s wall (min {s['replay_min_s']:.3f}), "
           f"{s['replay_cpu_median_s']:.3f} s CPU -> "
-          f"{s['replay_speedup']:.0f}x (goal <= {GOALS_S['replay']} s); mean error {s['mean_spatial_error_mm']:.6f} mm")
+          f"{s['replay_speedup']:.0f}x (goal <= {GOALS_S['replay']} s; {s['hessian_path']} Hessian); "
+          f"mean error {s['mean_spatial_error_mm']:.6f} mm")
 
 
 def main() -> None:
@@ -117,6 +190,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=9)
     ap.add_argument("--solution", type=Path, help="an existing solution.json (default: solve bile_duct, 2 starts)")
     ap.add_argument("--compare-with", metavar="DIR", help="another checkout of the package to time alongside")
+    ap.add_argument("--scaling-links", type=int, nargs="*", default=[5, 10, 20], metavar="N",
+                    help="robot lengths [links] of the scaling runs (none: skip them)")
+    ap.add_argument("--scaling-repeat", type=int, default=3)
+    ap.add_argument("--dense-max-links", type=int, default=10, help="longest robot also timed on the dense path")
     args = ap.parse_args()
     load = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
@@ -138,11 +215,15 @@ def main() -> None:
             this.append(measure(sol_path, tmp, None, "this"))
             if args.compare_with:
                 other.append(measure(sol_path, tmp, str(Path(args.compare_with).resolve()), "other"))
+        scaled = []
+        if args.scaling_links:
+            print("scaling of the replay call (10 segments per link):")
+            scaled = scaling(sol_path, args.scaling_links, args.scaling_repeat, args.dense_max_links)
         loads = {"before_solve": load[0], "before_timing": load_start[0], "after": os.getloadavg()[0]}
 
     out = {"rows": rows, "segments_per_link": 10, "rig_seconds": RIG_SECONDS, "solve_s_not_timed": solve_s,
            "solution": str(args.solution) if args.solution else "bile_duct, --starts 2 (solved here)",
-           "goals_s": GOALS_S, **summary(this), "loadavg_1min_during": loads}
+           "goals_s": GOALS_S, **summary(this), "scaling": scaled, "loadavg_1min_during": loads}
     print(f"schedule: {rows} rows at 10 segments/link (rig: {RIG_SECONDS:.0f} s)")
     report("this package", out)
     if other:

@@ -22,8 +22,9 @@ from ..errors import InputError
 from ..fileio import atomic_write_json, refuse_overwrite
 
 MT = 1e-3
-# The replay factors a 3n x 3n Hessian several times per row: at 1000 segments (3000
-# unknowns) one 50-row replay already takes hours, so more is refused, not started.
+# The replay's Newton steps cost O(n) each with the compiled kernel, but O(n^3) on its
+# dense path (no C compiler, docs/replay.md): at 1000 segments (3000 unknowns) one 50-row
+# dense replay takes hours, so more is refused, not started.
 MAX_SEGMENTS = 1000
 
 

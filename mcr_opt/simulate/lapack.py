@@ -1,5 +1,8 @@
-"""LAPACK's Cholesky (dpotrf, dpotrs) and smallest eigenvalue (dsyevr) for the replay,
-without importing scipy.linalg.
+"""The replay's dense path: LAPACK's Cholesky (dpotrf, dpotrs) and smallest eigenvalue
+(dsyevr), without importing scipy.linalg, and :class:`DenseChain`, the chain's energy
+and dense Hessian from :mod:`mcr_opt.model`. The replay takes this path only where the
+compiled kernel of the structured O(n) path cannot be had (docs/replay.md); the same
+equilibria either way, O(n^3) per Newton step instead of O(n).
 
 The replay factors a few hundred small symmetric matrices per schedule; what it needs is
 the factorisation that also tells whether the matrix is positive definite (dpotrf's
@@ -10,7 +13,8 @@ costs half of numpy's all-eigenvalue ``eigvalsh``. ``scipy.linalg.lapack`` has t
 package costs about 0.2 s (through scipy's array-API layer, which imports numpy.f2py,
 numpy.testing and more): more than the whole replay, for a command whose process should
 take a quarter of a second. So the compiled LAPACK wrapper that ``scipy.linalg.lapack``
-itself re-exports, ``scipy.linalg._flapack``, is loaded on its own (about 4 ms). Should
+itself re-exports, ``scipy.linalg._flapack``, is loaded on its own (about 4 ms, on first
+use: the structured path never needs it). Should
 that ever fail (a scipy that moved or renamed it), the public ``scipy.linalg.lapack`` is
 imported instead: slower to start, same numbers.
 

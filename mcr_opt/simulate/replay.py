@@ -11,8 +11,12 @@ damped, Hessian-modified Newton method. An insertion that is not a whole number 
 segments leaves a partial segment at the base (length f*l/S, moment f*m/S, stiffness
 S*k/f), so any increment works.
 
-The gradient and Hessian are the analytic ones of :mod:`mcr_opt.model` (numpy), so one
-replay builds nothing and costs O(n^3) per Newton step at most.
+The gradient and Hessian are the analytic ones of :mod:`mcr_opt.model`. The Hessian is
+used in its semiseparable form (:mod:`mcr_opt.simulate.semiseparable`): its generators
+and an O(n) LDL^T factorisation, solve and smallest eigenvalue, computed by a small C
+kernel built on first use, so a Newton step costs O(n) and a replay about rows x joints;
+where no C compiler is at hand, the dense numpy/LAPACK path (:mod:`mcr_opt.simulate.lapack`,
+O(n^3) per step) gives the same equilibria (docs/replay.md).
 """
 
 from __future__ import annotations
