@@ -201,3 +201,15 @@ def test_kernel_cache_rebuilds_a_broken_file_and_then_reuses_it(tmp_path, monkey
     assert kernel.load() is not None
     assert target.stat().st_mtime_ns == mtime  # reused, not built again
     assert [p.name for p in tmp_path.iterdir()] == [target.name]  # no temporary left
+
+
+@needs_kernel
+def test_kernel_is_never_loaded_from_a_folder_others_can_write(tmp_path, monkeypatch):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o777)
+    monkeypatch.setenv("MCR_OPT_CACHE", str(shared))
+    monkeypatch.setattr(kernel, "_loaded", {})
+    lib = kernel.load()  # from the private temporary folder instead
+    assert lib is not None and not lib._name.startswith(str(shared))
+    assert list(shared.iterdir()) == []

@@ -10,10 +10,12 @@ takes its dense numpy/LAPACK path, slower and with the same results.
   machine of the same platform);
 - cache: ``$MCR_OPT_CACHE`` if set, else ``$XDG_CACHE_HOME/mcr-opt``, else
   ``~/.cache/mcr-opt`` (the folder the NLP cache uses), falling back to the system's
-  temporary folder where that cannot be written; the file is named by a checksum of the
-  source, the compiler, the flags and the platform, so an edited source builds anew. It is compiled to a
-  temporary name in the same folder and renamed into place, so two processes building at
-  once are safe. ``MCR_OPT_CACHE=off`` builds into a temporary folder every process.
+  temporary folder (``mcr-opt-UID``, mode 0700) where that cannot be written;
+  ``MCR_OPT_CACHE=off`` uses the temporary one only. A folder is used only if it is the
+  user's and nobody else can write to it. The file is named by a checksum of the source,
+  the compiler, the flags and the platform, so an edited source builds anew. It is
+  compiled to a temporary name in the same folder and renamed into place, so two
+  processes building at once are safe; a cached file that does not load is built anew.
 """
 
 from __future__ import annotations
@@ -57,6 +59,15 @@ def _cache_folders():
             xdg = os.environ.get("XDG_CACHE_HOME", "").strip()
             yield (Path(xdg) if xdg else Path.home() / ".cache") / "mcr-opt"
     yield Path(tempfile.gettempdir()) / f"mcr-opt-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
+
+
+def _private(folder: Path) -> bool:
+    """Create ``folder`` (mode 0700) if needed; True if it is this user's and nobody else
+    can write to it. A library is loaded only from such a folder (the temporary one is
+    shared: another user must not be able to plant a library there)."""
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    st = folder.stat()
+    return (not hasattr(os, "getuid") or st.st_uid == os.getuid()) and not st.st_mode & 0o022
 
 
 def _compiler() -> str | None:
@@ -118,6 +129,8 @@ def load():
             for folder in (_cache_folders() if name else ()):
                 path = folder / name
                 try:
+                    if not _private(folder):
+                        continue
                     if path.exists():
                         try:
                             lib = _open(path)
