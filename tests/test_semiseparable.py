@@ -108,7 +108,7 @@ def test_min_eigenvalue_against_eigvalsh(seed, field):
     _, _, hess = KernelChain(LIB).derivatives(q, k, m, B)
     H = dense(hess)
     lam_ref = np.linalg.eigvalsh(H)[0]
-    lam, counts = hess.min_eigenvalue_counted()
+    lam, _, counts = hess.min_eigenpair()
     tol = max(EIG_RTOL * abs(lam_ref), 8 * np.finfo(float).eps * np.linalg.norm(H))
     assert abs(lam - lam_ref) <= 2 * tol + 1e-14 * np.linalg.norm(H), (lam, lam_ref)
     assert counts <= 200  # a certificate or a bounded bisection

@@ -234,7 +234,9 @@ static double rayleigh(int ne, const double *a, const double *b, const double *d
  * iteration converges fast and a certificate ends the search; at worst it is bisection
  * with the counts. Starts from lo = 0 with the zero-shift factor (c0, D0) where H is
  * positive definite (pd0), else from lo = -1.01 |H|_F (below every eigenvalue).
- * work: 12 ne doubles. *counts: the factorisations used. */
+ * work: 12 ne doubles, the first ne the start vector (zero: all ones), and on return the
+ * last iterate (with a certificate: the eigenvector, to about sqrt(tol)). *counts: the
+ * factorisations used. */
 double min_eigenvalue(int ne, const double *a, const double *b, const double *d, const double *c0,
                       const double *D0, int pd0, double rtol, double *work, int *counts) {
     double *x = work, *y = work + ne;
@@ -258,14 +260,19 @@ double min_eigenvalue(int ne, const double *a, const double *b, const double *d,
         D_lo = slot[spare][1];
         spare = 1 - spare;
     }
-    for (int e = 0; e < ne; e++) x[e] = 1.0;
-    normalize(ne, x);
+    double s0 = normalize(ne, x); /* the caller's start vector */
+    if (!(s0 > 0.0) || !isfinite(s0)) {
+        for (int e = 0; e < ne; e++) x[e] = 1.0;
+        normalize(ne, x);
+    }
     for (int it = 0; it < 400; it++) {
         ldl_solve(ne, a, c_lo, D_lo, x, y);
         for (int e = 0; e < ne; e++) x[e] = y[e];
-        double s = normalize(ne, x);
+        double s = normalize(ne, x), mid = 0.5 * (lo + hi);
         if (s > 0.0 && isfinite(s)) {
-            double rho = rayleigh(ne, a, b, d, x, y);
+            double rho = rayleigh(ne, a, b, d, x, y), yy = 0.0;
+            for (int e = 0; e < ne; e++) yy += y[e] * y[e];
+            double res = sqrt(fmax(yy - rho * rho, 0.0)); /* |H x - rho x| */
             double tol = fmax(rtol * fabs(rho), atol);
             if (rho <= hi + atol) {
                 nf++;
@@ -275,9 +282,13 @@ double min_eigenvalue(int ne, const double *a, const double *b, const double *d,
                 }
                 if (rho - tol < hi) hi = rho - tol;
             }
+            /* some eigenvalue lies within res of rho; near convergence to the lowest one,
+             * rho - res is just below it (rho - lambda ~ res^2 / gap), a shift that makes
+             * the next inverse iteration converge fast */
+            if (rho - res > lo && rho - res < hi) mid = rho - res;
+            else mid = 0.5 * (lo + hi);
         }
         if (hi - lo <= fmax(rtol * fmax(fabs(lo), fabs(hi)), atol)) break;
-        double mid = 0.5 * (lo + hi);
         nf++;
         if (ldl_factor(ne, a, b, d, mid, pivmin, slot[spare][0], slot[spare][1]) == 0) {
             lo = mid;

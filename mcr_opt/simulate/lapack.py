@@ -107,6 +107,11 @@ class DenseHessian:
     def min_eigenvalue(self) -> float:
         return min_eigenvalue(self.H_lower)
 
+    def min_eigenpair(self, start=None):
+        """(smallest eigenvalue, None, 1): the structured Hessian's interface; dsyevr needs
+        no start vector and returns no eigenvector here."""
+        return min_eigenvalue(self.H_lower), None, 1
+
     def dense_lower(self) -> np.ndarray:
         return self.H_lower
 

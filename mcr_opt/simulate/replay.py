@@ -334,6 +334,7 @@ class Replayer:
         for _ in self.chain.pieces_to(start_inserted_m):
             pass
         self._hess = _NO_HESSIAN  # the Hessian at the current state, with its factor
+        self._eigvec = None  # the last frame's lowest eigenvector (a start for the next one)
         self._ev = new_evaluator()
 
     def _applied_field(self, B_commanded) -> np.ndarray:
@@ -347,6 +348,16 @@ class Replayer:
         self.chain.q, self._hess, ok = _equilibrium(
             self.chain.q, k, m, B_base, self.k_bar, ev=self._ev, predictor=self._hess if field_step else None)
         return ok
+
+    def _min_eigenvalue(self) -> float:
+        """The current Hessian's smallest eigenvalue, its search started from the last
+        frame's eigenvector (joints emerge and retract at the base: the vector is padded
+        or cut there). The start saves iterations only; the value is certified either way."""
+        ne, start = self._hess.ne, self._eigvec
+        if start is not None and len(start) != ne:
+            start = np.concatenate((np.zeros(ne - len(start)), start)) if len(start) < ne else start[len(start) - ne:]
+        lam, self._eigvec, _ = self._hess.min_eigenpair(start=start)
+        return lam
 
     def row(self, insertion_m: float, field_T) -> Frame:
         chain, R0 = self.chain, self.R0
@@ -369,7 +380,7 @@ class Replayer:
         for _ in chain.pieces_to(s_target):
             converged &= self._settle(R0.T @ B_world)
         self.B_prev = B_world
-        min_eig = self._hess.min_eigenvalue() / self.k_bar if chain.n_free else np.inf
+        min_eig = self._min_eigenvalue() / self.k_bar if chain.n_free else np.inf
         _, _, lengths = chain.arrays()
         pts = (self.origin + self._ev.points(chain.q, lengths) @ R0.T
                if chain.n_free else self.origin[None, :].copy())

@@ -88,20 +88,23 @@ class StructuredHessian:
         neg = self._lib.ldl_factor(ne, a, b, d, float(mu), np.finfo(float).tiny, _ptr(c), _ptr(D))
         return int(neg), D
 
-    def min_eigenvalue(self, rtol: float = EIG_RTOL) -> float:
-        """The smallest eigenvalue, to max(rtol |lambda|, 8 eps |H|_F): a candidate from
-        Rayleigh-quotient iteration certified by one inertia count, else bisection on the
-        counts (see ``min_eigenvalue`` in _chain_kernel.c)."""
-        return self.min_eigenvalue_counted(rtol)[0]
+    def min_eigenvalue(self, rtol: float = EIG_RTOL, start: np.ndarray | None = None) -> float:
+        """The smallest eigenvalue, to max(rtol |lambda|, 8 eps |H|_F): inverse iteration
+        with a rising shift, each Rayleigh quotient certified by one inertia count, else
+        bisection on the counts (``min_eigenvalue`` in _chain_kernel.c). ``start``: a
+        guess of its eigenvector (e.g. the last frame's), which saves iterations only."""
+        return self.min_eigenpair(rtol, start)[0]
 
-    def min_eigenvalue_counted(self, rtol: float = EIG_RTOL) -> tuple[float, int]:
-        """:meth:`min_eigenvalue` and the number of O(n) factorisations it took."""
+    def min_eigenpair(self, rtol: float = EIG_RTOL, start: np.ndarray | None = None):
+        """(:meth:`min_eigenvalue`, the last iterate (its eigenvector, roughly), the number
+        of O(n) factorisations it took)."""
         ne = self.ne
         work = np.empty(12 * ne)
+        work[:ne] = 1.0 if start is None else start
         counts = ctypes.c_int(0)
         lam = self._lib.min_eigenvalue(ne, *self._addresses(), int(self.positive_definite), float(rtol),
                                        _ptr(work), ctypes.byref(counts))
-        return float(lam), counts.value
+        return float(lam), work[:ne], counts.value
 
     def dense_lower(self) -> np.ndarray:
         """The Hessian with its lower triangle filled (the upper holds a_f . b_e for
