@@ -115,6 +115,45 @@ def test_min_eigenvalue_against_eigvalsh(seed, field):
 
 
 @needs_kernel
+@pytest.mark.parametrize("field", [0.1, 30.0])
+@pytest.mark.parametrize("seed", SEEDS[:3])
+def test_min_eigenvalue_from_adversarial_start_vectors(seed, field):
+    """A start vector only saves iterations: from another eigenvalue's exact eigenvector
+    (no component along the lowest), from vectors zero on most joints, and from zero,
+    the result is the smallest eigenvalue, in a bounded number of counts."""
+    q, k, m, B = random_chain(seed, n=30, field=field)
+    _, _, hess = KernelChain(LIB).derivatives(q, k, m, B)
+    H = dense(hess)
+    w, V = np.linalg.eigh(H)
+    tol = max(EIG_RTOL * abs(w[0]), 8 * np.finfo(float).eps * np.linalg.norm(H))
+    starts = [V[:, 1], V[:, len(w) // 2], V[:, -1], np.zeros(len(w)), np.eye(len(w))[0], np.eye(len(w))[-1]]
+    for start in starts:
+        lam, _, counts = hess.min_eigenpair(start=start)
+        assert abs(lam - w[0]) <= 2 * tol + 1e-14 * np.linalg.norm(H), (lam, w[0])
+        assert counts < 250
+
+
+@needs_kernel
+def test_min_eigenvalue_of_a_near_pair_from_a_warm_start():
+    """A replay frame (the pancreatic duct's second row, 2 segments): the lowest pair 1e-5
+    apart, started from the last frame's eigenvector padded at the base, which leans to
+    the upper one. A shift just below the Rayleigh quotient then gains little per step;
+    the search must still reach the lowest eigenvalue in a bounded number of counts."""
+    q = np.array([[1.1230402173699946e-10, -2.2036866289294090e-04, -3.8920289696966043e-13],
+                  [5.6164724304411600e-11, -1.1021268595916945e-04, -1.9465111748311942e-13]])
+    k = np.tile([0.00039269908169872, 0.00039269908169872, 0.01570796326794897], (2, 1))
+    m = np.tile([-7.9612125131517892e-06, 1.2578982103632831e-11, -2.3548491215245179e-04], (2, 1))
+    B = np.array([2.1227721890379301e-04, 4.8065617296366294e-11, 8.5093339442721670e-04])
+    start = np.array([0.0, 0.0, 0.0, 4.546678639229472e-06, 9.999999999896638e-01, -6.561245118228917e-13])
+    _, _, hess = KernelChain(LIB).derivatives(q, k, m, B)
+    w = np.linalg.eigvalsh(dense(hess))
+    assert w[1] - w[0] > 1e3 * EIG_RTOL * w[0]
+    lam, _, counts = hess.min_eigenpair(start=start)
+    assert lam == pytest.approx(w[0], rel=2 * EIG_RTOL)
+    assert counts < 250
+
+
+@needs_kernel
 def test_min_eigenvalue_of_degenerate_and_diagonal_chains():
     """The straight chain in zero field: H = diag(k), the smallest eigenvalue repeated (x
     and y bending alike); and the straight chain against its axis field (a known matrix)."""
@@ -125,7 +164,21 @@ def test_min_eigenvalue_of_degenerate_and_diagonal_chains():
     _, _, hess = ev.derivatives(np.zeros((n, 3)), k, m, np.zeros(3))
     assert hess.min_eigenvalue() == pytest.approx(2.0, rel=1e-12)
     _, _, hess = ev.derivatives(np.zeros((n, 3)), k, m, np.array([0.0, 0.0, -1.0]))
-    assert hess.min_eigenvalue() == pytest.approx(np.linalg.eigvalsh(dense(hess))[0], rel=1e-9)
+    w, V = np.linalg.eigh(dense(hess))
+    assert hess.min_eigenvalue() == pytest.approx(w[0], rel=1e-9)
+    # the lowest pair is degenerate (x and y bending): start from the third eigenvector,
+    # and from one that is zero on the first joint, as a frame's warm start can be
+    for start in (V[:, 2], np.concatenate((np.zeros(3), V[3:, 0]))):
+        assert hess.min_eigenvalue(start=start) == pytest.approx(w[0], rel=1e-9)
+    # nearly degenerate (y bending 1e-5 stiffer than x, far more than the tolerance),
+    # started from the y mode: inverse iteration stays on it, the search must not
+    k[:, 1] *= 1 + 1e-5
+    _, _, hess = ev.derivatives(np.zeros((n, 3)), k, m, np.array([0.0, 0.0, -1.0]))
+    w, V = np.linalg.eigh(dense(hess))
+    assert w[1] - w[0] > 1e3 * EIG_RTOL * w[0]
+    lam, _, counts = hess.min_eigenpair(start=V[:, 1])
+    assert lam == pytest.approx(w[0], rel=2 * EIG_RTOL)
+    assert counts < 250
 
 
 def _dense_replay(monkeypatch, *args, **kwargs):

@@ -229,11 +229,14 @@ static double rayleigh(int ne, const double *a, const double *b, const double *d
  * whether mu lies below the smallest eigenvalue lambda. The search keeps lo (count 0,
  * with its positive definite factor) and hi >= lambda, and repeats: one step of inverse
  * iteration with the shift lo; its Rayleigh quotient rho (never below lambda) is
- * certified by one count at rho - tol, and otherwise lowers hi, and a count at the
- * middle of (lo, hi) raises lo or lowers hi. As lo nears lambda from below, the inverse
- * iteration converges fast and a certificate ends the search; at worst it is bisection
- * with the counts. Starts from lo = 0 with the zero-shift factor (c0, D0) where H is
- * positive definite (pd0), else from lo = -1.01 |H|_F (below every eigenvalue).
+ * certified by one count at rho - tol, and otherwise lowers hi; then a count at
+ * rho - |H x - rho x| (some eigenvalue lies within that of rho; near convergence to the
+ * lowest, just below it) or, if that is outside (lo, hi) or the last such shift did not
+ * halve the bracket, at its middle, raises lo or lowers hi. As lo nears lambda from
+ * below, the inverse iteration converges fast and a certificate ends the search; at worst
+ * it is bisection with the counts, the bracket halving at least every second step.
+ * Starts from lo = 0 with the zero-shift factor (c0, D0) where H is positive definite
+ * (pd0), else from lo = -1.01 |H|_F (below every eigenvalue).
  * work: 12 ne doubles, the first ne the start vector (zero: all ones), and on return the
  * last iterate (with a certificate: the eigenvector, to about sqrt(tol)). *counts: the
  * factorisations used. */
@@ -245,7 +248,7 @@ double min_eigenvalue(int ne, const double *a, const double *b, const double *d,
     double atol = 8.0 * DBL_EPSILON * normF, pivmin = DBL_MIN + DBL_EPSILON * DBL_EPSILON * normF;
     double lo, hi = d[0];
     const double *c_lo, *D_lo;
-    int spare = 0, nf = 0;
+    int spare = 0, nf = 0, bisect = 0;
     for (int e = 1; e < ne; e++)
         if (d[e] < hi) hi = d[e]; /* a diagonal entry is the Rayleigh quotient of a unit vector */
     if (pd0) {
@@ -270,9 +273,9 @@ double min_eigenvalue(int ne, const double *a, const double *b, const double *d,
         for (int e = 0; e < ne; e++) x[e] = y[e];
         double s = normalize(ne, x), mid = 0.5 * (lo + hi);
         if (s > 0.0 && isfinite(s)) {
-            double rho = rayleigh(ne, a, b, d, x, y), yy = 0.0;
-            for (int e = 0; e < ne; e++) yy += y[e] * y[e];
-            double res = sqrt(fmax(yy - rho * rho, 0.0)); /* |H x - rho x| */
+            double rho = rayleigh(ne, a, b, d, x, y), rr = 0.0;
+            for (int e = 0; e < ne; e++) rr += (y[e] - rho * x[e]) * (y[e] - rho * x[e]);
+            double res = sqrt(rr); /* |H x - rho x| */
             double tol = fmax(rtol * fabs(rho), atol);
             if (rho <= hi + atol) {
                 nf++;
@@ -285,10 +288,10 @@ double min_eigenvalue(int ne, const double *a, const double *b, const double *d,
             /* some eigenvalue lies within res of rho; near convergence to the lowest one,
              * rho - res is just below it (rho - lambda ~ res^2 / gap), a shift that makes
              * the next inverse iteration converge fast */
-            if (rho - res > lo && rho - res < hi) mid = rho - res;
-            else mid = 0.5 * (lo + hi);
+            if (!bisect && rho - res > lo && rho - res < hi) mid = rho - res;
         }
         if (hi - lo <= fmax(rtol * fmax(fabs(lo), fabs(hi)), atol)) break;
+        double width = hi - lo;
         nf++;
         if (ldl_factor(ne, a, b, d, mid, pivmin, slot[spare][0], slot[spare][1]) == 0) {
             lo = mid;
@@ -298,6 +301,9 @@ double min_eigenvalue(int ne, const double *a, const double *b, const double *d,
         } else {
             hi = mid;
         }
+        /* a shift that did not halve the bracket is followed by a plain bisection step, so
+         * that the bracket halves at least every second iteration */
+        bisect = !bisect && hi - lo > 0.5 * width;
     }
     *counts = nf;
     return 0.5 * (lo + hi);
