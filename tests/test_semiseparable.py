@@ -60,6 +60,12 @@ def test_kernel_evaluation_matches_model(seed):
     np.testing.assert_allclose(ev.points(q, lengths), model.chain_points(q, lengths), rtol=0, atol=1e-13)
     x = np.random.default_rng(seed + 100).normal(size=3 * len(q))
     np.testing.assert_allclose(hess.product(x), H_ref @ x, rtol=0, atol=EVAL_RTOL * scale * np.sum(np.abs(x)))
+    # the same arrays again, changed in place, and as lists: the kernel reads the new values
+    B *= -0.5
+    k[0] *= 2.0
+    for args in ((q, k, m, B), (q.tolist(), k.tolist(), m.tolist(), B.tolist())):
+        np.testing.assert_allclose(ev.derivatives(*args)[1], model.energy_gradient(q, k, m, B)[1],
+                                   rtol=0, atol=EVAL_RTOL * scale)
 
 
 @needs_kernel

@@ -30,11 +30,14 @@ class StructuredHessian:
     """One Hessian: generators a, b (ne, 4), diagonal d (ne), and the LDL^T factor of H
     (c (ne, 4), pivots D (ne)), all views of one buffer the kernel wrote."""
 
-    __slots__ = ("_lib", "ne", "buf", "non_positive_pivots", "_base")
+    __slots__ = ("_lib", "ne", "buf", "non_positive_pivots", "_addr")
 
     def __init__(self, lib, ne: int, buf: np.ndarray, non_positive_pivots: int, address: int | None = None):
         self._lib, self.ne, self.buf, self.non_positive_pivots = lib, ne, buf, non_positive_pivots
-        self._base = _ptr(buf) if address is None else address
+        base = _ptr(buf) if address is None else address
+        # addresses of a, b, d, c, D in the buffer (layout of _chain_kernel.c)
+        self._addr = (base + 8 * (1 + ne), base + 8 * (1 + 5 * ne), base + 8 * (1 + 9 * ne),
+                      base + 8 * (1 + 10 * ne), base + 8 * (1 + 14 * ne))
 
     # views into the buffer (layout of _chain_kernel.c)
     @property
@@ -57,18 +60,13 @@ class StructuredHessian:
     def positive_definite(self) -> bool:
         return self.non_positive_pivots == 0
 
-    def _addresses(self):
-        """Addresses of a, b, d, c, D in the buffer (layout of _chain_kernel.c)."""
-        base, ne = self._base, self.ne
-        return tuple(base + 8 * (1 + j * ne) for j in (1, 5, 9, 10, 14))
-
     def solve(self, g: np.ndarray) -> np.ndarray:
         """x with H x = g (H positive definite; otherwise the LDL^T solve of whatever the
         factor is, which the replay never asks for)."""
         ne = self.ne
         g = np.ascontiguousarray(g, dtype=float)
         x = np.empty(ne)
-        a, _, _, c, D = self._addresses()
+        a, _, _, c, D = self._addr
         self._lib.ldl_solve(ne, a, c, D, _ptr(g), _ptr(x))
         return x
 
@@ -76,7 +74,7 @@ class StructuredHessian:
         """H x in O(n)."""
         x = np.ascontiguousarray(x, dtype=float)
         y = np.empty(self.ne)
-        a, b, d, _, _ = self._addresses()
+        a, b, d, _, _ = self._addr
         self._lib.hessian_product(self.ne, a, b, d, _ptr(x), _ptr(y))
         return y
 
@@ -84,7 +82,7 @@ class StructuredHessian:
         """(number of eigenvalues of H at or below mu, the pivots of H - mu I)."""
         ne = self.ne
         c, D = np.empty(4 * ne), np.empty(ne)
-        a, b, d, _, _ = self._addresses()
+        a, b, d, _, _ = self._addr
         neg = self._lib.ldl_factor(ne, a, b, d, float(mu), np.finfo(float).tiny, _ptr(c), _ptr(D))
         return int(neg), D
 
@@ -102,7 +100,7 @@ class StructuredHessian:
         work = np.empty(12 * ne)
         work[:ne] = 1.0 if start is None else start
         counts = ctypes.c_int(0)
-        lam = self._lib.min_eigenvalue(ne, *self._addresses(), int(self.positive_definite), float(rtol),
+        lam = self._lib.min_eigenvalue(ne, *self._addr, int(self.positive_definite), float(rtol),
                                        _ptr(work), ctypes.byref(counts))
         return float(lam), work[:ne], counts.value
 
@@ -121,29 +119,34 @@ class KernelChain:
 
     def __init__(self, lib):
         self._lib = lib
-        self._km = (None, None, 0, 0)  # the last (k, m) arrays and their addresses
+        self._last = {}  # input slot: (the array, its address), for arrays used as they are
+
+    def _address(self, slot: str, a) -> tuple[np.ndarray, int]:
+        """(a as a C-contiguous float array, its address). The replay passes the same k, m
+        and field arrays for a whole settle; an array that needed no conversion is the
+        memory the kernel reads, so its address is kept and reused while it is passed
+        again (a changed value in it is still seen)."""
+        last = self._last.get(slot)
+        if last is not None and a is last[0]:
+            return last
+        c = np.ascontiguousarray(a, dtype=float)
+        out = (c, _ptr(c))
+        if c is a:
+            self._last[slot] = out
+        return out
 
     def _inputs(self, q, k, m, B):
         q = np.ascontiguousarray(q, dtype=float)
-        k_last, m_last, kp, mp = self._km
-        # the replay passes the same (unchanging) k and m arrays for a whole chain state
-        if k is not k_last or m is not m_last:
-            k_c = np.ascontiguousarray(k, dtype=float)
-            m_c = np.ascontiguousarray(m, dtype=float)
-            self._km = (k, m, _ptr(k_c), _ptr(m_c))
-            self._km_keep = (k_c, m_c)  # keeps the converted arrays alive
-            kp, mp = self._km[2], self._km[3]
-        B = np.ascontiguousarray(B, dtype=float)
-        return q, kp, mp, B
+        return q, self._address("k", k)[1], self._address("m", m)[1], self._address("B", B)[1]
 
     def derivatives(self, q, k, m, B):
         """(U, gradient, :class:`StructuredHessian`) at joint angles q (n, 3)."""
-        q, kp, mp, B = self._inputs(q, k, m, B)
+        q, kp, mp, Bp = self._inputs(q, k, m, B)
         n = q.size // 3
         ne = 3 * n
         buf = np.empty(1 + 15 * ne)
         address = _ptr(buf)
-        neg = self._lib.chain_eval(n, _ptr(q), kp, mp, _ptr(B), address)
+        neg = self._lib.chain_eval(n, _ptr(q), kp, mp, Bp, address)
         if neg < 0:
             raise MemoryError("chain kernel: out of memory")
         return float(buf[0]), buf[1:1 + ne], StructuredHessian(self._lib, ne, buf, neg, address)
@@ -154,8 +157,8 @@ class KernelChain:
         return U, g
 
     def energy(self, q, k, m, B) -> float:
-        q, kp, mp, B = self._inputs(q, k, m, B)
-        return float(self._lib.chain_energy(q.size // 3, _ptr(q), kp, mp, _ptr(B)))
+        q, kp, mp, Bp = self._inputs(q, k, m, B)
+        return float(self._lib.chain_energy(q.size // 3, _ptr(q), kp, mp, Bp))
 
     def points(self, q, lengths) -> np.ndarray:
         """Origin and link ends (n + 1, 3), base frame."""
