@@ -66,6 +66,8 @@ def test_kernel_evaluation_matches_model(seed):
     for args in ((q, k, m, B), (q.tolist(), k.tolist(), m.tolist(), B.tolist())):
         np.testing.assert_allclose(ev.derivatives(*args)[1], model.energy_gradient(q, k, m, B)[1],
                                    rtol=0, atol=EVAL_RTOL * scale)
+    with pytest.raises(ValueError):  # the kernel would read past the end
+        ev.derivatives(q, k[:-1], m, B)
 
 
 @needs_kernel

@@ -60,11 +60,17 @@ class StructuredHessian:
     def positive_definite(self) -> bool:
         return self.non_positive_pivots == 0
 
+    def _vector(self, v) -> np.ndarray:
+        v = np.ascontiguousarray(v, dtype=float)
+        if v.size != self.ne:  # the kernel trusts sizes
+            raise ValueError(f"a vector of {v.size} for a Hessian of {self.ne}")
+        return v
+
     def solve(self, g: np.ndarray) -> np.ndarray:
         """x with H x = g (H positive definite; otherwise the LDL^T solve of whatever the
         factor is, which the replay never asks for)."""
         ne = self.ne
-        g = np.ascontiguousarray(g, dtype=float)
+        g = self._vector(g)
         x = np.empty(ne)
         a, _, _, c, D = self._addr
         self._lib.ldl_solve(ne, a, c, D, _ptr(g), _ptr(x))
@@ -72,7 +78,7 @@ class StructuredHessian:
 
     def product(self, x: np.ndarray) -> np.ndarray:
         """H x in O(n)."""
-        x = np.ascontiguousarray(x, dtype=float)
+        x = self._vector(x)
         y = np.empty(self.ne)
         a, b, d, _, _ = self._addr
         self._lib.hessian_product(self.ne, a, b, d, _ptr(x), _ptr(y))
@@ -98,7 +104,7 @@ class StructuredHessian:
         of O(n) factorisations it took)."""
         ne = self.ne
         work = np.empty(12 * ne)
-        work[:ne] = 1.0 if start is None else start
+        work[:ne] = 1.0 if start is None else self._vector(start)
         counts = ctypes.c_int(0)
         lam = self._lib.min_eigenvalue(ne, *self._addr, int(self.positive_definite), float(rtol),
                                        _ptr(work), ctypes.byref(counts))
@@ -136,17 +142,22 @@ class KernelChain:
         return out
 
     def _inputs(self, q, k, m, B):
+        """(q, k, m, B as the arrays the kernel reads, their addresses): the caller holds
+        the arrays until the kernel returns (a converted copy must outlive the call)."""
         q = np.ascontiguousarray(q, dtype=float)
-        return q, self._address("k", k)[1], self._address("m", m)[1], self._address("B", B)[1]
+        (k, kp), (m, mp), (B, Bp) = self._address("k", k), self._address("m", m), self._address("B", B)
+        if not (k.size == m.size == q.size and q.size % 3 == 0 and B.size == 3):  # the kernel trusts sizes
+            raise ValueError(f"chain sizes: q {q.shape}, k {k.shape}, m {m.shape}, B {B.shape}")
+        return (q, k, m, B), (_ptr(q), kp, mp, Bp)
 
     def derivatives(self, q, k, m, B):
         """(U, gradient, :class:`StructuredHessian`) at joint angles q (n, 3)."""
-        q, kp, mp, Bp = self._inputs(q, k, m, B)
-        n = q.size // 3
+        arrays, pointers = self._inputs(q, k, m, B)
+        n = arrays[0].size // 3
         ne = 3 * n
         buf = np.empty(1 + 15 * ne)
         address = _ptr(buf)
-        neg = self._lib.chain_eval(n, _ptr(q), kp, mp, Bp, address)
+        neg = self._lib.chain_eval(n, *pointers, address)
         if neg < 0:
             raise MemoryError("chain kernel: out of memory")
         return float(buf[0]), buf[1:1 + ne], StructuredHessian(self._lib, ne, buf, neg, address)
@@ -157,8 +168,8 @@ class KernelChain:
         return U, g
 
     def energy(self, q, k, m, B) -> float:
-        q, kp, mp, Bp = self._inputs(q, k, m, B)
-        return float(self._lib.chain_energy(q.size // 3, _ptr(q), kp, mp, Bp))
+        arrays, pointers = self._inputs(q, k, m, B)
+        return float(self._lib.chain_energy(arrays[0].size // 3, *pointers))
 
     def points(self, q, lengths) -> np.ndarray:
         """Origin and link ends (n + 1, 3), base frame."""
