@@ -47,6 +47,12 @@ MARGIN_FRACTION = 0.1
 JUMP_LIMIT_RAD = np.radians(6.0)  # RMS joint-angle change per row that counts as a snap
 FIELD_STEP_MT_PER_MM = 1.5  # rows parametrization: field change that costs like 1 mm
 TIKHONOV = 1e-3
+# The planar rotation gauge's tie-break [mm^2 per unit^2]. Along the gauge the path cost is
+# flat to ~2e-3 (measured on the bile duct's Gauss-Newton spectrum), so without it IPOPT
+# takes long Gauss-Newton steps along a curved orbit that it then has to undo (the steps
+# zigzag, the dual infeasibility stalls); at 0.1 the gauge is about as stiff as the
+# design's other directions.
+GAUGE_WEIGHT = 0.1
 ROBUST_ROUNDS = 3  # active-scenario rounds of a robust design
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first round
 ACTIVE_MORE = 2  # added in later rounds (those worse than the NLP's worst)
@@ -194,9 +200,13 @@ class InsertionNLP:
         # a planar path's rotation gauge (all directions and fields turned together about
         # the bending axis leave every planar equilibrium unchanged): a tie-break that is
         # not invariant to it makes the minimiser isolated
-        gauge = profile.gauge_component(problem)
-        if gauge is not None:
-            f += 0.5 * TIKHONOV * p[gauge] ** 2
+        # The tie-break holds that component near its value at the start (a parameter):
+        # pulling every start to one representative would turn whole designs through
+        # the replay's branches on the way.
+        self.gauge = profile.gauge_component(problem)
+        gauge_start = ca.MX.sym("gauge_start", 0 if self.gauge is None else 1)
+        if self.gauge is not None:
+            f += 0.5 * GAUGE_WEIGHT * (p[self.gauge] - gauge_start) ** 2
         if fields.n_vars:
             dB = problem.max_field_change_T
             C, c0 = fields.distinct_changes()  # each limit once (LICQ)
@@ -209,7 +219,8 @@ class InsertionNLP:
         self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars])
         self._extra_start = [(v.numel(), x0) for v, _, _, x0 in extra_vars]
         ours = {**INSERTION_IPOPT, "max_iter": max_iter or problem.max_evaluations or INSERTION_IPOPT["max_iter"]}
-        self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g}, ipopt_options(problem, **ours))
+        self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g, "p": gauge_start},
+                                ipopt_options(problem, **ours))
 
     # the model, stacked over conditions, for the CasADi Function
     def values(self, theta) -> np.ndarray:
@@ -236,7 +247,8 @@ class InsertionNLP:
             costs = [0.5 * float(np.sum(self.model.evaluate(theta0, s).residuals ** 2))
                      for s in range(len(self.conditions))]
             x0[1:] = [np.full(n, max(costs) if n == 1 else 0.0) for n, _ in self._extra_start]
-        sol = self.solver(x0=np.concatenate(x0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        sol = self.solver(x0=np.concatenate(x0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
+                          p=theta0[[self.gauge]] if self.gauge is not None else [])
         stats = self.solver.stats()
         x = np.array(sol["x"]).reshape(-1)
         return (x[:self.model.n_theta], float(sol["f"]), bool(stats["success"]),
