@@ -34,6 +34,7 @@ import numpy as np
 from ..rig_errors import NOMINAL, WorstCase
 from .fields import field_parametrization_for
 from .formulation import DesignResult, Formulation
+from .gauge import RotationGauge
 from .insertion_model import InsertionModel
 from .residual import ResidualNLP
 from .solver_options import ipopt_options
@@ -57,9 +58,12 @@ ROBUST_ROUNDS = 3  # active-scenario rounds of a robust design
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first round
 ACTIVE_MORE = 2  # added in later rounds (those worse than the NLP's worst)
 ROBUST_MAX_ITER = 15  # IPOPT iterations per round (from a good nominal design)
+# From a start near a design (stage 1's) a small, monotone barrier: the adaptive strategy
+# raised it to ~2 on starts whose replay snaps, and the path cost (a few mm^2) then
+# drowned in the barrier terms (measured: 2 more of 8 bile-duct starts converge).
 INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3,
                    "acceptable_obj_change_tol": 1e-3,
-                   "mu_strategy": "adaptive", "bound_push": 1e-6, "bound_frac": 1e-6}
+                   "mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-6, "bound_frac": 1e-6}
 
 
 def row_margin(problem) -> float:
@@ -203,7 +207,8 @@ class InsertionNLP:
         # The tie-break holds that component near its value at the start (a parameter):
         # pulling every start to one representative would turn whole designs through
         # the replay's branches on the way.
-        self.gauge = profile.gauge_component(problem)
+        gauge = RotationGauge.of(problem, profile, fields)
+        self.gauge = None if gauge is None else gauge.component
         gauge_start = ca.MX.sym("gauge_start", 0 if self.gauge is None else 1)
         if self.gauge is not None:
             f += 0.5 * GAUGE_WEIGHT * (p[self.gauge] - gauge_start) ** 2

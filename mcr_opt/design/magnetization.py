@@ -82,27 +82,9 @@ class MagnetizationProfile:
         """Variables from uniform samples in [0, 1)^(2N): uniform on the sphere or circle."""
         return np.zeros(0)
 
-    def gauge_component(self, problem) -> int | None:
-        """The variable that fixes a planar path's rotation gauge, or None.
-
-        When every path joint turns about one body axis (y, or x), turning every link's
-        direction and every field together about that axis leaves each planar
-        equilibrium as it is: a profile that is closed under that turn has a whole
-        circle of equivalent designs. The tip link's component along the other
-        in-plane axis (x, or y) varies along that circle, so a tie-break on it picks
-        one. None where the path is not planar or the profile is not closed under it.
-        """
-        q = np.asarray(problem.path_joint_angles_rad).reshape(-1, 3)
-        planar_about = [axis for axis in (1, 0) if np.allclose(np.delete(q, axis, axis=1), 0.0, atol=1e-9)]
-        if not self.block or not planar_about:
-            return None
-        other = 0 if planar_about[0] == 1 else 1
-        column = self.D[3 * (self.n - 1) + other]
-        hits = np.flatnonzero(column)
-        return int(hits[0]) if len(hits) == 1 and self._turn_closed(planar_about[0]) else None
-
-    def _turn_closed(self, axis: int) -> bool:
-        """Whether the profile's directions stay in it when turned about body ``axis``."""
+    def turn_closed(self, axis: int) -> bool:
+        """Whether every direction the profile allows stays allowed when turned about
+        body ``axis`` (what the rotation gauge of :mod:`.gauge` needs)."""
         return False
 
     @property
@@ -122,7 +104,7 @@ class MagnetizationProfile:
 class Free(MagnetizationProfile):
     name, block = "free", 3
 
-    def _turn_closed(self, axis):
+    def turn_closed(self, axis):
         return True
 
     def _selection(self):
@@ -141,7 +123,7 @@ class Planar(MagnetizationProfile):
 
     name, block = "planar", 2
 
-    def _turn_closed(self, axis):
+    def turn_closed(self, axis):
         return axis == 1  # the body x-z plane turns into itself about y only
 
     def _selection(self):
