@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..fileio import OutputFolder, atomic_write_json, atomic_write_text
 from ..problem_files import load_problem
-from .fields import FIELD_PARAMETRIZATIONS
+from .fields import SELECTABLE
 from .formulations import FORMULATIONS, settle
 
 # what OUTDIR may hold: a folder of these only is replaced as a whole by the next solve
@@ -20,7 +20,7 @@ def add_arguments(p):
     p.add_argument("-o", "--out", metavar="OUTDIR", required=True,
                    help="folder for solution.json, the figures and report.txt")
     p.add_argument("--formulation", choices=list(FORMULATIONS), help="override [solver] formulation")
-    p.add_argument("--field", choices=[n for n in FIELD_PARAMETRIZATIONS if n != "fixed"],
+    p.add_argument("--field", choices=SELECTABLE,
                    dest="field_parametrization",
                    help="override [field] parametrization: one field per design step (steps) "
                         "or every schedule row free (rows)")

@@ -30,6 +30,8 @@ class FieldParametrization:
     """Base: rows, their insertions, and the affine map from variables to fields."""
 
     name = ""
+    selectable = True  # a user may name it (``fixed`` is chosen by the problem, not by name)
+    free_per_row = False  # every row's field its own variables (the NLPs then smooth them)
 
     def __init__(self, problem):
         self.problem = problem
@@ -126,6 +128,7 @@ class Rows(FieldParametrization):
     """One free field per row (1 mm)."""
 
     name = "rows"
+    free_per_row = True
 
     def _affine(self):
         return self.scale * np.eye(3 * self.rows), np.zeros(3 * self.rows)
@@ -135,6 +138,7 @@ class FixedField(FieldParametrization):
     """The problem's one fixed field at every row."""
 
     name = "fixed"
+    selectable = False
 
     def _affine(self):
         return np.zeros((3 * self.rows, 0)), np.tile(np.asarray(self.problem.fixed_field_T, dtype=float), self.rows)
@@ -143,6 +147,7 @@ class FixedField(FieldParametrization):
 FIELD_PARAMETRIZATIONS: dict[str, type[FieldParametrization]] = {
     c.name: c for c in (Steps, Rows, FixedField)}
 DEFAULT_FIELD_PARAMETRIZATION = "steps"
+SELECTABLE = tuple(name for name, cls in FIELD_PARAMETRIZATIONS.items() if cls.selectable)
 
 
 def field_parametrization_for(problem) -> FieldParametrization:

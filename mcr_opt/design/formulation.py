@@ -43,6 +43,7 @@ class Formulation(ABC):
     solver: str = ""  # which solver produced the schedule (solution.json ``design.solver``)
     default_starts: int = 8
     default_budget: int = 0  # [solver] max_evaluations when unset: iterations or evaluations per start
+    field_parametrizations: tuple[str, ...] | None = None  # the ones it can design (None: every selectable one)
 
     def __init__(self, problem):
         self.problem = problem

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 
 from ..errors import InputError
-from .fields import DEFAULT_FIELD_PARAMETRIZATION, FIELD_PARAMETRIZATIONS
+from .fields import DEFAULT_FIELD_PARAMETRIZATION, SELECTABLE
 from .formulation import Formulation
 from .insertion import InsertionFormulation
 from .least_squares import LeastSquaresFormulation
@@ -34,12 +34,13 @@ def settle(problem, flags: dict | None = None):
     if name not in FORMULATIONS:
         raise InputError(*_where(problem, flags, "formulation", "solver.formulation"),
                          f"must be one of {', '.join(FORMULATIONS)}; got {name!r}")
-    field = problem.field_parametrization or DEFAULT_FIELD_PARAMETRIZATION
-    if field not in FIELD_PARAMETRIZATIONS or field == "fixed":
-        choices = [n for n in FIELD_PARAMETRIZATIONS if n != "fixed"]
-        raise InputError(*_where(problem, flags, "field_parametrization", "field.parametrization"),
-                         f"must be one of {', '.join(choices)}; got {field!r}")
     cls = FORMULATIONS[name]
+    field = problem.field_parametrization or DEFAULT_FIELD_PARAMETRIZATION
+    choices = cls.field_parametrizations or SELECTABLE
+    if field not in choices:
+        raise InputError(*_where(problem, flags, "field_parametrization", "field.parametrization"),
+                         f"must be one of {', '.join(choices)}" + (f" with formulation {name!r}" if cls.field_parametrizations
+                                                                   else "") + f"; got {field!r}")
     return dataclasses.replace(problem, formulation=name, field_parametrization=field,
                                starts=problem.starts or cls.default_starts,
                                max_evaluations=problem.max_evaluations or cls.default_budget)

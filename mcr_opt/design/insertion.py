@@ -190,7 +190,7 @@ class InsertionNLP:
             objective = objective or WorstCase()
             f, obj_cons, extra_vars = objective.epigraph(costs, lambda name, n: ca.MX.sym(name, n))
             cons += obj_cons
-        if fields.n_vars and fields.name == "rows":
+        if fields.n_vars and fields.free_per_row:
             w = 1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)
             f += 0.5 * ca.sumsqr(w * ca.mtimes(ca.DM(fields.change_matrix()[3:]), b))
         # a tie-break toward weaker fields; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2

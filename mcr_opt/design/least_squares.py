@@ -36,7 +36,7 @@ class LeastSquaresFormulation(Formulation):
         self.fields = field_parametrization_for(problem)
         self.conditions = tuple(conditions) if conditions else (NOMINAL,)
         self.model = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
-        rows_free = self.fields.name == "rows"
+        rows_free = self.fields.free_per_row
         self.smooth = (1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)) * self.fields.change_matrix()[3:] if rows_free else None
 
     @property

@@ -178,6 +178,7 @@ class ResidualFormulation(Formulation):
     """The paper's objective alone (Eq. 2 at the design steps), solved by IPOPT."""
 
     name, solver, default_starts, default_budget = "residual", "ipopt", 32, 500
+    field_parametrizations = ("steps",)  # Eq. 2 holds at the design steps only: a field per row is not its variable
 
     def __init__(self, problem, conditions=None):  # the paper's objective: nominal only
         super().__init__(problem)
