@@ -3,7 +3,9 @@
 Beyond the binding keys (docs/file-formats.md) a rig file may hold ``[coil] file`` (a COIL.toml written by
 ``mcr-opt coil-fit``, relative to the rig file, instead of inline ``mT_per_A`` and
 ``offset_mT``), ``options`` tables for a protocol class, ``[inserter]
-max_increment_mm`` and a ``[readback]`` table; see docs/rig.md.
+max_increment_mm``, a ``[readback]`` table and a ``[visa] backend``; the lab-instrument
+keys (``resource``, ``[coil.electrics]``, ``address``, ``[polarity.x]``, ``[teslameter]``)
+are in docs/rig.md too.
 """
 
 from __future__ import annotations
@@ -15,8 +17,12 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import Section, check_array, check_number, read_json, read_toml
+from . import drivers  # noqa: F401 - registers the lab drivers by name
 from .coil import CoilModel, read_coil_file, read_coil_table
+from .drive import PolarityRelay
 from .protocols import Inserter, Supply, Tracker, format_current, protocol_class
+from .slew import Electrics, check_schedule_slew, read_electrics
+from .teslameter import Teslameter
 
 AXES = ("x", "y", "z")
 # A nanotesla of slack, so that a field written exactly at the limit (0.03 T against
@@ -26,11 +32,24 @@ _FIELD_SLACK_mT = 1e-6
 
 @dataclass(frozen=True)
 class DeviceConfig:
-    name: str  # "x", "y", "z" or "inserter"
-    port: str  # any pyserial URL
+    name: str  # "x", "y", "z", "inserter", "tracker", "polarity.x", "teslameter"
+    port: str | None  # any pyserial URL (None when given as a VISA resource)
     baudrate: int
-    protocol: type  # a Supply or Inserter subclass
+    protocol: type  # a Supply, Inserter, Tracker, PolarityRelay or Teslameter subclass
     options: dict = field(default_factory=dict)
+    resource: str | None = None  # a VISA resource name (exclusive with port)
+
+    @property
+    def location(self) -> str:
+        """Where the device is: its port, or its VISA resource."""
+        return self.port if self.port is not None else self.resource
+
+
+@dataclass(frozen=True)
+class TeslameterConfig:
+    device: DeviceConfig
+    position_mm: tuple[float, float, float]  # where the probe sits, coil frame
+    tolerance_mT: float  # a larger difference from the coil model, two rows in a row, stops the run
 
 
 @dataclass(frozen=True)
@@ -51,11 +70,18 @@ class RigConfig:
     tracker: DeviceConfig | None = None  # [tracker] (docs/file-formats.md, points-v1), optional
     max_correction_step_mT: float = 2.0  # [closed_loop]: largest change of the correction per row
     correction_deadline: float = 0.5  # [closed_loop]: fraction of the period a correction may take
+    electrics: Electrics | None = None  # [coil.electrics]: slew limits, compliance, read-back each row
+    current_range_A: np.ndarray | None = None  # (3, 2) lowest and highest signed current per supply
+    polarity: tuple = (None, None, None)  # [polarity.x]...: the relay of each unipolar axis
+    teslameter: TeslameterConfig | None = None
+    visa_backend: str = "@py"  # [visa] backend: pyvisa-py, or "FILE.yaml@sim"
 
     @property
     def devices(self) -> tuple[DeviceConfig, ...]:
         """Every device of the rig, in the order the runner opens them."""
-        return (*self.supplies, self.inserter) + ((self.tracker,) if self.tracker else ())
+        extras = tuple(d for d in self.polarity if d is not None)
+        extras += (self.teslameter.device,) if self.teslameter else ()
+        return (*self.supplies, self.inserter) + ((self.tracker,) if self.tracker else ()) + extras
 
 
 @dataclass(frozen=True)
@@ -80,10 +106,35 @@ def _per_axis(sec: Section, name: str, default) -> np.ndarray:
     return arr
 
 
-def _device(sec: Section, name: str, kind: type, default_protocol: str, default_baud: int) -> DeviceConfig:
+VISA_INTERFACES = ("ASRL", "TCPIP", "USB", "GPIB")
+
+
+def _location(sec: Section) -> tuple[str | None, str | None]:
+    """(port, resource): exactly one of ``port`` (a pyserial URL) and ``resource`` (a VISA
+    resource name, checked by pyvisa's own parser)."""
+    if sec.has("port") and sec.has("resource"):
+        raise sec.error("resource", "give either port (raw serial) or resource (VISA), not both")
+    if sec.has("resource"):
+        resource = sec.string("resource")
+        try:
+            from pyvisa import rname
+
+            rname.parse_resource_name(resource)
+        except ImportError:
+            raise sec.error("resource", "needs pyvisa and pyvisa-py (pip install pyvisa pyvisa-py)") from None
+        except Exception as exc:  # noqa: BLE001 - pyvisa's parser raises its own kinds
+            raise sec.error("resource", f"is not a VISA resource name ({exc})") from None
+        if not resource.upper().startswith(VISA_INTERFACES):
+            raise sec.error("resource", f"must be an {', '.join(VISA_INTERFACES)} resource, got {resource!r}")
+        return None, resource
     port = sec.string("port", required=True)
     if not port.strip():
         raise sec.error("port", "must not be empty")
+    return port, None
+
+
+def _device(sec: Section, name: str, kind: type, default_protocol: str, default_baud: int) -> DeviceConfig:
+    port, resource = _location(sec)
     baudrate = sec.number("baudrate", default_baud, integer=True, min=1)
     cls = protocol_class(kind, sec.string("protocol", default_protocol), sec.file, sec.key("protocol"))
     options = sec.raw("options", default={})
@@ -94,7 +145,12 @@ def _device(sec: Section, name: str, kind: type, default_protocol: str, default_
             allowed = ", ".join(cls.option_keys) or "none"
             raise InputError(sec.file, sec.key(f"options.{key}"),
                              f"unknown option for protocol {cls.protocol!r} (allowed: {allowed})")
-    return DeviceConfig(name, port, baudrate, cls, dict(options))
+    options = dict(options)
+    address_range = getattr(cls, "address_range", None)
+    if address_range is not None:  # a multi-drop protocol: the unit's address on its line
+        lo, hi = address_range
+        options["address"] = sec.number("address", required=True, integer=True, min=lo, max=hi)
+    return DeviceConfig(name, port, baudrate, cls, options, resource)
 
 
 def read_rig(path) -> RigConfig:
@@ -114,15 +170,37 @@ def read_rig(path) -> RigConfig:
         coil = read_coil_table(coil_sec)
     max_current = _per_axis(coil_sec, "max_current_A", ...)
     max_field = _per_axis(coil_sec, "max_field_mT", ...)
+    electrics = read_electrics(coil_sec.sub("electrics")) if coil_sec.has("electrics") else None
     coil_sec.finish()
 
     sup_sec = top.sub("supplies", required=True)
-    supplies = []
-    for axis in AXES:
+    supplies, ranges = [], []
+    for k, axis in enumerate(AXES):
         s = sup_sec.sub(axis, required=True)
-        supplies.append(_device(s, axis, Supply, "scpi", 9600))
+        dev = _device(s, axis, Supply, "scpi", 9600)
+        ranges.append(dev.protocol.check_options(dev.options, float(max_current[k]), path, s.key("").rstrip(".")))
+        if electrics is None and getattr(dev.protocol, "needs_electrics", False):
+            raise InputError(path, "coil.electrics", f"is required by protocol {dev.protocol.protocol!r} of "
+                             f"supplies.{axis} (its compliance_V is the supply's voltage limit; docs/rig.md)")
+        supplies.append(dev)
         s.finish()
     sup_sec.finish()
+
+    pol_sec = top.sub("polarity")
+    polarity = []
+    for axis, dev in zip(AXES, supplies):
+        if dev.protocol.bipolar:
+            if pol_sec.has(axis):
+                raise pol_sec.error(axis, f"supplies.{axis} ({dev.protocol.protocol}) is bipolar: it needs no relay")
+            polarity.append(None)
+            continue
+        if not pol_sec.has(axis):
+            raise pol_sec.error(axis, f"is required: supplies.{axis} ({dev.protocol.protocol}) is unipolar, "
+                                "its sign comes from a polarity relay")
+        p = pol_sec.sub(axis)
+        polarity.append(_device(p, f"polarity.{axis}", PolarityRelay, "relay-v1", 9600))
+        p.finish()
+    pol_sec.finish()
 
     ins = top.sub("inserter", required=True)
     inserter = _device(ins, "inserter", Inserter, "ustepper-gcode", 115200)
@@ -153,21 +231,53 @@ def read_rig(path) -> RigConfig:
     if tol is not None:
         tol = check_number(tol, path, rb.key("tolerance_A"), min=0)
     rb.finish()
+
+    teslameter = None
+    if top.has("teslameter"):
+        ts = top.sub("teslameter", required=True)
+        dev = _device(ts, "teslameter", Teslameter, "lakeshore-f71", 9600)
+        check = getattr(dev.protocol, "check_options", None)
+        if check is not None:
+            check(dev.options, path, ts.key("").rstrip("."))
+        position = tuple(ts.array("position_mm", (3,), required=True).tolist())
+        tolerance = ts.number("tolerance_mT", required=True, min=0, min_exclusive=True)
+        teslameter = TeslameterConfig(dev, position, tolerance)
+        ts.finish()
+
+    visa = top.sub("visa")
+    backend = visa.string("backend", "@py")
+    if backend.endswith("@sim") and backend != "@sim":  # a pyvisa-sim file, relative to the rig file
+        sim_file = path.parent / backend[:-4]
+        if not sim_file.is_file():
+            raise visa.error("backend", f"pyvisa-sim file {sim_file} not found")
+        backend = f"{sim_file}@sim"
+    elif backend not in ("@py", "@sim"):
+        raise visa.error("backend", f"must be '@py' (pyvisa-py), '@sim' or 'FILE.yaml@sim', got {backend!r}")
+    visa.finish()
     top.finish()
 
     return RigConfig(file=str(path), coil=coil, coil_file=coil_file, max_current_A=max_current,
                      max_field_mT=max_field, supplies=tuple(supplies), inserter=inserter,
                      steps_per_mm=steps_per_mm, max_increment_mm=max_inc, rate_hz=rate_hz,
-                     reply_timeout_s=timeout, readback=readback, readback_tolerance_A=tol,
-                     tracker=tracker, max_correction_step_mT=max_step, correction_deadline=deadline)
+                     reply_timeout_s=timeout,
+                     # with electrics every row is read back (settled, before the next row's currents)
+                     readback=readback and electrics is None, readback_tolerance_A=tol,
+                     tracker=tracker, max_correction_step_mT=max_step, correction_deadline=deadline,
+                     electrics=electrics, current_range_A=np.array(ranges, dtype=float),
+                     polarity=tuple(polarity), teslameter=teslameter, visa_backend=backend)
 
 
 def check_currents(currents, rig: RigConfig) -> str | None:
     """Why ``currents`` may not be sent (as they will be formatted), or None if they may."""
-    for axis, amps, limit in zip(AXES, currents, rig.max_current_A):
+    for k, (axis, amps, limit) in enumerate(zip(AXES, currents, rig.max_current_A)):
         sent = float(format_current(float(amps)))  # the value the supply will receive
         if not np.isfinite(amps) or abs(sent) > limit:
             return f"needs I_{axis} = {amps:.4g} A, beyond max_current_A {limit:g} A of {rig.file}"
+        if rig.current_range_A is not None:
+            lo, hi = rig.current_range_A[k]
+            if not lo <= sent <= hi:
+                return (f"needs I_{axis} = {amps:.4g} A, outside the supply's limits {lo:g} .. {hi:g} A "
+                        f"(supplies.{axis}.options of {rig.file})")
     return None
 
 
@@ -255,7 +365,10 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
         rows.append(Row(r, insertion, tuple(field_T.tolist()), tuple(float(c) for c in currents),
                         int(target - position_steps)))
         position_steps, previous_m = target, insertion
-    return tuple(rows)
+    rows = tuple(rows)
+    if rig.electrics is not None:
+        check_schedule_slew(rows, rig.electrics, rig.rate_hz, file, rig.file)
+    return rows
 
 
 def check_field(field_mT, rig: RigConfig) -> tuple[int, str] | None:

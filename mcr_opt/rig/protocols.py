@@ -42,6 +42,7 @@ class Instrument(ABC):
     protocol = ""  # the name a rig file uses; set by every concrete subclass
     option_keys: tuple[str, ...] = ()  # keys this protocol accepts in its `options` table
     responder = None  # simulated-instrument class answering for --dry-run (optional)
+    termination = "\n"  # the line end of the protocol, both ways
 
     def __init__(self, link, options: dict | None = None):
         self.link = link
@@ -49,7 +50,21 @@ class Instrument(ABC):
 
 
 class Supply(Instrument):
-    """One bipolar DC supply driving one coil axis."""
+    """One DC supply driving one coil axis: bipolar (a signed current), or unipolar
+    (``bipolar = False``: a magnitude >= 0; the sign comes from a polarity relay, see
+    :mod:`mcr_opt.rig.drive`)."""
+
+    bipolar = True
+
+    @classmethod
+    def check_options(cls, options: dict, rating_A: float, file, key) -> tuple[float, float]:
+        """Check the rig file's options against the rating; return the (lowest, highest)
+        signed current this supply may be sent (default: +-rating)."""
+        return -rating_A, rating_A
+
+    def configure(self, compliance_V: float) -> None:
+        """Put the supply in current drive with ``compliance_V`` as its voltage limit,
+        before the output goes on (default: nothing; the generic ``scpi`` has no such command)."""
 
     @abstractmethod
     def identify(self) -> str:
@@ -103,11 +118,22 @@ INSERTER_PROTOCOLS: dict[str, type[Inserter]] = {}
 TRACKER_PROTOCOLS: dict[str, type[Tracker]] = {}
 
 
+# Each kind of instrument (a base class) with its registry; more kinds (polarity relays,
+# teslameters) add themselves with add_kind.
+_KINDS: list[tuple[type, dict]] = [(Supply, SUPPLY_PROTOCOLS), (Inserter, INSERTER_PROTOCOLS),
+                                   (Tracker, TRACKER_PROTOCOLS)]
+
+
+def add_kind(base: type, table: dict) -> None:
+    """Make ``base``'s subclasses registrable (into ``table``) with :func:`register`."""
+    _KINDS.append((base, table))
+
+
 def _table(kind: type) -> dict:
-    for base, table in ((Supply, SUPPLY_PROTOCOLS), (Inserter, INSERTER_PROTOCOLS), (Tracker, TRACKER_PROTOCOLS)):
+    for base, table in _KINDS:
         if issubclass(kind, base):
             return table
-    raise ValueError(f"{kind.__name__} is not a Supply, Inserter or Tracker")
+    raise ValueError(f"{kind.__name__} is not a {', '.join(b.__name__ for b, _ in _KINDS)}")
 
 
 def register(cls):
@@ -134,6 +160,17 @@ def protocol_class(kind: type, name: str, file, key):
         return cls
     raise InputError(file, key, f"unknown protocol {name!r}; known: {', '.join(sorted(table))} "
                                 "(or module:Class)")
+
+
+def reply_number(link_name: str, command: str, reply: str) -> float:
+    """The one finite number ``command`` was answered with, or BadReply naming both."""
+    try:
+        value = float(reply)
+    except ValueError:
+        raise BadReply(f"{link_name}: {command} answered {reply!r}, not a number") from None
+    if not math.isfinite(value):
+        raise BadReply(f"{link_name}: {command} answered {reply!r}")
+    return value
 
 
 def format_current(amps: float) -> str:
@@ -165,14 +202,7 @@ class ScpiSupply(Supply):
         self.link.send("CURR 0")
 
     def read_current(self) -> float:
-        reply = self.link.query("MEAS:CURR?")
-        try:
-            value = float(reply)
-        except ValueError:
-            raise BadReply(f"{self.link.name}: MEAS:CURR? answered {reply!r}, not a number") from None
-        if not math.isfinite(value):
-            raise BadReply(f"{self.link.name}: MEAS:CURR? answered {reply!r}")
-        return value
+        return reply_number(self.link.name, "MEAS:CURR?", self.link.query("MEAS:CURR?"))
 
 
 @register

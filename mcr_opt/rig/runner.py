@@ -25,7 +25,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import AXES, RigConfig, Row, check_currents, check_field
-from .transport import BadReply, DryLink, RigFault, SerialLink, Stopped
+from .drive import CoilDrive
+from .drive import attempt as _attempt
+from .transport import BadReply, DryLink, LinkFactory, RigFault, Stopped
 
 
 @dataclass
@@ -148,8 +150,8 @@ class _Signals:
 
 
 def serial_links(rig: RigConfig):
-    """Link factory of a real run: one SerialLink per device, opened now."""
-    return lambda dev: SerialLink(dev.name, dev.port, dev.baudrate, rig.reply_timeout_s)
+    """Link factory of a real run: a SerialLink per port, a VisaLink per VISA resource."""
+    return LinkFactory(rig.reply_timeout_s, rig.visa_backend)
 
 
 class Runner:
@@ -174,6 +176,7 @@ class Runner:
         self.sleep = sleep
         self.links: dict[str, object] = {}
         self.supplies = []
+        self.drive = CoilDrive(rig, self.supplies, clock, sleep)  # start, rows, ramps, relays, teslameter
         self.inserter = None
         self._t0 = None
 
@@ -192,7 +195,7 @@ class Runner:
                                 reply_timeout_s=self.rig.reply_timeout_s,
                                 coil_mT_per_A=self.rig.coil.mT_per_A.tolist(),
                                 coil_offset_mT=self.rig.coil.offset_mT.tolist(),
-                                ports={d.name: d.port for d in self.rig.devices}, **self.meta)
+                                ports={d.name: d.location for d in self.rig.devices}, **self.meta)
                     self._open_and_start(out)
                     self._stream(out)
                     out.status, out.exit_code = "completed", 0
@@ -241,12 +244,11 @@ class Runner:
             self.tracker = dev.protocol(self.links[dev.name], dev.options)
         for axis, supply in zip(AXES, self.supplies):
             out.idn[axis] = supply.identify()
+        out.idn.update(self.drive.open_extras(self.link_factory, self.links))
         self.inserter.probe()
         if self.tracker is not None:
             self._read_tracker()  # a dead tracker is found before any current flows
-        for supply in self.supplies:
-            supply.zero()
-            supply.output(True)
+        self.drive.start()
         self._write("ready", idn=out.idn)
 
     def _stream(self, out: Outcome) -> None:
@@ -275,11 +277,11 @@ class Runner:
                 if self.controller is not None:
                     field_T, currents, entry["closed_loop"] = self._correct(row, points, deadline + period *
                                                                             rig.correction_deadline)
+            entry.update(self.drive.before_row(row.index))  # settled read-back, teslameter
             why = check_currents(currents, rig)  # last guard before the wire
             if why:
                 raise RigFault(f"row {row.index}: refusing to send: {why}")
-            for supply, amps in zip(self.supplies, currents):
-                supply.set_current(amps)
+            entry.update(self.drive.set(row.index, currents))
             if self.controller is not None:
                 self.controller.sent(row.index, field_T)
             entry.update(field_T=list(field_T), currents_A=list(currents), steps=row.steps)
@@ -354,26 +356,13 @@ class Runner:
 
     # ------------------------------------------------------------------ shutdown
     def shutdown(self) -> dict:
-        """Zero and switch off every supply, then stop the inserter; each command in
-        its own try (each write bounded by the link's timeout). Returns per device
-        "ok" or the errors."""
-        result = {}
-        for dev, supply in zip(self.rig.supplies, self.supplies):
-            result[dev.name] = _attempt((supply.zero, supply.output), ((), (False,)))
-        for dev in self.rig.supplies[len(self.supplies):]:
-            result[dev.name] = "not opened"
+        """Zero and switch off every supply (with ``[coil.electrics]``: ramped within the
+        slew bound, outputs off once the read-back is at zero; :mod:`.drive`), then stop
+        the inserter; each command in its own try (each write bounded by the link's
+        timeout). Returns per device "ok" or the errors."""
+        result = self.drive.shutdown()
         result["inserter"] = "not opened" if self.inserter is None else _attempt((self.inserter.stop,), ((),))
         return result
-
-
-def _attempt(calls, arguments) -> str:
-    errors = []
-    for call, args in zip(calls, arguments):
-        try:
-            call(*args)
-        except BaseException as exc:  # noqa: BLE001 - keep going: the next command may work
-            errors.append(f"{call.__name__}: {exc}")
-    return "; ".join(errors) or "ok"
 
 
 class VirtualClock:
@@ -391,14 +380,17 @@ class VirtualClock:
 
 def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
     """Walk the real loop with printing links and simulated answers; open no port."""
+    from .lab_sims import wire_responders
+
     clock = VirtualClock()
+    responders = {dev.name: dev.protocol.responder(dev.name) for dev in rig.devices if dev.protocol.responder}
+    wire_responders(responders)
 
     def links(dev):
-        responder = dev.protocol.responder
-        if responder is None:
+        if dev.name not in responders:
             raise RigFault(f"{dev.name}: protocol {dev.protocol.protocol!r} has no simulated "
                            "responder, so it cannot be dry-run")
-        return DryLink(dev.name, responder(dev.name), clock, out)
+        return DryLink(dev.name, responders[dev.name], clock, out)
 
     print(f"# {'t_s':>7}  {'device':<9}command", file=out)
     return Runner(rig, rows, links, clock=clock, sleep=clock.sleep, controller=controller).run()

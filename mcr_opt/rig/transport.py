@@ -1,8 +1,11 @@
 """Line transport to one instrument, and the faults the run loop acts on.
 
-:class:`SerialLink` speaks "\\n"-framed ASCII lines over any pyserial URL (a device
-path, ``socket://``, ``rfc2217://``, ``loop://``); every wait is bounded by the
-rig's ``reply_timeout_s``. :class:`DryLink` takes the same calls for ``--dry-run``:
+:class:`SerialLink` speaks ASCII lines (ended by "\\n", or the protocol's own
+terminator such as the Genesys "\\r") over any pyserial URL (a device path,
+``socket://``, ``rfc2217://``, ``loop://``); :class:`VisaLink` the same over a VISA
+resource (``ASRL/dev/ttyUSB0::INSTR``, ``TCPIP::host::INSTR``, ``USB::...``, ``GPIB0::n::INSTR``)
+through pyvisa with the pure-Python pyvisa-py backend (or pyvisa-sim's ``@sim``); every
+wait is bounded by the rig's ``reply_timeout_s``. :class:`DryLink` takes the same calls for ``--dry-run``:
 it prints each line and lets an in-process simulated instrument answer, so the dry
 run walks exactly the code path of a real run, no port opened.
 """
@@ -47,11 +50,12 @@ class Stopped(BaseException):
 class SerialLink:
     """One instrument on one pyserial port: ``send`` a line, ``query`` a line for a line."""
 
-    def __init__(self, name: str, url: str, baudrate: int, timeout_s: float):
+    def __init__(self, name: str, url: str, baudrate: int, timeout_s: float, termination: str = "\n"):
         import serial  # imported here: --dry-run and coil-fit need no pyserial
 
         self.name = name
         self.timeout_s = timeout_s
+        self.termination = termination.encode("ascii")
         self._serial = serial
         try:
             # exclusive: a second run (or a terminal program) cannot share the port.
@@ -68,7 +72,7 @@ class SerialLink:
     def send(self, line: str) -> None:
         """Write one command line (no reply expected)."""
         try:
-            self.port.write(line.encode("ascii") + b"\n")
+            self.port.write(line.encode("ascii") + self.termination)
         except Exception as exc:  # noqa: BLE001 - SerialException, OSError, termios.error
             raise self._fail(exc, f"sending {line!r}") from None
 
@@ -86,7 +90,7 @@ class SerialLink:
         deadline = time.monotonic() + self.timeout_s
         buf = bytearray()
         try:
-            while b"\n" not in buf:
+            while self.termination not in buf:
                 if time.monotonic() > deadline:
                     raise DeviceTimeout(f"{self.name}: no reply to {line!r} within {self.timeout_s} s"
                                         + (f" (partial {bytes(buf)!r})" if buf else ""))
@@ -99,9 +103,9 @@ class SerialLink:
             raise self._fail(exc, f"reading the reply to {line!r}") from None
         # The first line is the reply; anything after it is discarded with the stale
         # input before the next query (framing stays line-exact either way).
-        reply = bytes(buf).partition(b"\n")[0]
+        reply = bytes(buf).partition(self.termination)[0]
         try:
-            return reply.rstrip(b"\r").decode("ascii")
+            return reply.strip(b"\r\n").decode("ascii")
         except UnicodeDecodeError:
             raise BadReply(f"{self.name}: non-ASCII reply to {line!r}: {reply!r}") from None
 
@@ -110,6 +114,95 @@ class SerialLink:
             self.port.close()
         except Exception:  # noqa: BLE001 - closing a lost port may fail; nothing to save
             pass
+
+
+class VisaLink:
+    """One instrument on one VISA resource, through pyvisa: the calls of :class:`SerialLink`.
+
+    ``backend`` is pyvisa's: ``"@py"`` (pyvisa-py, pure Python, the default) or a
+    pyvisa-sim file ``"PATH.yaml@sim"`` to rehearse a rig file without hardware. Serial
+    resources get ``baudrate``; the terminator is the protocol's on both directions.
+    """
+
+    def __init__(self, name: str, resource: str, baudrate: int, timeout_s: float, termination: str = "\n",
+                 backend: str = "@py"):
+        self.name = name
+        self.timeout_s = timeout_s
+        self.resource = resource
+        try:
+            import pyvisa
+
+            self._errors = (pyvisa.errors.VisaIOError, pyvisa.errors.InvalidSession, OSError, ValueError)
+            self._rm = pyvisa.ResourceManager(backend)
+            kwargs = dict(read_termination=termination, write_termination=termination,
+                          timeout=max(1, int(round(timeout_s * 1000))))
+            if resource.upper().startswith("ASRL"):
+                kwargs["baud_rate"] = baudrate
+            self.port = self._rm.open_resource(resource, **kwargs)
+        except Exception as exc:  # noqa: BLE001 - any failure to open is a lost device
+            raise DeviceLost(f"{name}: cannot open VISA resource {resource}: {exc}") from None
+        self._timeout_code = pyvisa.constants.StatusCode.error_timeout
+        self._discard = pyvisa.constants.BufferOperation.discard_read_buffer
+
+    def _fail(self, exc: Exception, what: str) -> RigFault:
+        if getattr(exc, "error_code", None) == self._timeout_code:
+            return DeviceTimeout(f"{self.name}: {what}: no reply within {self.timeout_s} s")
+        return DeviceLost(f"{self.name}: {what}: {exc}")
+
+    def send(self, line: str) -> None:
+        try:
+            self.port.write(line)
+        except Exception as exc:  # noqa: BLE001
+            raise self._fail(exc, f"sending {line!r}") from None
+
+    def query(self, line: str) -> str:
+        """``line`` out, one reply line back; stale input discarded first where the
+        session can (serial and socket sessions; others have none to discard)."""
+        try:
+            self.port.flush(self._discard)
+        except Exception:  # noqa: BLE001 - not every session type has a read buffer
+            pass
+        self.send(line)
+        try:
+            reply = self.port.read()
+        except UnicodeDecodeError:
+            raise BadReply(f"{self.name}: non-ASCII reply to {line!r}") from None
+        except Exception as exc:  # noqa: BLE001
+            raise self._fail(exc, f"reading the reply to {line!r}") from None
+        if len(reply) > MAX_REPLY_BYTES:
+            raise BadReply(f"{self.name}: reply to {line!r} longer than {MAX_REPLY_BYTES} bytes")
+        if not reply.isascii():
+            raise BadReply(f"{self.name}: non-ASCII reply to {line!r}: {reply[:40]!r}")
+        return reply.strip("\r\n")
+
+    def close(self) -> None:
+        for thing in ("port", "_rm"):
+            try:
+                getattr(self, thing).close()
+            except Exception:  # noqa: BLE001 - closing a lost session may fail; nothing to save
+                pass
+
+
+class LinkFactory:
+    """Opens the link of a device of the rig file: a :class:`VisaLink` for a ``resource``,
+    a :class:`SerialLink` for a ``port``, with the protocol's terminator. Devices at the
+    same location (units on one multi-drop line) share one link."""
+
+    def __init__(self, timeout_s: float, visa_backend: str = "@py"):
+        self.timeout_s = timeout_s
+        self.visa_backend = visa_backend
+        self._open: dict[str, object] = {}
+
+    def __call__(self, dev):
+        where = dev.location
+        if where not in self._open:
+            term = getattr(dev.protocol, "termination", "\n")
+            if dev.resource is not None:
+                self._open[where] = VisaLink(dev.name, dev.resource, dev.baudrate, self.timeout_s, term,
+                                             self.visa_backend)
+            else:
+                self._open[where] = SerialLink(dev.name, dev.port, dev.baudrate, self.timeout_s, term)
+        return self._open[where]
 
 
 class DryLink:
