@@ -1,4 +1,6 @@
-"""Simulated instruments: three SCPI supplies and a uStepper, on pseudo-terminals.
+"""Simulated instruments: three supplies (generic SCPI, Kepco BOP or TDK-Lambda Genesys
+with polarity relays, see :mod:`mcr_opt.rig.lab_sims`), a uStepper, a tracker and a
+teslameter, on pseudo-terminals.
 
 A *responder* is a protocol's behaviour alone (``respond(line) -> reply or None``);
 ``--dry-run`` uses it in-process. A :class:`PtyInstrument` puts a responder behind a
@@ -223,6 +225,8 @@ class PtyInstrument(threading.Thread):
         # reads EIO between two runs).
         tty.setraw(self._slave)
         self.path = os.ttyname(self._slave)
+        self.resource = f"ASRL{self.path}::INSTR"  # the same terminal as a VISA resource
+        self._eol = getattr(responder, "eol", "\n").encode("ascii")
         self.received: list[tuple[float, str]] = []
         self.faults: list[Fault] = []
         self.silent = False
@@ -286,8 +290,8 @@ class PtyInstrument(threading.Thread):
             self._busy = True
             try:
                 buf += data
-                while b"\n" in buf:
-                    raw, buf = buf.split(b"\n", 1)
+                while self._eol in buf:
+                    raw, buf = buf.split(self._eol, 1)
                     if not self._handle(raw.decode("ascii", "replace").rstrip("\r")):
                         return
             finally:
@@ -321,7 +325,7 @@ class PtyInstrument(threading.Thread):
         if delay_s:
             time.sleep(delay_s)
         try:
-            os.write(self._master, reply.encode("ascii", "replace") + b"\n")
+            os.write(self._master, reply.encode("ascii", "replace") + self._eol)
         except OSError:
             return False
         return True
@@ -337,19 +341,64 @@ class PtyInstrument(threading.Thread):
                         pass
 
 
+# Coil electrics of a simulated rig with a lab driver (per axis): a Helmholtz pair of
+# tens of turns, on a 20 V supply.
+SIM_ELECTRICS = {"inductance_mH": 12.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
+SUPPLY_KINDS = ("scpi", "kepco-bop", "tdk-genesys")
+TESLAMETER_KINDS = ("lakeshore-f71", "lakeshore-475")
+GENESYS_ADDRESS = {"x": 1, "y": 2, "z": 3}
+
+
 class SimulatedRig:
-    """Three simulated SCPI supplies (x, y, z) and a uStepper, each on its own pty; with
+    """Three simulated supplies (x, y, z) and a uStepper, each on its own pty; with
     a ``plant`` (:class:`Plant`) also a ``points-v1`` tracker that sees it, and the
     supplies and inserter drive it. Without a plant, ``tracker=True`` adds a tracker
-    that sees nothing (``OK 0``)."""
+    that sees nothing (``OK 0``).
+
+    ``supply``: ``scpi`` (ideal, the default), ``kepco-bop`` or ``tdk-genesys`` (each axis
+    an RL :class:`~mcr_opt.rig.lab_sims.CoilCircuit` of ``electrics``; the Genesys units
+    at addresses 1, 2, 3, each with a ``relay-v1`` polarity relay, ``relays``).
+    ``teslameter``: ``lakeshore-f71`` or ``lakeshore-475`` (z axis), seeing the coil
+    currents through 2 mT/A (the written rig file's coil)."""
 
     def __init__(self, on_command=None, plant=None, tracker=False, tracker_noise_mm: float = 0.2,
-                 tracker_seed: int = 0):
+                 tracker_seed: int = 0, supply: str = "scpi", electrics: dict | None = None,
+                 teslameter: str | None = None, rating_A: float = 15.0):
+        from .lab_sims import (CoilCircuit, GenesysBusSim, GenesysUnitSim, KepcoBopSim, LakeShore475Sim,
+                               LakeShoreF71Sim, PolarityRelaySim)
+
+        if supply not in SUPPLY_KINDS:
+            raise ValueError(f"supply must be one of {SUPPLY_KINDS}, got {supply!r}")
+        if teslameter is not None and teslameter not in TESLAMETER_KINDS:
+            raise ValueError(f"teslameter must be one of {TESLAMETER_KINDS}, got {teslameter!r}")
         on_change = plant.current_changed if plant is not None else None
         on_move = plant.moved if plant is not None else None
         self.plant = plant
-        self.supplies = {axis: PtyInstrument(axis, ScpiSupplySim(axis, on_change), on_command)
-                         for axis in ("x", "y", "z")}
+        self.supply_kind = supply
+        self.electrics = dict(SIM_ELECTRICS if electrics is None else electrics) if supply != "scpi" or electrics \
+            else None
+        e = self.electrics or {}
+        # The supplies' own voltage ceiling, above the compliance the runner asks for.
+        self.circuits = {a: CoilCircuit(e.get("inductance_mH", 0.0) * 1e-3, e.get("resistance_ohm", 1.0),
+                                        2 * e.get("compliance_V", 20.0)) for a in "xyz"}
+        self.relays: dict[str, PtyInstrument] = {}
+        if supply == "scpi":
+            sims = {a: ScpiSupplySim(a, on_change) for a in "xyz"}
+        elif supply == "kepco-bop":
+            sims = {a: KepcoBopSim(a, on_change, self.circuits[a], rating_A=20.0) for a in "xyz"}
+        else:
+            sims = {a: GenesysBusSim(a, {GENESYS_ADDRESS[a]: GenesysUnitSim(a, self.circuits[a], rating_A=20.0)})
+                    for a in "xyz"}
+            self.relays = {a: PtyInstrument(f"polarity.{a}", PolarityRelaySim(a, self.circuits[a], rating_A),
+                                            on_command) for a in "xyz"}
+        self.rating_A = rating_A
+        self.supplies = {axis: PtyInstrument(axis, sims[axis], on_command) for axis in ("x", "y", "z")}
+        self.teslameter = None
+        self.teslameter_kind = teslameter
+        if teslameter is not None:
+            meter = (LakeShoreF71Sim if teslameter == "lakeshore-f71" else LakeShore475Sim)("teslameter",
+                                                                                          self.coil_currents)
+            self.teslameter = PtyInstrument("teslameter", meter, on_command)
         self.inserter = PtyInstrument("inserter", UStepperSim(on_move=on_move), on_command)
         if plant is not None:
             plant.before_move = self._supplies_drained
@@ -363,11 +412,27 @@ class SimulatedRig:
         while time.monotonic() < end and not all(inst.idle() for inst in self.supplies.values()):
             time.sleep(0.0005)
 
+    def coil_currents(self) -> list[float]:
+        """The signed currents flowing in the three coils now."""
+        out = []
+        for a in "xyz":
+            if a in self.relays:
+                out.append(self.relays[a].responder.signed_current())
+            elif self.supply_kind == "scpi":
+                sim = self.supplies[a].responder
+                out.append(sim.current_A if sim.output_on else 0.0)
+            else:
+                out.append(self.circuits[a].current())
+        return out
+
     @property
     def instruments(self) -> dict[str, PtyInstrument]:
         out = {**self.supplies, "inserter": self.inserter}
         if self.tracker is not None:
             out["tracker"] = self.tracker
+        out.update({f"polarity.{a}": inst for a, inst in self.relays.items()})
+        if self.teslameter is not None:
+            out["teslameter"] = self.teslameter
         return out
 
     def start(self) -> "SimulatedRig":
@@ -400,8 +465,9 @@ class SimulatedRig:
 
     def rig_toml(self, *, mT_per_A=None, offset_mT=(0.0, 0.0, 0.0), max_current_A=15.0,
                  max_field_mT=30.0, steps_per_mm=200, rate_hz=2.0, reply_timeout_s=1.0,
-                 readback=False, readback_tolerance_A=None) -> str:
-        """A ready rig file naming this rig's ports (inline coil, default 2 mT/A)."""
+                 readback=False, readback_tolerance_A=None, visa=False, tolerance_mT=1.0) -> str:
+        """A ready rig file naming this rig's ports (inline coil, default 2 mT/A), or with
+        ``visa`` the same terminals as VISA resources (``ASRL/dev/pts/N::INSTR``)."""
         from ..fileio import toml_value
 
         matrix = np.eye(3) * 2.0 if mT_per_A is None else np.asarray(mT_per_A, float)
@@ -411,18 +477,30 @@ class SimulatedRig:
                  f"offset_mT = {toml_value(list(offset_mT))}",
                  f"max_current_A = {toml_value(max_current_A)}",
                  f"max_field_mT = {toml_value(max_field_mT)}"]
+        def where(inst):
+            return f"resource = {toml_value(inst.resource)}" if visa else f"port = {toml_value(inst.path)}"
+
+        if self.electrics is not None:
+            lines += ["", "[coil.electrics]"] + [f"{k} = {toml_value(v)}" for k, v in self.electrics.items()]
         for axis, inst in self.supplies.items():
-            lines += ["", f"[supplies.{axis}]", f"port = {toml_value(inst.path)}",
-                      "baudrate = 9600", 'protocol = "scpi"']
-        lines += ["", "[inserter]", f"port = {toml_value(self.inserter.path)}", "baudrate = 115200",
+            lines += ["", f"[supplies.{axis}]", where(inst), "baudrate = 9600",
+                      f"protocol = {toml_value(self.supply_kind)}"]
+            if self.supply_kind == "tdk-genesys":
+                lines.append(f"address = {GENESYS_ADDRESS[axis]}")
+        for axis, inst in self.relays.items():
+            lines += ["", f"[polarity.{axis}]", where(inst), 'protocol = "relay-v1"']
+        if self.teslameter is not None:
+            lines += ["", "[teslameter]", where(self.teslameter), f"protocol = {toml_value(self.teslameter_kind)}",
+                      "position_mm = [0.0, 0.0, 0.0]", f"tolerance_mT = {toml_value(tolerance_mT)}"]
+        lines += ["", "[inserter]", where(self.inserter), "baudrate = 115200",
                   'protocol = "ustepper-gcode"', f"steps_per_mm = {toml_value(steps_per_mm)}",
                   "", "[timing]", f"rate_hz = {toml_value(rate_hz)}",
                   f"reply_timeout_s = {toml_value(reply_timeout_s)}"]
         if self.tracker is not None:
-            lines += ["", "[tracker]", f"port = {toml_value(self.tracker.path)}", "baudrate = 115200",
+            lines += ["", "[tracker]", where(self.tracker), "baudrate = 115200",
                       'protocol = "points-v1"']
-        if readback:
-            lines += ["", "[readback]", "enabled = true"]
+        if readback or readback_tolerance_A is not None:
+            lines += ["", "[readback]", f"enabled = {'true' if readback else 'false'}"]
             if readback_tolerance_A is not None:
                 lines.append(f"tolerance_A = {toml_value(readback_tolerance_A)}")
         return "\n".join(lines) + "\n"
