@@ -1,8 +1,10 @@
 """``mcr-opt rig-sim --out RIG.toml [--duration S]``: a simulated rig to rehearse a run.
 
-Starts three simulated SCPI supplies and a uStepper on pseudo-terminals, prints their
-port paths, writes a ready rig file naming them and serves until Ctrl-C, SIGTERM or
-``--duration`` seconds; then prints what each instrument ended in.
+Starts three simulated supplies (``--supply scpi|kepco-bop|tdk-genesys``, the Genesys
+with polarity relays), a uStepper and optionally a teslameter on pseudo-terminals,
+prints their port paths, writes a ready rig file naming them (as VISA resources with
+``--visa``) and serves until Ctrl-C, SIGTERM or ``--duration`` seconds; then prints what
+each instrument ended in.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import time
 
 from ..errors import InputError
 from ..fileio import atomic_write_text
-from .simulator import Plant, SimulatedRig
+from .simulator import SUPPLY_KINDS, TESLAMETER_KINDS, Plant, SimulatedRig
 
 
 def add_arguments(parser) -> None:
@@ -25,6 +27,15 @@ def add_arguments(parser) -> None:
     parser.add_argument("--reply-timeout-s", type=float, default=1.0,
                         help="reply_timeout_s of the rig file (default 1.0)")
     parser.add_argument("--echo", action="store_true", help="print every command as it arrives")
+    parser.add_argument("--supply", choices=SUPPLY_KINDS, default="scpi",
+                        help="supply driver to simulate (default scpi; kepco-bop and tdk-genesys drive RL coils "
+                             "of 12 mH, 1.5 ohm, 20 V compliance; tdk-genesys adds relay-v1 polarity relays)")
+    parser.add_argument("--teslameter", choices=TESLAMETER_KINDS, default=None,
+                        help="add a teslameter at the workspace centre that sees the coil currents")
+    parser.add_argument("--teslameter-fault", nargs=3, default=None, metavar=("AXIS", "MT", "AFTER_S"),
+                        help="AFTER_S seconds after start, the field on AXIS is off the coil model by MT mT")
+    parser.add_argument("--visa", action="store_true",
+                        help="name the terminals as VISA resources (ASRL/dev/pts/N::INSTR) in the rig file")
     parser.add_argument("--plant", metavar="SOLUTION.json",
                         help="simulate this solution's robot, driven by what the instruments receive, "
                              "and add a points-v1 tracker that sees it")
@@ -77,20 +88,29 @@ def run(args) -> int:
     def echo(name, t, line):
         print(f"{t - start:9.3f}  {name:<9}{line}", flush=True)
 
+    fault = teslameter_fault(args)
     plant = make_plant(args)
+    if plant is not None and args.supply == "tdk-genesys":
+        raise InputError("command line", "--plant", "the plant follows bipolar supplies: use --supply scpi or kepco-bop")
     done = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
     rig = SimulatedRig(on_command=echo if args.echo else None, plant=plant, tracker_noise_mm=args.tracker_noise_mm,
-                       tracker_seed=args.tracker_seed)
+                       tracker_seed=args.tracker_seed, supply=args.supply, teslameter=args.teslameter)
     try:
         start = time.monotonic()
         rig.start()
-        write_checked_rig(args.out, rig.rig_toml(rate_hz=args.rate_hz, reply_timeout_s=args.reply_timeout_s))
+        write_checked_rig(args.out, rig.rig_toml(rate_hz=args.rate_hz, reply_timeout_s=args.reply_timeout_s,
+                                                 visa=args.visa))
         for name, inst in rig.instruments.items():
-            print(f"{name:<9}{inst.path}")
+            print(f"{name:<11}{inst.resource if args.visa else inst.path}")
         print(f"rig file: {args.out}  (mcr-opt run SOLUTION.json --rig {args.out})", flush=True)
         try:
-            done.wait(args.duration)
+            if fault is not None:
+                axis, mT, after_s = fault
+                if not done.wait(after_s):
+                    rig.teslameter.responder.inject_fault(axis, mT)
+                    print(f"teslameter: coil fault of {mT:g} mT on {axis} from now", flush=True)
+            done.wait(None if args.duration is None else max(0.0, args.duration - (time.monotonic() - start)))
         except KeyboardInterrupt:
             pass
     finally:
@@ -100,12 +120,35 @@ def run(args) -> int:
         sim = inst.responder
         print(f"{axis}: {len(inst.received)} commands, CURR {sim.current_A:g} A, "
               f"output {'ON' if sim.output_on else 'off'}")
+    for axis, inst in rig.relays.items():
+        relay = inst.responder
+        worst = max((s[2] for s in relay.switches), default=0.0)
+        print(f"polarity.{axis}: {len(relay.switches)} switches, largest current at a switch {worst:.4f} A "
+              f"({len(relay.under_load)} at or above 1 % of {relay.rating_A:g} A)")
     ins = rig.inserter.responder
     print(f"inserter: {len(rig.inserter.received)} commands, position {ins.position_steps} steps, "
           f"{'stopped' if ins.stopped else 'not stopped'}")
     if plant is not None:
         print(f"tracker: {len(rig.tracker.received)} commands; {plant_summary(plant, args.plant)}")
     return 0
+
+
+def teslameter_fault(args):
+    """(axis, mT, after_s) of ``--teslameter-fault``, checked, or None."""
+    if args.teslameter_fault is None:
+        return None
+    axis, mT, after = args.teslameter_fault
+    if args.teslameter is None:
+        raise InputError("command line", "--teslameter-fault", "needs --teslameter")
+    if axis not in ("x", "y", "z"):
+        raise InputError("command line", "--teslameter-fault", f"AXIS must be x, y or z, got {axis!r}")
+    try:
+        mT, after = float(mT), float(after)
+    except ValueError:
+        raise InputError("command line", "--teslameter-fault", "MT and AFTER_S must be numbers") from None
+    if not (abs(mT) <= 100 and 0 <= after <= 1e6):
+        raise InputError("command line", "--teslameter-fault", "MT within +-100, AFTER_S >= 0")
+    return axis, mT, after
 
 
 def make_plant(args):

@@ -82,9 +82,6 @@ class TdkGenesys(Supply):
             raise RigFault(f"{self.link.name}: refusing PC {amps!r}: a unipolar supply takes a magnitude >= 0")
         self._setting(f"PC {format_current(amps)}")
 
-    def zero(self) -> None:
-        self._setting("PC 0")
-
     def read_current(self) -> float:
         """The measured current magnitude (>= 0, a few counts below 0 accepted as 0)."""
         value = reply_number(self.link.name, "MC?", self._query("MC?"))
