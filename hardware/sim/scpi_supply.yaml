@@ -1,4 +1,6 @@
 # pyvisa-sim model of the generic scpi supply (docs/rig.md): only queries are answered.
+# pyvisa-sim parses a number with a decimal point only, so the shutdown's bare "CURR 0"
+# is taken as a dialogue and MEAS:CURR? keeps answering the last decimal setpoint.
 spec: "1.1"
 devices:
   scpi:
@@ -10,6 +12,7 @@ devices:
       GPIB INSTR: {q: "\n", r: "\n"}
     dialogues:
       - {q: "*IDN?", r: "mcr-opt,pyvisa-sim-supply,0,1.0"}
+      - {q: "CURR 0"}
     properties:
       current:
         default: 0.0

@@ -302,19 +302,25 @@ class TeslameterSim:
         self.M = np.eye(3) * 2.0 if mT_per_A is None else np.asarray(mT_per_A, dtype=float)
         self.offset_mT = np.asarray(offset_mT, dtype=float)
         self.fault_mT = np.zeros(3)
-        self.fault_since: float | None = None
+        self.fault_from_read: int | None = None
+        self.fault_since: float | None = None  # time.monotonic() of the first faulty reading
         self.reads = 0
         self.errors: list[str] = []
 
-    def inject_fault(self, axis: str, mT: float) -> None:
-        """From now on the field on ``axis`` is off the coil model by ``mT``."""
+    def inject_fault(self, axis: str, mT: float, after_reads: int = 0) -> None:
+        """From the ``after_reads``-th reading from now on, the field on ``axis`` is off
+        the coil model by ``mT``."""
         self.fault_mT = np.zeros(3)
         self.fault_mT["xyz".index(axis)] = float(mT)
-        self.fault_since = time.monotonic()
+        self.fault_from_read = self.reads + int(after_reads)
 
     def field_T(self) -> np.ndarray:
+        faulty = self.fault_from_read is not None and self.reads >= self.fault_from_read
         self.reads += 1
-        return (self.M @ np.asarray(self.currents(), dtype=float) + self.offset_mT + self.fault_mT) * 1e-3
+        if faulty and self.fault_since is None:
+            self.fault_since = time.monotonic()
+        fault = self.fault_mT if faulty else 0.0
+        return (self.M @ np.asarray(self.currents(), dtype=float) + self.offset_mT + fault) * 1e-3
 
 
 class LakeShoreF71Sim(TeslameterSim):
