@@ -24,7 +24,7 @@ from abc import abstractmethod
 
 import numpy as np
 
-from .protocols import Instrument, add_kind
+from .protocols import Instrument, add_kind, format_current
 from .transport import BadReply, RigFault
 
 AXES = ("x", "y", "z")
@@ -66,8 +66,10 @@ def attempt(calls, arguments) -> str:
 
 
 def _sign(amps: float, current: str) -> str:
-    """The polarity a current needs (zero keeps the present one)."""
-    return current if amps == 0 else ("+" if amps > 0 else "-")
+    """The polarity a current needs, as it will be sent (a current that goes out as
+    0.0000 keeps the present one: no relay switches for a rounding residue)."""
+    sent = float(format_current(amps))
+    return current if sent == 0 else ("+" if sent > 0 else "-")
 
 
 class CoilDrive:

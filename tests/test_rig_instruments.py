@@ -1,0 +1,243 @@
+"""Whole runs on the simulated rig with each supply driver, addressed as VISA resources
+(pyvisa-py on pseudo-terminals; the supplies drive RL coils, docs/rig.md): polarity
+relays switched only at zero current, also when a signal stops the run mid-ramp; a
+schedule beyond a coil's slew limit refused before any port opens; read-back and
+teslameter faults stop the run with the coils off."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from mcr_opt.errors import InputError
+from mcr_opt.rig.config import read_rig
+from mcr_opt.rig.lab_sims import SWITCH_FRACTION
+from mcr_opt.rig.simulator import SimulatedRig
+from test_rig_runner import FAST_HZ, TIMEOUT_S, assert_log_complete, read_log, run_cli, write_solution
+
+
+def turning(n, step_rad=0.6, amplitude_T=0.02):
+    """n rows, 1 mm each, the field turning in the x-z plane: x and z change sign."""
+    return [((r + 1) * 0.001, (amplitude_T * np.cos(step_rad * r), 0.0, amplitude_T * np.sin(step_rad * r)))
+            for r in range(n)]
+
+
+def assert_coils_off(sim):
+    """Every axis carries (almost) no current, every output is off, and no output went off
+    and no relay switched with current flowing."""
+    rating = sim.rating_A
+    for axis, inst in sim.supplies.items():
+        assert not inst.responder.output_on, axis
+        assert inst.responder.current_A == 0.0, axis
+    for axis, circuit in sim.circuits.items():
+        if sim.supply_kind != "scpi":
+            assert abs(circuit.current()) < SWITCH_FRACTION * rating, axis
+        assert circuit.off_under_current == [], axis
+    for axis, relay in sim.relays.items():
+        assert relay.responder.under_load == [], (axis, relay.responder.switches)
+
+
+@pytest.mark.parametrize("supply", ["scpi", "kepco-bop", "tdk-genesys"])
+def test_run_with_each_driver_as_visa_resources(tmp_path, supply):
+    rows = turning(12)
+    sol = write_solution(tmp_path / "sol.json", rows)
+    with SimulatedRig(supply=supply) as sim:
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, reply_timeout_s=TIMEOUT_S, visa=True))
+        assert "resource = \"ASRL/dev/pts/" in rig.read_text() and "port =" not in rig.read_text()
+        log = tmp_path / "run.jsonl"
+        assert run_cli(sol, "--rig", rig, "--log", log, sim=sim) == 0
+        entries = read_log(log)
+        assert assert_log_complete(entries, 12)["outcome"] == "completed"
+        assert_coils_off(sim)
+        row_lines = [e for e in entries if e["event"] == "row"]
+        if supply != "scpi":  # every row read back, settled, against what was sent a period earlier
+            for before, after in zip(row_lines, row_lines[1:]):
+                np.testing.assert_allclose(after["settled_A"], before["currents_A"], atol=0.02 * 15)
+        if supply == "tdk-genesys":
+            currents = np.array([e["currents_A"] for e in row_lines])
+            for k, axis in enumerate("xyz"):
+                signs = np.sign(np.round(currents[:, k], 4))
+                signs = signs[signs != 0]
+                changes = int(np.sum(signs[1:] != signs[:-1])) + int(len(signs) and signs[0] < 0)
+                relay = sim.relays[axis].responder
+                assert len(relay.switches) == changes, axis
+                logged = [p for e in row_lines for p in e.get("polarity", []) if p["axis"] == axis]
+                assert len(logged) == changes
+                assert all(p["readback_A"] < SWITCH_FRACTION * p["rating_A"] for p in logged)
+            assert sum(len(r.responder.switches) for r in sim.relays.values()) >= 2
+
+
+def test_dry_run_walks_the_lab_drivers(tmp_path, capsys):
+    sol = write_solution(tmp_path / "sol.json", turning(6))
+    for supply in ("kepco-bop", "tdk-genesys"):
+        with SimulatedRig(supply=supply, teslameter="lakeshore-f71") as sim:
+            rig = tmp_path / "rig.toml"
+            rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, visa=True))
+            assert run_cli(sol, "--rig", rig, "--dry-run") == 0
+            out = capsys.readouterr().out
+            assert all(not inst.commands() for inst in sim.instruments.values())
+            assert "FETC:DC? ALL" in out
+            assert ("FUNC:MODE CURR" in out) if supply == "kepco-bop" else ("POL -" in out and "FLD 0" in out)
+
+
+def test_slew_limit_refused_before_any_port_opens(tmp_path, capsys):
+    # 0.5 H coils at 20 Hz: (20 V - 1.5 ohm * 2.6 A) / 0.5 H * 0.05 s = 1.61 A a period up to 2.6 A.
+    electrics = {"inductance_mH": 500.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
+    rows = [(0.001 * (r + 1), (0.0, 0.0004 * (r + 1), 0.0)) for r in range(4)]  # y: 0.2 A a row: fine
+    rows[3] = (0.004, (0.0, 0.0052, 0.0))  # y jumps 0.6 -> 2.6 A in one period
+    sol = write_solution(tmp_path / "sol.json", rows)
+    with SimulatedRig(supply="kepco-bop", electrics=electrics) as sim:
+        text = sim.rig_toml(rate_hz=FAST_HZ, visa=True).replace("ASRL/dev/", "ASRL/nonexistent/dev/")
+        rig = tmp_path / "rig.toml"
+        rig.write_text(text)
+        log = tmp_path / "run.jsonl"
+        assert run_cli(sol, "--rig", rig, "--log", log) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "schedule[3].field_T" in err[0] and "row 3, axis y" in err[0], err
+        assert not log.exists()
+        # Within the bound it runs (so the refusal above was the slew check, not the ports).
+        rows[3] = (0.004, (0.0, 0.0016, 0.0))
+        write_solution(tmp_path / "sol.json", rows)
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, visa=True))
+        assert run_cli(sol, "--rig", rig, "--log", log, sim=sim) == 0
+        assert_coils_off(sim)
+
+
+@pytest.mark.parametrize("meter, axis", [("lakeshore-f71", "y"), ("lakeshore-475", "z")])
+def test_teslameter_coil_fault_stops_within_two_rows(tmp_path, meter, axis):
+    sol = write_solution(tmp_path / "sol.json", turning(20))
+    with SimulatedRig(supply="kepco-bop", teslameter=meter) as sim:
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, reply_timeout_s=TIMEOUT_S, tolerance_mT=1.0))
+        sim.teslameter.responder.inject_fault(axis, 1.5, after_reads=6)  # from row 6's reading on
+        log = tmp_path / "run.jsonl"
+        assert run_cli(sol, "--rig", rig, "--log", log, sim=sim) == 1
+        entries = read_log(log)
+        end = entries[-1]
+        assert "teslameter" in end["reason"] and "1.500 mT" in end["reason"] and axis in end["reason"]
+        assert end["row_in_progress"] == 7 and end["rows_done"] == 7  # row 6 off once, row 7 twice: stop
+        rows = [e for e in entries if e["event"] == "row"]
+        assert all(e["field_diff_mT"] < 1e-3 for e in rows[:6]) and rows[6]["field_diff_mT"] == pytest.approx(1.5)
+        assert_log_complete(entries, 7)
+        assert_coils_off(sim)
+
+
+def test_readback_that_stays_off_is_a_fault(tmp_path):
+    sol = write_solution(tmp_path / "sol.json", turning(10))
+    with SimulatedRig(supply="kepco-bop") as sim:
+        sim.circuits["x"].max_V = 0.3  # a supply stuck at 0.3 V: at most 0.2 A into 1.5 ohm
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, reply_timeout_s=TIMEOUT_S))
+        log = tmp_path / "run.jsonl"
+        assert run_cli(sol, "--rig", rig, "--log", log, sim=sim) == 1
+        end = read_log(log)[-1]
+        assert "BadReply: x: reads" in end["reason"] and "two rows in a row" in end["reason"]
+        assert end["rows_done"] == 2  # row 0's current read off at rows 1 and 2
+        for inst in sim.supplies.values():
+            assert not inst.responder.output_on
+
+
+# ----------------------------------------------------------------------------- signals mid-ramp
+SIGNALS = ["SIGHUP", "SIGQUIT", "SIGTERM", "SIGINT", "SIGTSTP", "SIGTTIN", "SIGTTOU", "SIGUSR1", "SIGUSR2",
+           "SIGALRM", "SIGPIPE", "SIGRTMIN"]
+
+
+@pytest.mark.parametrize("name", SIGNALS)
+def test_genesys_signal_mid_ramp_ends_at_zero_without_switching_under_current(tmp_path, name):
+    """1 H coils at 5 Hz: a sign change of x (+-1.5 A) takes ~70 ms to decay before the relay
+    may switch; the signal arrives right after the zero went out, while the drive waits."""
+    signum = getattr(signal, name)
+    rows = [(0.001 * (r + 1), (0.003 * (-1) ** r, 0.0, 0.001)) for r in range(20)]
+    sol = write_solution(tmp_path / "sol.json", rows)
+    electrics = {"inductance_mH": 1000.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
+    with SimulatedRig(supply="tdk-genesys", electrics=electrics) as sim:
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=5.0, reply_timeout_s=1.0, visa=True))
+        log = tmp_path / "run.jsonl"
+        proc = subprocess.Popen([sys.executable, "-m", "mcr_opt", "run", str(sol), "--rig", str(rig), "--log",
+                                 str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        try:
+            deadline = time.monotonic() + 30
+            x = sim.supplies["x"]
+            # The start sends one PC 0.0000; the second is the first flip's zero (row 1).
+            while x.commands().count("PC 0.0000") < 2 and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            proc.send_signal(signum)
+            out, err = proc.communicate(timeout=20)
+            sim.settle()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == 128 + signum, err
+        end = read_log(log)[-1]
+        assert end["outcome"] == "stopped" and end["shutdown"] == {"x": "ok", "y": "ok", "z": "ok", "inserter": "ok"}
+        assert end["row_in_progress"] == 1  # stopped inside the row whose sign change was under way
+        assert_coils_off(sim)
+        assert x.commands()[-1] == "OUT 0"
+
+
+# ----------------------------------------------------------------------------- rig file
+BASE = """
+[coil]
+mT_per_A = [[2.0,0,0],[0,2.0,0],[0,0,2.0]]
+max_current_A = 15
+max_field_mT = 30
+{electrics}
+[supplies.x]
+{x}
+[supplies.y]
+port = "loop://"
+[supplies.z]
+port = "loop://"
+{extra}
+[inserter]
+port = "loop://"
+steps_per_mm = 200
+"""
+ELECTRICS = "[coil.electrics]\ninductance_mH = 12\nresistance_ohm = 1.5\ncompliance_V = 20\n"
+GENESYS_X = 'resource = "ASRL/dev/ttyUSB0::INSTR"\nprotocol = "tdk-genesys"\naddress = 1'
+
+
+@pytest.mark.parametrize("electrics, x, extra, key", [
+    ("", 'port = "loop://"\nresource = "ASRL1::INSTR"', "", "supplies.x.resource"),
+    ("", 'resource = "COM3"', "", "supplies.x.resource"),
+    ("", 'resource = "ASRL/dev/ttyUSB0::INSTR"\nprotocol = "kepco-bop"', "", "coil.electrics"),
+    (ELECTRICS, 'resource = "ASRL/dev/ttyUSB0::INSTR"\nprotocol = "tdk-genesys"', "", "supplies.x.address"),
+    (ELECTRICS, GENESYS_X.replace("address = 1", "address = 31"), "", "supplies.x.address"),
+    (ELECTRICS, GENESYS_X, "", "polarity.x"),
+    (ELECTRICS, 'port = "loop://"', '[polarity.x]\nport = "loop://"', "polarity.x"),
+    (ELECTRICS, 'port = "loop://"\nprotocol = "kepco-bop"\noptions = {negative_limit_A = 20}', "",
+     "supplies.x.options.negative_limit_A"),
+    (ELECTRICS.replace("= 12", "= 0"), 'port = "loop://"', "", "coil.electrics.inductance_mH"),
+    ("", 'port = "loop://"', '[teslameter]\nport = "loop://"\nposition_mm = [0, 0, 0]', "teslameter.tolerance_mT"),
+    ("", 'port = "loop://"', '[visa]\nbackend = "@ni"', "visa.backend"),
+    ("", 'port = "loop://"', '[visa]\nbackend = "missing.yaml@sim"', "visa.backend"),
+])
+def test_rig_file_errors_name_the_key(tmp_path, electrics, x, extra, key):
+    path = tmp_path / "rig.toml"
+    path.write_text(BASE.format(electrics=electrics, x=x, extra=extra))
+    with pytest.raises(InputError) as err:
+        read_rig(path)
+    assert err.value.key == key, str(err.value)
+
+
+def test_log_names_where_each_device_is(tmp_path):
+    sol = write_solution(tmp_path / "sol.json", turning(2))
+    with SimulatedRig(supply="tdk-genesys", teslameter="lakeshore-475") as sim:
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, visa=True))
+        log = tmp_path / "run.jsonl"
+        assert run_cli(sol, "--rig", rig, "--log", log, sim=sim) == 0
+        start = read_log(log)[0]
+        assert start["ports"]["polarity.z"] == sim.relays["z"].resource
+        assert start["ports"]["teslameter"] == sim.teslameter.resource
+        ready = read_log(log)[1]
+        assert ready["idn"]["teslameter"].startswith("LSCI,MODEL475") and ready["idn"]["polarity.x"] == "polarity +"
+        json.dumps(start)
