@@ -8,9 +8,16 @@ times of the commands (CLOCK_MONOTONIC, shared by both processes):
   10 ms asked), and each row's offset from its absolute deadline ``t0 + r/2`` (drift);
 - switch-off latency: from the fault (a supply vanishing mid-period, the inserter
   falling silent, a garbled reply, SIGTERM) to the last supply's ``OUTP OFF``; the bound
-  asked is one period plus ``reply_timeout_s`` (0.5 + 1.0 s).
+  asked is one period plus ``reply_timeout_s`` (0.5 + 1.0 s);
+- with ``--drivers``: the bile-duct schedule (benchmarks/results/bile_duct_no_robust.solution.json,
+  50 rows at 2 Hz) with each supply driver (``scpi``, ``kepco-bop``, ``tdk-genesys`` with
+  polarity relays), every device addressed as a VISA resource (pyvisa-py on the ptys),
+  the supplies driving 12 mH / 1.5 ohm / 20 V RL coils: the period between successive
+  rows' ``G0`` at the inserter (the one command every driver's row ends with), the largest
+  current flowing at any relay switch, and the state every axis ends in. Written to
+  benchmarks/results/rig_timing_drivers.json.
 
-    python benchmarks/rig_timing.py [--rows 50]
+    python benchmarks/rig_timing.py [--rows 50] [--drivers | --drivers-only]
 """
 
 from __future__ import annotations
@@ -27,7 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mcr_opt.rig.simulator import SimulatedRig
+from mcr_opt.rig.lab_sims import SWITCH_FRACTION
+from mcr_opt.rig.simulator import SUPPLY_KINDS, SimulatedRig
+
+BILE_DUCT = Path(__file__).resolve().parent / "results" / "bile_duct_no_robust.solution.json"
 
 RATE_HZ, TIMEOUT_S = 2.0, 1.0
 
@@ -108,10 +118,66 @@ def fault_run(kind: str) -> dict:
                 "rows_logged": log[-1]["rows_done"], "reason": log[-1]["reason"]}
 
 
+def driver_run(supply: str) -> dict:
+    """The bile-duct schedule on the simulated rig with one supply driver, as VISA resources."""
+    with tempfile.TemporaryDirectory() as tmp, SimulatedRig(supply=supply) as sim:
+        tmp = Path(tmp)
+        rig = tmp / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=RATE_HZ, reply_timeout_s=TIMEOUT_S, visa=True))
+        proc = subprocess.run([sys.executable, "-m", "mcr_opt", "run", str(BILE_DUCT), "--rig", str(rig),
+                               "--log", str(tmp / "run.jsonl")], capture_output=True, text=True)
+        sim.settle()
+        assert proc.returncode == 0, proc.stderr
+        log = [json.loads(line) for line in (tmp / "run.jsonl").read_text().splitlines()]
+        t = np.array(sim.inserter.times("G0")[1:])  # after the probe: one per row
+        periods = np.diff(t) * 1e3
+        offsets = (t - t[0] - np.arange(len(t)) / RATE_HZ) * 1e3
+        switches = [s for inst in sim.relays.values() for s in inst.responder.switches]
+        currents = sim.coil_currents()
+        return {"supply": supply, "rows": len(t), "median_ms": statistics.median(periods),
+                "min_ms": float(periods.min()), "max_ms": float(periods.max()),
+                "max_offset_ms": float(np.abs(offsets).max()),
+                "relay_switches": len(switches),
+                "largest_current_at_switch_A": max((s[2] for s in switches), default=None),
+                "switch_limit_A": SWITCH_FRACTION * sim.rating_A if sim.relays else None,
+                "end_currents_A": currents, "outputs_off": all(not i.responder.output_on for i in sim.supplies.values()),
+                "off_under_current": sum(len(c.off_under_current) for c in sim.circuits.values()),
+                "outcome": log[-1]["outcome"], "resources": sorted(log[0]["ports"].values())[:1]}
+
+
+def print_driver(r: dict) -> None:
+    sw = "" if r["relay_switches"] == 0 and r["switch_limit_A"] is None else (
+        f"; {r['relay_switches']} relay switches, largest current at a switch {r['largest_current_at_switch_A']:.4f} A "
+        f"(limit {r['switch_limit_A']:g} A)")
+    print(f"  {r['supply']:<12} {r['rows']} rows: period median {r['median_ms']:.2f} ms, min {r['min_ms']:.2f}, "
+          f"max {r['max_ms']:.2f}, largest offset {r['max_offset_ms']:.2f} ms; end: |I| max "
+          f"{max(abs(c) for c in r['end_currents_A']):.2g} A, outputs off {r['outputs_off']}, "
+          f"outputs switched off under current {r['off_under_current']}{sw}")
+
+
+def drivers() -> None:
+    import os
+
+    from common import write_result
+
+    load = os.getloadavg()
+    print(f"bile-duct schedule ({BILE_DUCT.name}) at {RATE_HZ:g} Hz, every device a VISA resource:")
+    results = []
+    for supply in SUPPLY_KINDS:
+        results.append(driver_run(supply))
+        print_driver(results[-1])
+    write_result("rig_timing_drivers", {"rate_hz": RATE_HZ, "runs": results}, load)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=50)
+    parser.add_argument("--drivers", action="store_true", help="also the bile-duct run with each supply driver")
+    parser.add_argument("--drivers-only", action="store_true", help="only the bile-duct run with each driver")
     args = parser.parse_args()
+    if args.drivers_only:
+        drivers()
+        return
     r = normal_run(args.rows)
     print(f"{r['rows']} rows at {RATE_HZ:g} Hz: period median {r['median_ms']:.2f} ms, "
           f"min {r['min_ms']:.2f}, max {r['max_ms']:.2f}, mean {r['mean_ms']:.3f}; "
@@ -124,6 +190,8 @@ def main() -> None:
         print(f"  {f['fault']:<16} {f['latency_s'] * 1e3:7.1f} ms  exit {f['exit']:<3} "
               f"supplies off: {f['all_off']}, inserter M0: {f['inserter_M0']}, "
               f"rows logged {f['rows_logged']}  ({f['reason'][:70]})")
+    if args.drivers:
+        drivers()
 
 
 if __name__ == "__main__":
