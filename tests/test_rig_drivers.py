@@ -298,3 +298,44 @@ def test_genesys_bus_answers_only_the_addressed_unit():
     assert bus.respond("ADR 2") == "OK" and bus.respond("PC 1.5") == "OK"
     assert bus.units[2].current_A == 1.5 and bus.units[1].current_A == 0.0
     assert bus.respond("PV 31") == "E01"  # beyond its 30 V
+
+
+# ----------------------------------------------------------------------------- links
+class Echo:
+    def respond(self, line):
+        return f"re {line}"
+
+
+class Interrupt(BaseException):
+    pass
+
+
+@pytest.mark.parametrize("kind", ["serial", "visa"])
+def test_query_cut_short_by_a_signal_never_takes_its_late_reply_for_the_next(kind):
+    """A signal lands while a reply is on its way (as in a stop mid-run): the next query,
+    the shutdown's, must get its own reply, not the late one."""
+    import signal
+
+    from mcr_opt.rig.simulator import PtyInstrument
+    from mcr_opt.rig.transport import SerialLink
+
+    inst = PtyInstrument("dev", Echo())
+    inst.start()
+    inst.inject("delay", match="SLOW?", delay_s=0.15)
+    link = SerialLink("dev", inst.path, 9600, 1.0) if kind == "serial" else VisaLink("dev", inst.resource, 9600, 1.0)
+
+    def stop(signum, frame):
+        raise Interrupt()
+
+    previous = signal.signal(signal.SIGALRM, stop)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.05)
+        with pytest.raises(Interrupt):
+            link.query("SLOW?")
+        assert link.query("NEXT?") == "re NEXT?"
+        assert link.query("AGAIN?") == "re AGAIN?"
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        link.close()
+        inst.stop()

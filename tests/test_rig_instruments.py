@@ -241,3 +241,48 @@ def test_log_names_where_each_device_is(tmp_path):
         ready = read_log(log)[1]
         assert ready["idn"]["teslameter"].startswith("LSCI,MODEL475") and ready["idn"]["polarity.x"] == "polarity +"
         json.dumps(start)
+
+
+# ----------------------------------------------------------------------------- coil-fit --measure
+def test_coil_fit_measures_with_the_rig_and_finds_the_true_coil(tmp_path, capsys):
+    from mcr_opt.cli import main
+    from mcr_opt.rig.coil import read_coil_file
+
+    true_M = np.array([[2.05, 0.04, -0.03], [0.02, 1.96, 0.05], [-0.01, 0.03, 2.1]])
+    true_offset = np.array([0.02, -0.03, 0.05])
+    with SimulatedRig(supply="kepco-bop", teslameter="lakeshore-f71", true_coil=(true_M, true_offset)) as sim:
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, reply_timeout_s=TIMEOUT_S, visa=True))
+        out = tmp_path / "coil.toml"
+        assert main(["coil-fit", "--rig", str(rig), "--measure", "--settle-s", "0.02", "-o", str(out)]) == 0
+        sim.settle()
+        assert_coils_off(sim)
+        fitted = read_coil_file(out)
+        # The 0.1 mA command resolution and the 7-digit teslameter reply bound the error.
+        np.testing.assert_allclose(fitted.mT_per_A, true_M, atol=1e-4)
+        np.testing.assert_allclose(fitted.offset_mT, true_offset, atol=1e-4)
+        readings = (tmp_path / "coil_measurements.csv").read_text().splitlines()
+        assert readings[0] == "I_x_A,I_y_A,I_z_A,B_x_mT,B_y_mT,B_z_mT" and len(readings) == 19
+    # The 475 measures one axis: refused after its first reading, coils off.
+    with SimulatedRig(supply="kepco-bop", teslameter="lakeshore-475") as sim:
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, reply_timeout_s=TIMEOUT_S))
+        capsys.readouterr()
+        assert main(["coil-fit", "--rig", str(rig), "--measure", "--settle-s", "0.02",
+                     "-o", str(tmp_path / "coil2.toml")]) == 1
+        assert "three field components" in capsys.readouterr().err
+        sim.settle()
+        assert_coils_off(sim)
+        assert not (tmp_path / "coil2.toml").exists()
+
+
+def test_coil_fit_measure_refuses_a_pattern_beyond_the_limits_before_any_port(tmp_path, capsys):
+    from mcr_opt.cli import main
+
+    with SimulatedRig(supply="kepco-bop", teslameter="lakeshore-f71") as sim:
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, visa=True))
+        assert main(["coil-fit", "--rig", str(rig), "--measure", "--level-A", "16", "-o",
+                     str(tmp_path / "c.toml")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "--level-A" in err[0] and "max_current_A" in err[0]
+        assert all(not inst.commands() for inst in sim.instruments.values())

@@ -1,7 +1,10 @@
-"""``mcr-opt coil-fit MEASUREMENTS.csv -o COIL.toml``: fit the coil's mT/A matrix and offset."""
+"""``mcr-opt coil-fit MEASUREMENTS.csv -o COIL.toml``: fit the coil's mT/A matrix and offset;
+or ``mcr-opt coil-fit --rig RIG.toml --measure -o COIL.toml``: take the readings first, with
+the rig's supplies and its ``[teslameter]`` (docs/rig.md, ``coil-fit``)."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +12,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import atomic_write_text, check_input_size, refuse_overwrite
 from .coil import CSV_COLUMNS, coil_toml, fit_coil, read_measurements
+from .transport import RigFault, Stopped
 
 # Ranges of a teslameter session on a real rig: supplies of tens of amperes, fields of
 # tens of mT; a value beyond these is a unit slip (A vs mA, T vs mT) or a wrong column.
@@ -18,9 +22,19 @@ MAX_READINGS = 100_000
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("measurements", metavar="MEASUREMENTS.csv",
+    parser.add_argument("measurements", metavar="MEASUREMENTS.csv", nargs="?",
                         help="teslameter readings: I_x_A,I_y_A,I_z_A,B_x_mT,B_y_mT,B_z_mT")
     parser.add_argument("-o", "--output", required=True, metavar="COIL.toml", help="coil file to write")
+    parser.add_argument("--rig", metavar="RIG.toml", help="with --measure: the rig whose supplies and "
+                        "[teslameter] (three-axis) take the readings")
+    parser.add_argument("--measure", action="store_true",
+                        help="step the supplies through a pattern and read the teslameter (needs --rig)")
+    parser.add_argument("--level-A", type=float, default=None, metavar="A",
+                        help="largest current of the pattern, every axis (default: half of max_current_A)")
+    parser.add_argument("--settle-s", type=float, default=0.5, metavar="S",
+                        help="wait after each point before reading (default 0.5 s)")
+    parser.add_argument("--csv", metavar="MEASUREMENTS.csv",
+                        help="with --measure: where to keep the readings (default: beside COIL.toml)")
 
 
 def check_measurements(currents_A: np.ndarray, fields_mT: np.ndarray, file) -> None:
@@ -40,7 +54,47 @@ def check_measurements(currents_A: np.ndarray, fields_mT: np.ndarray, file) -> N
                              f"{values[r, c]:g} {unit} is beyond +-{limit:g} {unit}")
 
 
+def measure_readings(args):
+    """Take the readings with the rig (``--measure``); write them to the CSV; return its path."""
+    from .coil_measure import check_pattern, current_pattern, measure
+    from .config import read_rig
+
+    if args.measurements is not None:
+        raise InputError("command line", "--measure", "give either MEASUREMENTS.csv or --rig RIG.toml --measure")
+    if args.rig is None:
+        raise InputError("command line", "--measure", "needs --rig RIG.toml")
+    rig = read_rig(args.rig)
+    if rig.teslameter is None:
+        raise InputError(args.rig, "teslameter", "is required by coil-fit --measure")
+    if not 0 < args.settle_s <= 60:
+        raise InputError("command line", "--settle-s", f"must be in (0, 60], got {args.settle_s}")
+    level = rig.max_current_A / 2 if args.level_A is None else np.full(3, args.level_A)
+    if not np.all(np.isfinite(level)) or np.any(level <= 0):
+        raise InputError("command line", "--level-A", f"must be > 0, got {args.level_A}")
+    points = current_pattern(level)
+    check_pattern(points, rig, "--level-A")  # before any port opens
+    csv_path = Path(args.csv) if args.csv else Path(args.output).with_name(Path(args.output).stem + "_measurements.csv")
+    refuse_overwrite(csv_path, args.rig, rig.coil_file, option="--csv")
+    refuse_overwrite(args.output, args.rig, rig.coil_file, csv_path, option="-o")
+    print(f"mcr-opt coil-fit: {len(points)} points up to {np.round(level, 3).tolist()} A on {args.rig}", flush=True)
+    currents, fields = measure(rig, points, args.settle_s)
+    lines = [",".join(CSV_COLUMNS)] + [",".join(f"{v:.6g}" for v in (*i, *b)) for i, b in zip(currents, fields)]
+    atomic_write_text(csv_path, "\n".join(lines) + "\n")
+    return str(csv_path)
+
+
 def run(args) -> int:
+    if args.measure:
+        try:
+            args.measurements = measure_readings(args)
+        except RigFault as exc:
+            print(f"mcr-opt coil-fit: {exc}", file=sys.stderr)
+            return 1
+        except Stopped as exc:
+            print(f"mcr-opt coil-fit: {exc}; coils zeroed and off", file=sys.stderr)
+            return 128 + exc.signum
+    elif args.measurements is None:
+        raise InputError("command line", "MEASUREMENTS.csv", "is required (or --rig RIG.toml --measure)")
     refuse_overwrite(args.output, args.measurements, option="-o")
     check_input_size(args.measurements)
     currents, fields = read_measurements(args.measurements)

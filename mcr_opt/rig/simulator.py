@@ -363,7 +363,7 @@ class SimulatedRig:
 
     def __init__(self, on_command=None, plant=None, tracker=False, tracker_noise_mm: float = 0.2,
                  tracker_seed: int = 0, supply: str = "scpi", electrics: dict | None = None,
-                 teslameter: str | None = None, rating_A: float = 15.0):
+                 teslameter: str | None = None, rating_A: float = 15.0, true_coil=None):
         from .lab_sims import (CoilCircuit, GenesysBusSim, GenesysUnitSim, KepcoBopSim, LakeShore475Sim,
                                LakeShoreF71Sim, PolarityRelaySim)
 
@@ -396,8 +396,11 @@ class SimulatedRig:
         self.teslameter = None
         self.teslameter_kind = teslameter
         if teslameter is not None:
+            # ``true_coil`` (mT_per_A, offset_mT): the coil the probe really sees (default: the
+            # rig file's 2 mT/A), e.g. for coil-fit --measure to find.
+            coil = {} if true_coil is None else {"mT_per_A": true_coil[0], "offset_mT": true_coil[1]}
             meter = (LakeShoreF71Sim if teslameter == "lakeshore-f71" else LakeShore475Sim)("teslameter",
-                                                                                          self.coil_currents)
+                                                                                          self.coil_currents, **coil)
             self.teslameter = PtyInstrument("teslameter", meter, on_command)
         self.inserter = PtyInstrument("inserter", UStepperSim(on_move=on_move), on_command)
         if plant is not None:

@@ -57,6 +57,7 @@ class SerialLink:
         self.timeout_s = timeout_s
         self.termination = termination.encode("ascii")
         self._serial = serial
+        self._interrupted = False  # a query was cut short (a signal): its reply may still come
         try:
             # exclusive: a second run (or a terminal program) cannot share the port.
             self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=min(_POLL_S, timeout_s),
@@ -80,12 +81,34 @@ class SerialLink:
         """Send ``line`` and return the one reply line (without "\\r\\n").
 
         Stale input is discarded first, so a late answer to an earlier query can never
-        be taken for this one. No complete line within ``timeout_s`` is a DeviceTimeout.
+        be taken for this one; after a query that was cut short (a signal arrived while
+        its reply was on the way), that reply is first awaited, for at most ``timeout_s``,
+        and dropped. No complete line within ``timeout_s`` is a DeviceTimeout.
         """
         try:
+            if self._interrupted:
+                self._drain()
             self.port.reset_input_buffer()
         except Exception as exc:  # noqa: BLE001
             raise self._fail(exc, f"before {line!r}") from None
+        self._interrupted = True
+        try:
+            reply = self._exchange(line)
+        except RigFault:  # a timeout, a bad or lost line: the exchange is over, nothing more will come
+            self._interrupted = False
+            raise
+        self._interrupted = False
+        return reply
+
+    def _drain(self) -> None:
+        """Wait (at most ``timeout_s``) for the reply line of a cut-short query, and drop it."""
+        deadline = time.monotonic() + self.timeout_s
+        buf = bytearray()
+        while self.termination not in buf and time.monotonic() < deadline and len(buf) <= MAX_REPLY_BYTES:
+            buf += self.port.read(max(1, self.port.in_waiting))
+        self._interrupted = False
+
+    def _exchange(self, line: str) -> str:
         self.send(line)
         deadline = time.monotonic() + self.timeout_s
         buf = bytearray()
@@ -129,6 +152,7 @@ class VisaLink:
         self.name = name
         self.timeout_s = timeout_s
         self.resource = resource
+        self._interrupted = False  # a query was cut short (a signal): its reply may still come
         try:
             import pyvisa
 
@@ -157,18 +181,29 @@ class VisaLink:
 
     def query(self, line: str) -> str:
         """``line`` out, one reply line back; stale input discarded first where the
-        session can (serial and socket sessions; others have none to discard)."""
+        session can (serial and socket sessions; others have none to discard), and the
+        reply of a query that was cut short awaited (at most the timeout) and dropped."""
+        if self._interrupted:
+            try:
+                self.port.read()
+            except Exception:  # noqa: BLE001 - a timeout here only means it never came
+                pass
+            self._interrupted = False
         try:
             self.port.flush(self._discard)
         except Exception:  # noqa: BLE001 - not every session type has a read buffer
             pass
         self.send(line)
+        self._interrupted = True
         try:
             reply = self.port.read()
         except UnicodeDecodeError:
+            self._interrupted = False
             raise BadReply(f"{self.name}: non-ASCII reply to {line!r}") from None
         except Exception as exc:  # noqa: BLE001
+            self._interrupted = False
             raise self._fail(exc, f"reading the reply to {line!r}") from None
+        self._interrupted = False
         if len(reply) > MAX_REPLY_BYTES:
             raise BadReply(f"{self.name}: reply to {line!r} longer than {MAX_REPLY_BYTES} bytes")
         if not reply.isascii():
