@@ -311,7 +311,9 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
     ``insertion.increment_m`` and ``schedule``; other keys are ignored. Refused (exit 2,
     before any port opens): a non-finite value; an insertion beyond the robot's length;
     an insertion that goes backwards; an increment beyond the problem's increment (or
-    the rig's ``max_increment_mm``); a field or current beyond the coil limits.
+    the rig's ``max_increment_mm``); a field or current beyond the coil limits (and the
+    supplies' per-sign limits); with ``[coil.electrics]``, a current change beyond the
+    slew bound (:func:`mcr_opt.rig.slew.check_schedule_slew`).
     Steps are rounded on the cumulative insertion, so that rounding never accumulates
     (per row this is ``round(steps_per_mm * increment_mm)`` whenever that is whole).
     """
