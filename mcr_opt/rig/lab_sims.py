@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from .simulator import ScpiSupplySim
+
 # Below this share of the rating a polarity relay may switch (docs/rig.md).
 SWITCH_FRACTION = 0.01
 
@@ -92,29 +94,21 @@ def _number(text: str):
     return value if math.isfinite(value) else None
 
 
-class KepcoBopSim:
+class KepcoBopSim(ScpiSupplySim):
     """A Kepco BOP in remote SCPI: current or voltage mode, the voltage limit as protection
     in current mode, an error queue read by ``SYST:ERR?``. ``on_change(name, amps)`` hears
     every change of the current setpoint with the output on (a plant's coil drive)."""
 
     def __init__(self, name: str = "x", on_change=None, circuit: CoilCircuit | None = None, rating_A: float = 20.0):
-        self.name = name
-        self.on_change = on_change
+        super().__init__(name, on_change)
         self.circuit = circuit or CoilCircuit()
         self.rating_A = rating_A
         self.mode = "VOLT"
-        self.output_on = False
-        self.current_A = 0.0
         self.queue: list[str] = []
-        self.errors: list[str] = []
 
     def _error(self, cmd: str, text: str = '-100,"Command error"') -> None:
         self.errors.append(cmd)
         self.queue.append(text)
-
-    def _changed(self) -> None:
-        if self.on_change is not None:
-            self.on_change(self.name, self.current_A if self.output_on else 0.0)
 
     def respond(self, line: str) -> str | None:
         cmd = line.strip()

@@ -162,6 +162,14 @@ def protocol_class(kind: type, name: str, file, key):
                                 "(or module:Class)")
 
 
+def query_identity(link, command: str = "*IDN?") -> str:
+    """Ask an instrument who it is: one printable, non-empty line, or BadReply."""
+    reply = link.query(command).strip()
+    if not reply or not reply.isprintable():
+        raise BadReply(f"{link.name}: bad {command} reply {reply!r}")
+    return reply
+
+
 def reply_number(link_name: str, command: str, reply: str) -> float:
     """The one finite number ``command`` was answered with, or BadReply naming both."""
     try:
@@ -187,10 +195,7 @@ class ScpiSupply(Supply):
     responder = ScpiSupplySim
 
     def identify(self) -> str:
-        reply = self.link.query("*IDN?")
-        if not reply.strip() or not reply.isprintable():
-            raise BadReply(f"{self.link.name}: bad *IDN? reply {reply!r}")
-        return reply.strip()
+        return query_identity(self.link)
 
     def output(self, on: bool) -> None:
         self.link.send("OUTP ON" if on else "OUTP OFF")

@@ -193,8 +193,12 @@ class VisaLink:
             self.port.flush(self._discard)
         except Exception:  # noqa: BLE001 - not every session type has a read buffer
             pass
-        self.send(line)
-        self._interrupted = True
+        self._interrupted = True  # from before the write: a signal may land just after it
+        try:
+            self.send(line)
+        except RigFault:
+            self._interrupted = False
+            raise
         try:
             reply = self.port.read()
         except UnicodeDecodeError:

@@ -12,7 +12,7 @@ from __future__ import annotations
 from ...errors import InputError
 from ...fileio import check_number
 from ..lab_sims import KepcoBopSim
-from ..protocols import Supply, format_current, register, reply_number
+from ..protocols import Supply, format_current, query_identity, register, reply_number
 from ..transport import BadReply
 
 _LIMIT_KEYS = ("positive_limit_A", "negative_limit_A")
@@ -50,10 +50,7 @@ class KepcoBop(Supply):
             raise BadReply(f"{self.link.name}: {line!r} refused: {reply}")
 
     def identify(self) -> str:
-        reply = self.link.query("*IDN?").strip()
-        if not reply or not reply.isprintable():
-            raise BadReply(f"{self.link.name}: bad *IDN? reply {reply!r}")
-        return reply
+        return query_identity(self.link)
 
     def configure(self, compliance_V: float) -> None:
         self._setting("FUNC:MODE CURR")

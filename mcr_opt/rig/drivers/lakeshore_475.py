@@ -11,9 +11,8 @@ import numpy as np
 
 from ...errors import InputError
 from ..lab_sims import LakeShore475Sim
-from ..protocols import register
+from ..protocols import query_identity, register
 from ..teslameter import Teslameter, reply_numbers
-from ..transport import BadReply
 
 
 @register
@@ -28,9 +27,7 @@ class LakeShore475(Teslameter):
             raise InputError(file, f"{key}.options.axis", f"must be x, y or z, got {options['axis']!r}")
 
     def start(self) -> str:
-        reply = self.link.query("*IDN?").strip()
-        if not reply or not reply.isprintable():
-            raise BadReply(f"{self.link.name}: bad *IDN? reply {reply!r}")
+        reply = query_identity(self.link)
         self.link.send("UNIT 2")
         return reply
 

@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..lab_sims import LakeShoreF71Sim
-from ..protocols import register
+from ..protocols import query_identity, register
 from ..teslameter import Teslameter, reply_numbers
-from ..transport import BadReply
 
 
 @register
@@ -20,9 +19,7 @@ class LakeShoreF71(Teslameter):
     responder = LakeShoreF71Sim
 
     def start(self) -> str:
-        reply = self.link.query("*IDN?").strip()
-        if not reply or not reply.isprintable():
-            raise BadReply(f"{self.link.name}: bad *IDN? reply {reply!r}")
+        reply = query_identity(self.link)
         self.link.send("UNIT:FIEL TESL")
         return reply
 
