@@ -19,7 +19,7 @@ from mcr_opt.rig.drivers.lakeshore_f71 import LakeShoreF71
 from mcr_opt.rig.drivers.relay_v1 import RelayV1
 from mcr_opt.rig.drivers.tdk_genesys import TdkGenesys
 from mcr_opt.rig.lab_sims import CoilCircuit, GenesysBusSim, GenesysUnitSim, KepcoBopSim
-from mcr_opt.rig.protocols import ScpiSupply
+from mcr_opt.rig.protocols import PointsV1Tracker, ScpiSupply
 from mcr_opt.rig.transport import BadReply, DeviceTimeout, RigFault, VisaLink
 
 HARDWARE = Path(__file__).resolve().parent.parent / "hardware"
@@ -242,6 +242,10 @@ def test_relay_and_teslameters_against_the_shipped_models():
         g = LakeShore475(links[2], {"axis": "z"})
         g.start()
         assert g.read_mT()[2] == 0.0
+        tracker = VisaLink("tracker", "ASRL8::INSTR", 115200, 1.0, "\n", backend)
+        links.append(tracker)
+        points, reason = PointsV1Tracker(tracker).read_points()
+        assert points.shape == (0, 3) and reason is None
     finally:
         for link in links:
             link.close()
@@ -339,3 +343,23 @@ def test_query_cut_short_by_a_signal_never_takes_its_late_reply_for_the_next(kin
         signal.signal(signal.SIGALRM, previous)
         link.close()
         inst.stop()
+
+
+@pytest.mark.parametrize("example", ["example_rig_kepco.toml", "example_rig_genesys.toml"])
+def test_shipped_example_rigs_rehearse_on_pyvisa_sim(tmp_path, example):
+    """The example rig files as shipped (backend "sim/...yaml@sim"): the whole run, every
+    device a pyvisa-sim resource (here at 20 Hz, their paths made absolute)."""
+    import json
+
+    from mcr_opt.cli import main
+    from test_rig_runner import ramp, write_solution
+
+    text = (HARDWARE / example).read_text()
+    text = text.replace('backend = "sim/', f'backend = "{HARDWARE}/sim/').replace(
+        'file = "example_coil.toml"', f'file = "{HARDWARE}/example_coil.toml"').replace("rate_hz = 2", "rate_hz = 20")
+    rig = tmp_path / "rig.toml"
+    rig.write_text(text)
+    sol = write_solution(tmp_path / "sol.json", ramp(4))
+    assert main(["run", str(sol), "--rig", str(rig), "--log", str(tmp_path / "run.jsonl")]) == 0
+    lines = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
+    assert lines[-1]["outcome"] == "completed" and set(lines[-1]["shutdown"].values()) == {"ok"}

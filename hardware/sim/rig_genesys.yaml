@@ -5,6 +5,7 @@ resources:
   ASRL2::INSTR: {device: tdk-genesys, filename: tdk_genesys.yaml}
   ASRL3::INSTR: {device: tdk-genesys, filename: tdk_genesys.yaml}
   ASRL4::INSTR: {device: ustepper-gcode, filename: ustepper_gcode.yaml}
+  ASRL8::INSTR: {device: points-v1, filename: points_v1.yaml}
   ASRL5::INSTR: {device: relay-v1, filename: relay_v1.yaml}
   ASRL6::INSTR: {device: relay-v1, filename: relay_v1.yaml}
   ASRL7::INSTR: {device: relay-v1, filename: relay_v1.yaml}
