@@ -16,6 +16,7 @@ Command stream of a run (docs/rig.md has an example):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import threading
@@ -147,6 +148,20 @@ class _Signals:
     def __exit__(self, *exc):
         for sig, previous in self._previous.items():
             signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Block the stop signals over a few statements that must not be split by a stop
+    (one that arrives meanwhile is delivered, and raises, right after). Main thread only."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals())
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def serial_links(rig: RigConfig):
@@ -288,8 +303,9 @@ class Runner:
             if rig.readback:
                 entry["readback_A"] = self._read_back(currents)
             self.inserter.move(row.steps)
-            self._write("row", **entry)
-            out.rows_done += 1
+            with signals_deferred():  # a logged row is a counted row, and the other way round
+                self._write("row", **entry)
+                out.rows_done += 1
         out.row_in_progress = None
         self._wait(self._t0 + len(self.rows) * period)  # the last field holds one period too
 
