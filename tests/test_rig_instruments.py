@@ -110,10 +110,11 @@ def test_slew_limit_refused_before_any_port_opens(tmp_path, capsys):
         assert_coils_off(sim)
 
 
-@pytest.mark.parametrize("meter, axis", [("lakeshore-f71", "y"), ("lakeshore-475", "z")])
-def test_teslameter_coil_fault_stops_within_two_rows(tmp_path, meter, axis):
+@pytest.mark.parametrize("supply, meter, axis", [("kepco-bop", "lakeshore-f71", "y"), ("kepco-bop", "lakeshore-475", "z"),
+                                                  ("scpi", "lakeshore-f71", "x"), ("tdk-genesys", "lakeshore-f71", "z")])
+def test_teslameter_coil_fault_stops_within_two_rows(tmp_path, supply, meter, axis):
     sol = write_solution(tmp_path / "sol.json", turning(20))
-    with SimulatedRig(supply="kepco-bop", teslameter=meter) as sim:
+    with SimulatedRig(supply=supply, teslameter=meter) as sim:
         rig = tmp_path / "rig.toml"
         rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, reply_timeout_s=TIMEOUT_S, tolerance_mT=1.0))
         sim.teslameter.responder.inject_fault(axis, 1.5, after_reads=6)  # from row 6's reading on
@@ -124,7 +125,9 @@ def test_teslameter_coil_fault_stops_within_two_rows(tmp_path, meter, axis):
         assert "teslameter" in end["reason"] and "1.500 mT" in end["reason"] and axis in end["reason"]
         assert end["row_in_progress"] == 7 and end["rows_done"] == 7  # row 6 off once, row 7 twice: stop
         rows = [e for e in entries if e["event"] == "row"]
-        assert all(e["field_diff_mT"] < 1e-3 for e in rows[:6]) and rows[6]["field_diff_mT"] == pytest.approx(1.5)
+        # Before the fault only the read-back's resolution (the Genesys answers in mA: 1 uT at 2 mT/A).
+        assert all(e["field_diff_mT"] < 0.01 for e in rows[:6])
+        assert rows[6]["field_diff_mT"] == pytest.approx(1.5, abs=0.01)
         assert_log_complete(entries, 7)
         assert_coils_off(sim)
 

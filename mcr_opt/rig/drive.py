@@ -125,19 +125,21 @@ class CoilDrive:
 
     # ------------------------------------------------------------------ rows
     def before_row(self, index: int) -> dict:
-        """The settled read-back (and teslameter) check before row ``index``'s currents."""
-        if self.electrics is None:
-            return {}
-        got = np.array([self._signed_readback(k) for k in range(3)])
-        off = np.abs(got - self.sent) > self.tolerance_A
-        self._off_rows = np.where(off, self._off_rows + 1, 0)
-        entry = {"settled_A": got.tolist()}
-        for k in np.flatnonzero(self._off_rows >= 2):
-            raise BadReply(f"{AXES[k]}: reads {got[k]:.4f} A, set {self.sent[k]:.4f} A, for two rows in a row "
-                           f"(beyond tolerance_A {self.tolerance_A[k]:g}; an open or shorted coil, or a "
-                           "supply in a limit)")
+        """The settled read-back (with electrics) and teslameter check before row
+        ``index``'s currents; the field is predicted from the read-back currents, or
+        without electrics from the commanded ones."""
+        entry, currents = {}, self.sent
+        if self.electrics is not None:
+            currents = np.array([self._signed_readback(k) for k in range(3)])
+            off = np.abs(currents - self.sent) > self.tolerance_A
+            self._off_rows = np.where(off, self._off_rows + 1, 0)
+            entry["settled_A"] = currents.tolist()
+            for k in np.flatnonzero(self._off_rows >= 2):
+                raise BadReply(f"{AXES[k]}: reads {currents[k]:.4f} A, set {self.sent[k]:.4f} A, for two rows "
+                               f"in a row (beyond tolerance_A {self.tolerance_A[k]:g}; an open or shorted coil, "
+                               "or a supply in a limit)")
         if self.field_check is not None:
-            entry.update(self.field_check.check(got))
+            entry.update(self.field_check.check(currents))
         return entry
 
     def set(self, index: int, currents) -> dict:

@@ -4,7 +4,7 @@ against the coil model's prediction, every row (docs/rig.md, "Teslameter").
 :class:`Teslameter` is the kind of instrument (protocols ``lakeshore-f71``,
 ``lakeshore-475`` in :mod:`mcr_opt.rig.drivers`); :class:`FieldCheck` is the check the
 runner makes with it: predicted ``B = mT_per_A @ I + offset_mT`` from the currents the
-supplies read back, measured from the probe; a difference beyond ``tolerance_mT`` on
+supplies read back (or, without ``[coil.electrics]``, were sent), measured from the probe; a difference beyond ``tolerance_mT`` on
 any measured axis in two rows in a row is a fault (the run stops, coils to zero).
 """
 
