@@ -19,7 +19,8 @@ from mcr_opt.errors import InputError
 from mcr_opt.rig.config import read_rig
 from mcr_opt.rig.lab_sims import SWITCH_FRACTION
 from mcr_opt.rig.simulator import SimulatedRig
-from test_rig_runner import FAST_HZ, TIMEOUT_S, assert_log_complete, read_log, run_cli, write_solution
+from test_rig_runner import (FAST_HZ, TIMEOUT_S, assert_log_complete, read_log, rig_sim_rehearsal, run_cli,
+                             write_solution)
 
 
 def turning(n, step_rad=0.6, amplitude_T=0.02):
@@ -294,20 +295,8 @@ def test_coil_fit_measure_refuses_a_pattern_beyond_the_limits_before_any_port(tm
 def test_rig_sim_command_with_lab_instruments(tmp_path):
     """`mcr-opt rig-sim --supply tdk-genesys --teslameter lakeshore-f71 --visa` in a
     subprocess: a usable rig file of VISA resources; on exit the relays' report."""
-    rig = tmp_path / "sim.toml"
-    proc = subprocess.Popen([sys.executable, "-m", "mcr_opt", "rig-sim", "--out", str(rig), "--rate-hz", "20",
-                             "--supply", "tdk-genesys", "--teslameter", "lakeshore-f71", "--visa", "--duration", "30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        header = [proc.stdout.readline() for _ in range(9)]
-        assert header[0].startswith("x") and "::INSTR" in header[0] and header[8].startswith("rig file:"), header
-        sol = write_solution(tmp_path / "sol.json", turning(6))
-        assert run_cli(sol, "--rig", rig, "--log", tmp_path / "run.jsonl") == 0
-        proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
+    header, out = rig_sim_rehearsal(tmp_path, turning(6), "--supply", "tdk-genesys", "--teslameter", "lakeshore-f71",
+                                    "--visa", header_lines=9)
+    assert "::INSTR" in header[0]
     assert "polarity.x: 1 switches, largest current at a switch 0.0000 A (0 at or above 1 % of 15 A)" in out, out
     assert "x: " in out and "output off" in out

@@ -355,16 +355,17 @@ def test_default_log_path_is_beside_the_solution(sim, tmp_path):
     assert_log_complete(read_log(tmp_path / "design.run.jsonl"), 2)
 
 
-def test_rig_sim_command_writes_a_usable_rig(tmp_path):
-    """`mcr-opt rig-sim` in a subprocess, rehearsed against with `mcr-opt run`."""
+def rig_sim_rehearsal(tmp_path, rows, *options, header_lines=5):
+    """`mcr-opt rig-sim OPTIONS` in a subprocess, rehearsed against with `mcr-opt run` over
+    ``rows``, then stopped by SIGTERM; returns its header lines and the rest of its output."""
     rig = tmp_path / "sim.toml"
     proc = subprocess.Popen([sys.executable, "-m", "mcr_opt", "rig-sim", "--out", str(rig),
-                             "--rate-hz", "20", "--duration", "30"],
+                             "--rate-hz", "20", "--duration", "30", *options],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        header = [proc.stdout.readline() for _ in range(5)]
-        assert header[0].startswith("x") and header[4].startswith("rig file:"), header
-        sol = write_solution(tmp_path / "sol.json", ramp(3))
+        header = [proc.stdout.readline() for _ in range(header_lines)]
+        assert header[0].startswith("x") and header[-1].startswith("rig file:"), header
+        sol = write_solution(tmp_path / "sol.json", rows)
         assert run_cli(sol, "--rig", rig, "--log", tmp_path / "run.jsonl") == 0
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=10)
@@ -372,5 +373,11 @@ def test_rig_sim_command_writes_a_usable_rig(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
+    return header, out
+
+
+def test_rig_sim_command_writes_a_usable_rig(tmp_path):
+    """`mcr-opt rig-sim` in a subprocess, rehearsed against with `mcr-opt run`."""
+    _, out = rig_sim_rehearsal(tmp_path, ramp(3))
     assert "x: 8 commands, CURR 0 A, output off" in out
     assert "inserter: 5 commands, position 600 steps, stopped" in out
