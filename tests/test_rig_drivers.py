@@ -363,3 +363,23 @@ def test_shipped_example_rigs_rehearse_on_pyvisa_sim(tmp_path, example):
     assert main(["run", str(sol), "--rig", str(rig), "--log", str(tmp_path / "run.jsonl")]) == 0
     lines = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
     assert lines[-1]["outcome"] == "completed" and set(lines[-1]["shutdown"].values()) == {"ok"}
+
+
+def test_visa_serial_resource_is_not_shared():
+    """Like the raw serial link, a VISA serial resource is held exclusively."""
+    from mcr_opt.rig.simulator import PtyInstrument
+    from mcr_opt.rig.transport import DeviceLost, SerialLink
+
+    inst = PtyInstrument("dev", Echo())
+    inst.start()
+    try:
+        first = VisaLink("dev", inst.resource, 9600, 0.5)
+        with pytest.raises(DeviceLost, match="exclusively lock"):
+            VisaLink("dev", inst.resource, 9600, 0.5)
+        with pytest.raises(DeviceLost, match="exclusively lock"):
+            SerialLink("dev", inst.path, 9600, 0.5)
+        assert first.query("STILL?") == "re STILL?"
+        first.close()
+        VisaLink("dev", inst.resource, 9600, 0.5).close()  # free again once closed
+    finally:
+        inst.stop()

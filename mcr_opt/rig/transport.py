@@ -165,8 +165,25 @@ class VisaLink:
             self.port = self._rm.open_resource(resource, **kwargs)
         except Exception as exc:  # noqa: BLE001 - any failure to open is a lost device
             raise DeviceLost(f"{name}: cannot open VISA resource {resource}: {exc}") from None
+        self._lock_serial()
         self._timeout_code = pyvisa.constants.StatusCode.error_timeout
         self._discard = pyvisa.constants.BufferOperation.discard_read_buffer
+
+    def _lock_serial(self) -> None:
+        """Hold a serial resource exclusively, as :class:`SerialLink` does (pyvisa-py
+        does not lock): a second run, or a terminal program, cannot share the port."""
+        session = getattr(getattr(self.port, "visalib", None), "sessions", {}).get(self.port.session)
+        fd = getattr(getattr(session, "interface", None), "fd", None)
+        if not isinstance(fd, int):
+            return  # not a local serial port (LAN, USB, GPIB, a simulation): nothing to lock
+        import fcntl
+
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            self.close()
+            raise DeviceLost(f"{self.name}: cannot open VISA resource {self.resource}: could not exclusively "
+                             f"lock the port ({exc.strerror}); another program holds it") from None
 
     def _fail(self, exc: Exception, what: str) -> RigFault:
         if getattr(exc, "error_code", None) == self._timeout_code:
@@ -215,11 +232,12 @@ class VisaLink:
         return reply.strip("\r\n")
 
     def close(self) -> None:
-        for thing in ("port", "_rm"):
-            try:
-                getattr(self, thing).close()
-            except Exception:  # noqa: BLE001 - closing a lost session may fail; nothing to save
-                pass
+        # Only the resource: pyvisa hands every link the same ResourceManager per backend,
+        # and closing it would close the other links' sessions too.
+        try:
+            self.port.close()
+        except Exception:  # noqa: BLE001 - closing a lost session may fail; nothing to save
+            pass
 
 
 class LinkFactory:
