@@ -18,6 +18,7 @@ import pytest
 from mcr_opt.errors import InputError
 from mcr_opt.rig.config import read_rig
 from mcr_opt.rig.lab_sims import SWITCH_FRACTION
+from mcr_opt.rig.runner import _STOP_SIGNAL_NAMES
 from mcr_opt.rig.simulator import SimulatedRig
 from test_rig_runner import (FAST_HZ, TIMEOUT_S, assert_log_complete, read_log, rig_sim_rehearsal, run_cli,
                              write_solution)
@@ -149,8 +150,8 @@ def test_readback_that_stays_off_is_a_fault(tmp_path):
 
 
 # ----------------------------------------------------------------------------- signals mid-ramp
-SIGNALS = ["SIGHUP", "SIGQUIT", "SIGTERM", "SIGINT", "SIGTSTP", "SIGTTIN", "SIGTTOU", "SIGUSR1", "SIGUSR2",
-           "SIGALRM", "SIGPIPE", "SIGRTMIN"]
+# Every named stop signal of the runner on this platform, and the ends of the real-time range.
+SIGNALS = [n for n in _STOP_SIGNAL_NAMES if hasattr(signal, n)] + ["SIGRTMIN", "SIGRTMAX"]
 
 
 @pytest.mark.parametrize("name", SIGNALS)
