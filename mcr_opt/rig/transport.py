@@ -47,7 +47,21 @@ class Stopped(BaseException):
         self.signum = signum
 
 
-class SerialLink:
+class _PortLink:
+    """What every link on a ``port`` object shares: closing it, whatever state it is in."""
+
+    port = None
+
+    def close(self) -> None:
+        # A VisaLink closes only its resource: pyvisa hands every link the same
+        # ResourceManager per backend, and closing that would close the other links too.
+        try:
+            self.port.close()
+        except Exception:  # noqa: BLE001 - closing a lost port may fail; nothing to save
+            pass
+
+
+class SerialLink(_PortLink):
     """One instrument on one pyserial port: ``send`` a line, ``query`` a line for a line."""
 
     def __init__(self, name: str, url: str, baudrate: int, timeout_s: float, termination: str = "\n"):
@@ -132,14 +146,8 @@ class SerialLink:
         except UnicodeDecodeError:
             raise BadReply(f"{self.name}: non-ASCII reply to {line!r}: {reply!r}") from None
 
-    def close(self) -> None:
-        try:
-            self.port.close()
-        except Exception:  # noqa: BLE001 - closing a lost port may fail; nothing to save
-            pass
 
-
-class VisaLink:
+class VisaLink(_PortLink):
     """One instrument on one VISA resource, through pyvisa: the calls of :class:`SerialLink`.
 
     ``backend`` is pyvisa's: ``"@py"`` (pyvisa-py, pure Python, the default) or a
@@ -230,14 +238,6 @@ class VisaLink:
         if not reply.isascii():
             raise BadReply(f"{self.name}: non-ASCII reply to {line!r}: {reply[:40]!r}")
         return reply.strip("\r\n")
-
-    def close(self) -> None:
-        # Only the resource: pyvisa hands every link the same ResourceManager per backend,
-        # and closing it would close the other links' sessions too.
-        try:
-            self.port.close()
-        except Exception:  # noqa: BLE001 - closing a lost session may fail; nothing to save
-            pass
 
 
 class LinkFactory:
