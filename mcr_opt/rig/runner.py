@@ -16,6 +16,7 @@ Command stream of a run (docs/rig.md has an example):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import threading
@@ -26,7 +27,9 @@ import numpy as np
 
 from .config import AXES, RigConfig, Row, check_currents, check_field
 from .readings import MissingReadings, TrackerReadings
-from .transport import BadReply, DryLink, RigFault, SerialLink, Stopped
+from .drive import CoilDrive
+from .drive import attempt as _attempt
+from .transport import BadReply, DryLink, LinkFactory, RigFault, Stopped
 
 
 @dataclass
@@ -168,9 +171,23 @@ class _Signals:
             signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
 
 
+@contextlib.contextmanager
+def signals_deferred():
+    """Block the stop signals over a few statements that must not be split by a stop
+    (one that arrives meanwhile is delivered, and raises, right after). Main thread only."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals())
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def serial_links(rig: RigConfig):
-    """Link factory of a real run: one SerialLink per device, opened now."""
-    return lambda dev: SerialLink(dev.name, dev.port, dev.baudrate, rig.reply_timeout_s)
+    """Link factory of a real run: a SerialLink per port, a VisaLink per VISA resource."""
+    return LinkFactory(rig.reply_timeout_s, rig.visa_backend)
 
 
 class Runner:
@@ -197,6 +214,7 @@ class Runner:
         self.sleep = sleep
         self.links: dict[str, object] = {}
         self.supplies = []
+        self.drive = CoilDrive(rig, self.supplies, clock, sleep)  # start, rows, ramps, relays, teslameter
         self.inserter = None
         self._t0 = None
 
@@ -215,7 +233,7 @@ class Runner:
                                 reply_timeout_s=self.rig.reply_timeout_s,
                                 coil_mT_per_A=self.rig.coil.mT_per_A.tolist(),
                                 coil_offset_mT=self.rig.coil.offset_mT.tolist(),
-                                ports={d.name: d.port for d in self.rig.devices}, **self.meta)
+                                ports={d.name: d.location for d in self.rig.devices}, **self.meta)
                     self._open_and_start(out)
                     self._stream(out)
                     out.status, out.exit_code = "completed", 0
@@ -268,12 +286,11 @@ class Runner:
             self.readings = TrackerReadings(self.tracker, rig.tracker_policy, 1.0 / rig.rate_hz, self.clock)
         for axis, supply in zip(AXES, self.supplies):
             out.idn[axis] = supply.identify()
+        out.idn.update(self.drive.open_extras(self.link_factory, self.links))
         self.inserter.probe()
         if self.readings is not None:
             self.readings.probe()  # a dead or implausible tracker is found before any current flows
-        for supply in self.supplies:
-            supply.zero()
-            supply.output(True)
+        self.drive.start()
         self._write("ready", idn=out.idn)
 
     def _stream(self, out: Outcome) -> None:
@@ -305,11 +322,11 @@ class Runner:
                 if self.controller is not None:
                     field_T, currents, entry["closed_loop"] = self._correct(row, reading, deadline + period *
                                                                             rig.correction_deadline)
+            entry.update(self.drive.before_row(row.index))  # settled read-back, teslameter
             why = check_currents(currents, rig)  # last guard before the wire
             if why:
                 raise RigFault(f"row {row.index}: refusing to send: {why}")
-            for supply, amps in zip(self.supplies, currents):
-                supply.set_current(amps)
+            entry.update(self.drive.set(row.index, currents))
             if self.controller is not None:
                 self.controller.sent(row.index, field_T)
             entry.update(field_T=list(field_T), currents_A=list(currents), steps=row.steps)
@@ -317,8 +334,9 @@ class Runner:
                 entry["readback_A"] = self._read_back(currents)
             self.inserter.move(row.steps)
             self._inserted_steps += row.steps
-            self._write("row", **entry)
-            out.rows_done += 1
+            with signals_deferred():  # a logged row is a counted row, and the other way round
+                self._write("row", **entry)
+                out.rows_done += 1
         out.row_in_progress = None
         self._wait(self._t0 + len(self.rows) * period)  # the last field holds one period too
 
@@ -400,26 +418,13 @@ class Runner:
 
     # ------------------------------------------------------------------ shutdown
     def shutdown(self) -> dict:
-        """Zero and switch off every supply, then stop the inserter; each command in
-        its own try (each write bounded by the link's timeout). Returns per device
-        "ok" or the errors."""
-        result = {}
-        for dev, supply in zip(self.rig.supplies, self.supplies):
-            result[dev.name] = _attempt((supply.zero, supply.output), ((), (False,)))
-        for dev in self.rig.supplies[len(self.supplies):]:
-            result[dev.name] = "not opened"
+        """Zero and switch off every supply (with ``[coil.electrics]``: ramped within the
+        slew bound, outputs off once the read-back is at zero; :mod:`.drive`), then stop
+        the inserter; each command in its own try (each write bounded by the link's
+        timeout). Returns per device "ok" or the errors."""
+        result = self.drive.shutdown()
         result["inserter"] = "not opened" if self.inserter is None else _attempt((self.inserter.stop,), ((),))
         return result
-
-
-def _attempt(calls, arguments) -> str:
-    errors = []
-    for call, args in zip(calls, arguments):
-        try:
-            call(*args)
-        except BaseException as exc:  # noqa: BLE001 - keep going: the next command may work
-            errors.append(f"{call.__name__}: {exc}")
-    return "; ".join(errors) or "ok"
 
 
 class VirtualClock:
@@ -437,17 +442,19 @@ class VirtualClock:
 
 def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
     """Walk the real loop with printing links and simulated answers; open no port."""
+    from .lab_sims import wire_responders
     from .simulator import StraightPlant
 
     clock = VirtualClock()
     robot = StraightPlant(rig.steps_per_mm)  # what the simulated tracker sees
+    responders = {dev.name: dev.protocol.responder(dev.name) for dev in rig.devices if dev.protocol.responder}
+    wire_responders(responders)
 
     def links(dev):
-        responder = dev.protocol.responder
-        if responder is None:
+        if dev.name not in responders:
             raise RigFault(f"{dev.name}: protocol {dev.protocol.protocol!r} has no simulated "
                            "responder, so it cannot be dry-run")
-        sim = responder(dev.name)
+        sim = responders[dev.name]
         if dev is rig.inserter and hasattr(sim, "on_move"):
             sim.on_move = robot.moved
         if dev is rig.tracker and hasattr(sim, "plant"):
