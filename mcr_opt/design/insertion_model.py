@@ -33,11 +33,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from .. import model
 from ..rig_errors import NOMINAL
-from ..simulate.replay import ReplayResult, replay
+from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
 from .eigen import eigen_directional
 from .paths import path_points_base, path_points_world, polyline_point
@@ -168,6 +167,7 @@ class InsertionModel:
         J_jump = np.zeros((self.n_jump, n_theta))
         i = 0
         dq_prev = None
+        chain = new_evaluator()
         jumps = {}  # row -> [(index into jump, slice)]
         for j, (r, sl) in enumerate(self.jump_slices):
             jumps.setdefault(r, []).append((j, sl))
@@ -177,20 +177,19 @@ class InsertionModel:
             m = m_mag * u[links]
             B_base = R0.T @ cond.applied_field(frame.field_T)
             q = frame.joint_angles_rad
-            H, dg_dm, dg_dB, dP = model.equilibrium_sensitivities(q, k, m, B_base, seg)
             dm_dtheta = np.zeros((3 * r, n_theta))
             if self.n_p:
                 dm_dtheta[:, :self.n_p] = m_mag * du_dp[links].reshape(-1, self.n_p)
             dB_dtheta = np.zeros((3, n_theta))
             if self.n_b:
                 dB_dtheta[:, self.n_p:] = R0.T @ A @ self.fields.T[3 * (r - 1):3 * r]
-            rhs = dg_dm @ dm_dtheta + dg_dB @ dB_dtheta
-            try:
-                dq = -cho_solve(cho_factor(H, lower=True, check_finite=False), rhs, check_finite=False)
-            except np.linalg.LinAlgError:
-                dq = -np.linalg.lstsq(H, rhs, rcond=None)[0]
+            axes, rots = model.elementary_frames(q)
+            _, _, H = chain.derivatives(q, k, m, B_base)  # structured O(n) where the kernel is there
+            rhs = _gradient_sensitivity(axes, rots, m, B_base, dm_dtheta, dB_dtheta)
+            dq = -np.column_stack([H.solve(rhs[:, c]) for c in range(n_theta)]) if n_theta else rhs
+            points = model.points_from_rotations(rots, seg)
             for col, world, w in targets:
-                J_res[i:i + 3] = w * (R0 @ dP[col] @ dq) / MM
+                J_res[i:i + 3] = w * (R0 @ _point_sensitivity(axes, points, col, dq)) / MM
                 i += 3
             J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta)
             if dq_prev is not None:
@@ -205,8 +204,8 @@ class InsertionModel:
 
     def _eigen_gradient(self, r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta):
         """Gradient of (lambda_min / k_bar) at row r's equilibrium w.r.t. theta."""
-        w, V = np.linalg.eigh(H)
-        v = V[:, 0]
+        _, v, _ = H.min_eigenpair()
+        v = v / np.linalg.norm(v)
         n_total = self.n_total
         pad = lambda a, fill: np.vstack([np.asarray(a).reshape(-1, 3), np.full((n_total - r, 3), fill)]).reshape(-1)
         fn = eigen_directional(n_total)
@@ -214,6 +213,34 @@ class InsertionModel:
             pad(q, 0.0), pad(m, 0.0), pad(k, 1.0), B_base, pad(v, 0.0)))
         grad = dc_dq[:3 * r] @ dq + dc_dm[:3 * r] @ dm_dtheta + dc_dB @ dB_dtheta
         return grad / self.k_bar
+
+
+def _gradient_sensitivity(axes, rots, m_body, B, dm_dtheta, dB_dtheta) -> np.ndarray:
+    """d g / d theta at fixed joint angles (3n, n_theta), for g = dU/dq, in O(n n_theta).
+
+    The magnetic torque about elementary axis w_e is tau_e = (B x w_e) . sum_{i >= seg(e)} R_i m_i
+    = B . (w_e x M_e), so with W_i = R_i dm_i/dtheta summed from the tip,
+    d tau_e = (B x w_e) . S_seg(e) + (w_e x M_e) . dB, and dg = -d tau.
+    """
+    n = len(rots)
+    m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body).reshape(-1, 3))
+    M = np.repeat(np.cumsum(m_world[::-1], axis=0)[::-1], 3, axis=0)
+    W = np.einsum("nij,njt->nit", rots, dm_dtheta.reshape(n, 3, -1))
+    suffix = np.repeat(np.cumsum(W[::-1], axis=0)[::-1], 3, axis=0)  # (3n, 3, n_theta)
+    bw = model._cross(B, axes)
+    d_tau = np.einsum("ea,eat->et", bw, suffix) + model._cross(axes, M) @ dB_dtheta
+    return -d_tau
+
+
+def _point_sensitivity(axes, points, col: int, dq) -> np.ndarray:
+    """d p_col / d theta (3, n_theta) from dq/dtheta: d p_j = sum_e (w_e x (p_j - o_e)) dq_e
+    over the elementary joints proximal to point j (o_e the origin of joint e's segment)."""
+    joints = 3 * col
+    if joints == 0:
+        return np.zeros((3, dq.shape[1]))
+    origins = np.repeat(points[:col], 3, axis=0)
+    lever = model._cross(axes[:joints], points[col] - origins)  # (joints, 3)
+    return lever.T @ dq[:joints]
 
 
 def _emerged(q_prev, n_now: int) -> np.ndarray:
