@@ -1,10 +1,9 @@
-"""Scaling: design and replay time for 5, 10, 15 and 20 links on a path of the same shape.
+"""Scaling: design and replay time for 5, 10 and 20 links of 10 mm on a smooth planar bend.
 
-The bile-duct path (joint angles 0, 30, 50, 60, 40 deg about y on 5 x 10 mm links) is
-spread over N links of 50/N mm: each of the five joints becomes N/5 joints of 5/N of its
-angle, so the total bend stays 180 deg and the robot 50 mm long. The increment is
-link length / 10, so the replay keeps 10 segments per link (the replay's default,
-docs/conventions.md): 10 N segments and 10 N schedule rows.
+The path is a smooth 180-degree bend about y: joint 0 straight, then 180/(N-1) deg at every
+later joint, on N links of 10 mm; the increment is 1 mm (the rig's), so the replay has
+10 segments per link: 10 N segments, 10 N schedule rows and up to 30 N joint angles, and
+the design has 6 N variables (a direction and a field per link).
 
 Design: the default formulation, ``insertion``, nominal (no ``[robust]`` table), fields
 ``steps``, one start (the multistart's first), in this process. Timed apart, each on an
@@ -56,19 +55,15 @@ from mcr_opt.simulate.replay import replay
 
 from common import RESULTS, write_result
 
-BILE_DEG = [0, 30, 50, 60, 40]
 
 
 def make_problem(n: int, folder) -> "mcr_opt.problem.Problem":
-    """The bile-duct bend on n links (n a multiple of 5), written as a problem file and read."""
-    if n % 5:
-        raise ValueError("n must be a multiple of 5")
-    angles = [[0, BILE_DEG[j * 5 // n] * 5 / n, 0] for j in range(n)]
-    link = 50.0 / n
-    text = f"""name = "bile_duct_{n}"
+    """The smooth bend on n links of 10 mm (module docstring), written as a problem file and read."""
+    angles = [[0, 0, 0]] + [[0, round(180.0 / (n - 1), 6), 0] for _ in range(n - 1)]
+    text = f"""name = "bend_{n}"
 [robot]
 n_links = {n}
-link_length_mm = {link!r}
+link_length_mm = 10
 diameter_mm = 2.0
 core_diameter_mm = 1.0
 magnetization_kA_per_m = 100
@@ -76,11 +71,11 @@ moduli_kPa = [500, 500, 10000]
 [path]
 joint_angles_deg = {angles}
 [insertion]
-increment_mm = {link / 10!r}
+increment_mm = 1
 [solver]
 seed = 0
 """
-    path = Path(folder) / f"bile_duct_{n}.toml"
+    path = Path(folder) / f"bend_{n}.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     return load_problem(path)
@@ -140,7 +135,7 @@ def sizes(problem) -> dict:
     from mcr_opt.design.magnetization import profile_for
 
     m = InsertionModel(problem, profile_for(problem), field_parametrization_for(problem))
-    return {"n_theta": m.n_theta, "model_outputs": m.n_res + 2 * m.rows - 1}
+    return {"n_theta": m.n_theta, "model_outputs": m.n_res + m.rows + m.n_jump}
 
 
 def show(row) -> str:
@@ -166,7 +161,7 @@ def exponent(ns, ts) -> float | None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--links", type=int, nargs="+", default=[5, 10, 15, 20])
+    ap.add_argument("--links", type=int, nargs="+", default=[5, 10, 20])
     ap.add_argument("--max-evaluations", nargs="+", default=[], metavar="[N:]E",
                     help="IPOPT iterations of stage 2: E for every size, N:E for N links only "
                          "(default: the formulation's own, 30)")
@@ -186,7 +181,7 @@ def main() -> None:
         os.environ["MCR_OPT_CACHE"] = str(Path(tmp) / "cache")  # empty: every build is cold
         for n in args.links:
             problem = design_problem(make_problem(n, tmp), budget.get(n, budget.get(None)))
-            row = {"n_links": n, "link_length_mm": 50 / n, "increment_mm": 5 / n,
+            row = {"n_links": n, "link_length_mm": 10.0, "increment_mm": 1.0,
                    "max_evaluations": problem.max_evaluations, **sizes(problem)}
             rows.append(row)
             try:
