@@ -29,6 +29,9 @@ COMMANDS = {
     "rig-sim": ("mcr_opt.rig.simulator_command", "simulated rig on pseudo-terminals for rehearsal"),
     "sweep": ("mcr_opt.sweep.command", "design-space study as many solves on Dask"),
     "robustness": ("mcr_opt.robustness.command", "replay a solution under rig-error scenarios and Monte-Carlo draws"),
+    "camera-calibrate": ("mcr_opt.camera.calibrate_command", "camera intrinsics, distortion and phantom plane"),
+    "track": ("mcr_opt.camera.track_command", "the robot's centerline from top-view frames"),
+    "measure": ("mcr_opt.camera.measure_command", "the Fig. 8 error of a run from its frames"),
 }
 
 
