@@ -333,7 +333,10 @@ class FrameTracker:
         if not inside.all():
             return None, "the tip is at the edge of the image"
         ratio = self._sample_ratio(image, bg_small, line)
-        inner = np.percentile(ratio[offs <= 0], 20)
+        inner = np.percentile(ratio, 5)  # the body's level (a bubble may sit behind the last centre)
+        if inner >= st.dark_ratio:
+            return None, "the body is not seen past its last clear cross-section"
+
         outer = np.median(ratio[-int(0.6 / self.mm_px / SAMPLE_PX):])
         if outer < st.dark_ratio:
             return None, "the body runs on past its last clear cross-section (tip not found)"
