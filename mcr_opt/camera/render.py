@@ -419,3 +419,9 @@ def calibration_set(renderer: Renderer, cols: int = 9, rows: int = 6, square_mm:
     plane = renderer.plane_points(PLANE_MARKS_XZ)
     ins = renderer.scene.project([[0.0, 0.0, 0.0]])[0]
     return images, plane, (float(ins[0]), float(ins[1]))
+
+
+def replay_centerline_mm(frame, design) -> np.ndarray:
+    """A replay Frame's centerline in the base frame, mm (from the insertion point)."""
+    R0 = np.asarray(design.base_rotation, dtype=float)
+    return (np.asarray(frame.points_m) - np.asarray(design.base_origin_m)) @ R0 * 1e3  # R0^T (p - o)
