@@ -173,10 +173,11 @@ class Renderer:
 
     # ------------------------------------------------------------- frames
     def frame(self, centerline_mm, *, path_mm=None, degradations: Degradations | None = None,
-              seed: int = 0, robot_diameter_mm: float = 2.0) -> np.ndarray:
+              seed: int = 0, robot_diameter_mm: float = 2.0, colour: bool = True) -> np.ndarray:
         """A BGR uint8 frame of the robot whose centerline (base frame, mm, from the
         insertion point to the tip) is ``centerline_mm``; the channel follows ``path_mm``
-        (default: the centerline itself)."""
+        (default: the centerline itself). ``colour=False``: a grey frame (a mono camera;
+        three times faster to make)."""
         import cv2
 
         d = degradations or Degradations()
@@ -227,15 +228,19 @@ class Renderer:
             self._fill(m, self._band(np.array([a, b]), r + 0.6))
             layers.append((m, PHANTOM))
 
-        img = np.empty((h, w, 3), np.float32)
-        img[:] = PHANTOM
-        for m, colour in layers:
+        def tone(bgr):  # a reflectance as this camera sees it
+            bgr = np.asarray(bgr, np.float32)
+            return bgr if colour else np.array([bgr @ np.array([0.114, 0.587, 0.299], np.float32)])
+
+        img = np.empty((h, w, 3 if colour else 1), np.float32)
+        img[:] = tone(PHANTOM)
+        for m, reflectance in layers:
             x, y, bw, bh = cv2.boundingRect(m)  # only where the layer covers anything
             if bw == 0 or bh == 0:
                 continue
             sub = img[y:y + bh, x:x + bw]
             a = m[y:y + bh, x:x + bw].astype(np.float32) * (1 / 255)
-            sub += a[:, :, None] * (np.asarray(colour, np.float32) - sub)
+            sub += a[:, :, None] * (tone(reflectance) - sub)
         # light: gradient + vignetting on a coarse grid, smooth when enlarged
         gy, gx = np.mgrid[0:1:12j, 0:1:16j]
         ang = rng.uniform(0, 2 * np.pi)
@@ -266,10 +271,11 @@ class Renderer:
             img += glare[:, :, None]
         img *= d.exposure
         if d.blur_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), d.blur_px)
+            img = cv2.GaussianBlur(img, (0, 0), d.blur_px).reshape(img.shape)
         if d.noise > 0:
             img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(d.noise)
-        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        out = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        return out if colour else out[:, :, 0]
 
     # ------------------------------------------------------------- calibration
     def checkerboard(self, cols: int, rows: int, square_mm: float, rx_deg: float, ry_deg: float,

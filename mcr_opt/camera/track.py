@@ -33,6 +33,7 @@ from .model import CameraModel
 SCALE = 4  # segmentation on a 4x smaller copy (0.125 mm per pixel at the paper's 0.03)
 PROFILE_STEP_MM = 0.3  # spacing of the cross-body profiles along the body
 SAMPLE_PX = 0.5  # spacing of samples along a profile, full-resolution pixels
+SHORT_MM = 3.1  # a body reaching less far from the insertion point is read as one arc from the clamp
 # A frame whose sharpest edges (99.9th percentile of the grey level's gradient over the
 # local background) change by less than this per mm is out of focus or smeared: refused.
 # Sharp frames reach 0.9-2/mm (the sleeve and the channel alone), the robot's edges more.
@@ -134,6 +135,10 @@ class FrameTracker:
         x0, y0 = max(x - pad, 0), max(y - pad, 0)
         x1, y1 = min(x + bw + pad, mask.shape[1]), min(y + bh + pad, mask.shape[0])
         comp = (labels[y0:y1, x0:x1] == robot)
+        ys, xs = np.nonzero(comp)
+        reach_mm = float(np.max(np.hypot(xs + x0 - self.ip_small[0], ys + y0 - self.ip_small[1]))) * self.small_mm
+        if reach_mm < SHORT_MM:
+            return self._short(image, bg, (x0, y0, x1, y1), comp)
         route, why = self._route(comp, np.array([x0, y0], float))
         if route is None:
             return _refuse(why)
@@ -300,11 +305,80 @@ class FrameTracker:
         if tail.sum() < 2:
             tail = valid
         last = np.nonzero(tail)[0]
-        near = last[along[last] >= along[last[-1]] - 2.0]
-        direction = mid_px[near[-1]] - mid_px[near[0]] if len(near) >= 2 else tang[last[-1]]
-        direction = direction / max(np.linalg.norm(direction), 1e-9)
         return {"valid": valid, "tail": tail, "mid_px": mid_px, "centres": cam.px_to_plane(mid_px),
-                "along": along, "width_mm": w_med, "end": (mid_px[last[-1]], direction)}
+                "along": along, "width_mm": w_med, "end": self._end(mid_px[last], along[last], tang[last[-1]])}
+
+    def _end(self, centres_px, along_mm, fallback_tang):
+        """(last centre, direction, bend) of the body's end: a parabola through the last 3 mm
+        of centres, its derivatives at the last one (the bend bounded to 1/3 mm^-1)."""
+        near = along_mm >= along_mm[-1] - 3.0
+        p = centres_px[near]
+        if len(p) < 4:
+            return centres_px[-1], fallback_tang / np.linalg.norm(fallback_tang), None
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+        s -= s[-1]
+        A = np.column_stack([np.ones_like(s), s, s * s])
+        coef, *_ = np.linalg.lstsq(A, p, rcond=None)
+        tang = coef[1] / max(np.linalg.norm(coef[1]), 1e-9)
+        acc = 2 * coef[2]
+        acc -= (acc @ tang) * tang  # the bend is across the body
+        limit = self.mm_px / 3.0  # curvature 1/3 per mm, in px^-1
+        if np.linalg.norm(acc) > limit:
+            acc *= limit / np.linalg.norm(acc)
+        return coef[0], tang, acc
+
+    def _short(self, image, bg, box_small, comp) -> TrackResult:
+        """A robot just out of the sleeve (reaching less than SHORT_MM): too short for cross
+        sections (its rounded tip is most of it). Its tip is the body's pixel farthest from
+        the insertion point, at full resolution and at the level half-way between the body
+        and its surroundings; the shape is the one arc that leaves the clamp along the base's
+        +z and ends there (a short free end bends at constant curvature)."""
+        import cv2
+
+        from ..rig.closed_loop import resample_arcs
+
+        cam = self.camera
+        a, b, _ = cam.axes
+        if 2 not in (a, b):
+            return _refuse("the base's +z is not in the camera's plane: a short robot cannot be read")
+        pad = int(np.ceil(1.0 / self.small_mm))
+        h, w = bg.shape
+        x0, y0, x1, y1 = box_small
+        x0, y0, x1, y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad, w), min(y1 + pad, h)
+        X0, Y0, X1, Y1 = x0 * SCALE, y0 * SCALE, x1 * SCALE, y1 * SCALE
+        grey = to_gray(image[Y0:Y1, X0:X1]).astype(np.float32)
+        bgf = cv2.resize(bg[y0:y1, x0:x1], (X1 - X0, Y1 - Y0), interpolation=cv2.INTER_LINEAR)
+        ratio = grey / bgf
+        # only near the robot's component (anything else dark was refused already)
+        near = np.zeros((y1 - y0, x1 - x0), np.uint8)
+        bx0, by0 = box_small[0] - x0, box_small[1] - y0
+        near[by0:by0 + comp.shape[0], bx0:bx0 + comp.shape[1]] = comp
+        near = cv2.resize(cv2.dilate(near, np.ones((5, 5), np.uint8)), (X1 - X0, Y1 - Y0),
+                          interpolation=cv2.INTER_NEAREST).astype(bool)
+        inner = float(np.percentile(ratio[near], 2))
+        outer = float(np.median(ratio[ratio > self.settings.dark_ratio])) if np.any(ratio > self.settings.dark_ratio) else 1.0
+        ys, xs = np.nonzero((ratio < 0.5 * (inner + outer)) & near)
+        if not len(xs):
+            return _refuse("the dark region at the insertion point vanished at full resolution")
+        d = np.hypot(xs + X0 - self.ip[0], ys + Y0 - self.ip[1])
+        top = np.argsort(d)[-5:]  # a few farthest pixels: the apex, to a pixel
+        tip = np.array([xs[top].mean() + X0, ys[top].mean() + Y0])
+        origin, end = cam.px_to_base(np.array([self.ip, tip]))
+        lateral_axis = a if b == 2 else b
+        xq, zq = end[lateral_axis] - origin[lateral_axis], end[2] - origin[2]
+        if zq <= 0:
+            return _refuse("the short body points back into the sleeve")
+        kappa = 2 * xq / (xq * xq + zq * zq)  # the arc tangent to +z at the origin through the tip
+        theta = 2 * np.arctan2(xq, zq)
+        length = float(theta / kappa) if abs(kappa) > 1e-9 else float(np.hypot(xq, zq))
+        s_ = np.linspace(0.0, length, max(int(length / 0.05), 1) + 1)
+        curve = np.repeat(origin[None], len(s_), axis=0)
+        if abs(kappa) > 1e-9:
+            curve[:, lateral_axis] += (1 - np.cos(kappa * s_)) / kappa
+            curve[:, 2] += np.sin(kappa * s_) / kappa
+        else:
+            curve[:, 2] += s_
+        return TrackResult(resample_arcs(curve, 1.0), None, length, curve, float("nan"), 0.0)
 
     def _sample_ratio(self, image, bg_small, where_px) -> np.ndarray:
         """Grey level over the local background at full-resolution points (..., 2)."""
@@ -321,13 +395,16 @@ class FrameTracker:
         bgv = cv2.remap(bg_small, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(-1)
         return (gray / bgv).reshape(shape)
 
-    def _tip(self, image, bg_small, last_px, tang):
-        """The tip: where the grey level along the body's last direction, past the last
-        clean profile, crosses half-way between the body and what lies beyond it."""
+    def _tip(self, image, bg_small, last_px, tang, acc=None, reach_mm=None):
+        """The tip: where the grey level along the body's continuation past the last clean
+        profile (a parabola with the body's last direction ``tang`` and bend ``acc``, px^-1)
+        crosses half-way between the body and what lies beyond it, found from the far end
+        back (a reflection on the body cannot end it early)."""
         st = self.settings
-        reach = (st.max_gap_mm + self.r_mm + 1.2) / self.mm_px
+        reach = (st.max_gap_mm + self.r_mm + 1.2 if reach_mm is None else reach_mm) / self.mm_px
         offs = np.arange(-0.5 * self.r_mm / self.mm_px, reach, SAMPLE_PX)
-        line = last_px[None, :] + offs[:, None] * tang[None, :]
+        acc = np.zeros(2) if acc is None else np.asarray(acc, float)
+        line = last_px[None, :] + offs[:, None] * tang[None, :] + 0.5 * (offs**2)[:, None] * acc[None, :]
         w, h = self.camera.image_size_px
         inside = (line[:, 0] >= 0) & (line[:, 0] <= w - 1) & (line[:, 1] >= 0) & (line[:, 1] <= h - 1)
         if not inside.all():
@@ -336,20 +413,19 @@ class FrameTracker:
         inner = np.percentile(ratio, 5)  # the body's level (a bubble may sit behind the last centre)
         if inner >= st.dark_ratio:
             return None, "the body is not seen past its last clear cross-section"
-
         outer = np.median(ratio[-int(0.6 / self.mm_px / SAMPLE_PX):])
         if outer < st.dark_ratio:
             return None, "the body runs on past its last clear cross-section (tip not found)"
-        # from the far end back: the last place the line is dark (not a reflection on the body)
         j = _entry(ratio[None, ::-1], np.array([0.5 * (inner + outer)]))[0]
         if not np.isfinite(j):
             return None, "tip not found"
-        tip = last_px + (offs[0] + (len(offs) - 1 - j) * SAMPLE_PX) * tang
-        k = (len(offs) - 1 - j) + offs[0] / SAMPLE_PX
+        x = len(offs) - 1 - j  # fractional sample index of the tip
+        i0 = int(np.clip(np.floor(x), 0, len(offs) - 2))
+        tip = line[i0] + (x - i0) * (line[i0 + 1] - line[i0])
         margin = 1.0 / self.mm_px
         if not (margin <= tip[0] <= w - 1 - margin and margin <= tip[1] <= h - 1 - margin):
             return None, "the tip is at the edge of the image"
-        beyond = last_px + (k * SAMPLE_PX + np.arange(0.0, 0.6 / self.mm_px, 2.0))[:, None] * tang
+        beyond = line[i0:i0 + int(0.6 / self.mm_px / SAMPLE_PX)]
         raw = to_gray(_remap_points(image, beyond))
         if np.any(raw >= 250):
             return None, "a reflection hides the tip"

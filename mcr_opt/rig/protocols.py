@@ -230,3 +230,7 @@ class PointsV1Tracker(Tracker):
         import numpy as np
 
         return np.array(pts, dtype=float).reshape(-1, 3), None
+
+
+# The camera tracker lives in its own file; importing it registers "camera".
+from . import camera_tracker  # noqa: E402,F401

@@ -148,8 +148,14 @@ class _Signals:
 
 
 def serial_links(rig: RigConfig):
-    """Link factory of a real run: one SerialLink per device, opened now."""
-    return lambda dev: SerialLink(dev.name, dev.port, dev.baudrate, rig.reply_timeout_s)
+    """Link factory of a real run: one SerialLink per device, opened now; a protocol with
+    its own ``open_link`` (the camera tracker) opens its own link instead."""
+    def open_link(dev):
+        opener = getattr(dev.protocol, "open_link", None)
+        if opener is not None:
+            return opener(dev, rig.reply_timeout_s)
+        return SerialLink(dev.name, dev.port, dev.baudrate, rig.reply_timeout_s)
+    return open_link
 
 
 class Runner:
@@ -272,6 +278,8 @@ class Runner:
                 # points-v1 (docs/file-formats.md): read before the row's currents are set
                 points = self._read_tracker()
                 entry["measured_points_mm"] = None if points is None else points.tolist()
+                if getattr(self.tracker, "last_timestamp", None) is not None:  # a camera's frame time
+                    entry["measured_at"] = self.tracker.last_timestamp
                 if self.controller is not None:
                     field_T, currents, entry["closed_loop"] = self._correct(row, points, deadline + period *
                                                                             rig.correction_deadline)

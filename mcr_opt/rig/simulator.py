@@ -155,6 +155,7 @@ class Plant:
         # threads' scheduling cannot reorder "currents, then advance" (the real order:
         # the runner writes the three CURR lines before the G0).
         self.before_move = None
+        self.on_frame = None  # called as on_frame(plant) after every move, e.g. to render a camera frame
 
     def _field(self) -> np.ndarray:
         amps = np.array([self.amps[a] for a in "xyz"])
@@ -183,6 +184,8 @@ class Plant:
             self.frame = self.replayer.row(target, self._applied_T)
             self.insertion_m = target
             self.frames.append(self.frame)
+            if self.on_frame is not None:
+                self.on_frame(self)
 
     def points_base_mm(self) -> np.ndarray:
         """The centreline every 1 mm of arc from the insertion point, base frame, mm."""
@@ -344,7 +347,10 @@ class SimulatedRig:
     that sees nothing (``OK 0``)."""
 
     def __init__(self, on_command=None, plant=None, tracker=False, tracker_noise_mm: float = 0.2,
-                 tracker_seed: int = 0):
+                 tracker_seed: int = 0, camera=None):
+        """``camera``: a simulated camera (:class:`mcr_opt.camera.rigsim.CameraSim`) that
+        renders the plant into frames; it replaces the points-v1 tracker."""
+        self.camera = camera
         on_change = plant.current_changed if plant is not None else None
         on_move = plant.moved if plant is not None else None
         self.plant = plant
@@ -354,7 +360,9 @@ class SimulatedRig:
         if plant is not None:
             plant.before_move = self._supplies_drained
         self.tracker = None
-        if plant is not None or tracker:
+        if camera is not None:
+            camera.attach(plant)
+        elif plant is not None or tracker:
             self.tracker = PtyInstrument("tracker", PointsTrackerSim("tracker", plant, tracker_noise_mm,
                                                                      tracker_seed), on_command)
 
@@ -421,6 +429,8 @@ class SimulatedRig:
         if self.tracker is not None:
             lines += ["", "[tracker]", f"port = {toml_value(self.tracker.path)}", "baudrate = 115200",
                       'protocol = "points-v1"']
+        if self.camera is not None:
+            lines += ["", *self.camera.rig_lines()]
         if readback:
             lines += ["", "[readback]", "enabled = true"]
             if readback_tolerance_A is not None:

@@ -38,6 +38,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--tracker-noise-mm", type=float, default=0.2,
                         help="Gaussian noise of every tracker coordinate [mm] (default 0.2)")
     parser.add_argument("--tracker-seed", type=int, default=0, help="seed of the tracker noise (default 0)")
+    parser.add_argument("--camera", action="store_true",
+                        help="with --plant: a top-view camera instead of the points-v1 tracker; renders the "
+                             "plant into frames and writes a calibrated camera file (docs/camera.md)")
+    parser.add_argument("--camera-frames", metavar="DIR",
+                        help="folder of the camera's frames (default: <RIG stem>-frames beside the rig file)")
 
 
 def write_checked_rig(path, text: str) -> None:
@@ -78,10 +83,11 @@ def run(args) -> int:
         print(f"{t - start:9.3f}  {name:<9}{line}", flush=True)
 
     plant = make_plant(args)
+    camera = make_camera(args, plant)
     done = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
     rig = SimulatedRig(on_command=echo if args.echo else None, plant=plant, tracker_noise_mm=args.tracker_noise_mm,
-                       tracker_seed=args.tracker_seed)
+                       tracker_seed=args.tracker_seed, camera=camera)
     try:
         start = time.monotonic()
         rig.start()
@@ -103,9 +109,35 @@ def run(args) -> int:
     ins = rig.inserter.responder
     print(f"inserter: {len(rig.inserter.received)} commands, position {ins.position_steps} steps, "
           f"{'stopped' if ins.stopped else 'not stopped'}")
-    if plant is not None:
+    if plant is not None and camera is not None:
+        print(f"camera: {camera.count} frames in {camera.folder}; {plant_summary(plant, args.plant)}")
+    elif plant is not None:
         print(f"tracker: {len(rig.tracker.received)} commands; {plant_summary(plant, args.plant)}")
     return 0
+
+
+def make_camera(args, plant):
+    """The simulated top-view camera of ``--camera`` (calibrated, frame folder emptied), or None."""
+    if not getattr(args, "camera", False):
+        return None
+    if plant is None:
+        raise InputError("command line", "--camera", "needs --plant (the camera films the simulated robot)")
+    from pathlib import Path
+
+    import numpy as np
+
+    from ..camera.rigsim import CameraSim
+    from ..solution import load_solution
+
+    out = Path(args.out)
+    folder = Path(args.camera_frames) if args.camera_frames else out.with_name(f"{out.stem}-frames")
+    sol = load_solution(args.plant)
+    path_mm = None
+    if sol.path_points_m is not None:  # the channel along the desired path, in the base frame
+        path_mm = (np.asarray(sol.path_points_m) - sol.base_origin_m) @ np.asarray(sol.base_rotation) * 1e3
+    camera = CameraSim(folder, out.with_name(f"{out.stem}-camera.toml"), path_mm, seed=args.tracker_seed)
+    camera.prepare()
+    return camera
 
 
 def make_plant(args):

@@ -1,0 +1,108 @@
+"""The ``camera`` tracker protocol (docs/camera.md): points-v1 answers from a folder of
+frames, its refusals as ERR, the rig file that names it, and ``rig-sim --camera``: the closed
+loop with the camera in it against the same loop with the points-v1 tracker."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from mcr_opt.camera.render import Degradations, Renderer, planar_centerline
+from mcr_opt.camera.rigsim import CameraSim
+from mcr_opt.cli import main
+from mcr_opt.rig.camera_tracker import CameraTracker
+from mcr_opt.rig.closed_loop import resample_arcs
+from mcr_opt.rig.config import read_rig
+from mcr_opt.rig.protocols import TRACKER_PROTOCOLS
+from mcr_opt.rig.simulator import Plant, SimulatedRig
+from mcr_opt.rig_errors import RigCondition
+from test_rig_closed_loop import design_of, small_solution
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    return Renderer()
+
+
+def _device(folder, camera_file):
+    class Dev:
+        name, port, options = "tracker", str(folder), {"camera": str(camera_file)}
+    return Dev
+
+
+def test_camera_tracker_answers_points_v1(renderer, tmp_path):
+    assert TRACKER_PROTOCOLS["camera"] is CameraTracker
+    cam = tmp_path / "camera.toml"
+    renderer.scene.camera_model().write(cam)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    link = CameraTracker.open_link(_device(frames, cam), 5.0)
+    tracker = CameraTracker(link)
+    points, reason = tracker.read_points()
+    assert points is None and "no frame" in reason  # an empty folder: ERR, not a shape
+    shape = planar_centerline(lambda s: 0.03, 21.5)
+    cv2.imwrite(str(frames / "frame_000000.png"), renderer.frame(shape, seed=1))
+    points, reason = tracker.read_points()
+    assert reason is None and points.shape == (21, 3)
+    assert np.abs(points - resample_arcs(shape, 1.0)[:21]).max() < 0.1
+    assert tracker.last_timestamp == pytest.approx((frames / "frame_000000.png").stat().st_mtime)
+    # the newest frame (name order) is the one read; an unreadable one is ERR with the reason
+    cv2.imwrite(str(frames / "frame_000001.png"), renderer.frame(shape, degradations=Degradations(exposure=10)))
+    points, reason = tracker.read_points()
+    assert points is None and "too dark" in reason
+    link.close()
+
+
+def test_rig_file_names_the_camera(tmp_path):
+    rig = tmp_path / "rig.toml"
+    sim = SimulatedRig()
+    text = sim.rig_toml() + '\n[tracker]\nport = "frames"\nprotocol = "camera"\n[tracker.options]\ncamera = "c.toml"\n'
+    rig.write_text(text)
+    cfg = read_rig(rig)
+    assert cfg.tracker.protocol is CameraTracker and cfg.tracker.options == {"camera": "c.toml"}
+    rig.write_text(text.replace('camera = "c.toml"', 'camera = "c.toml"\nfps = 3'))
+    assert main(["run", "nonexistent.json", "--rig", str(rig)]) == 2
+
+
+def _plant_error(plant, sol_path):
+    """Mean distance [mm] of the plant's shape after every row from the design's nominal replay."""
+    from mcr_opt.simulate.replay import replay
+
+    design, loaded = design_of(sol_path)
+    nominal = replay(design, loaded.schedule, 10).frames
+    frames = plant.frames[1:]  # the first move is the runner's G0 A0 probe
+    return 1e3 * float(np.mean([np.mean(np.linalg.norm(a.points_m - b.points_m, axis=1))
+                                for a, b in zip(frames, nominal)]))
+
+
+def test_closed_loop_with_the_camera_matches_points_v1(tmp_path):
+    """The small planar robot under 0.5 mT out of plane and 10 % stiffer, closed loop on
+    rig-sim: once with an exact points-v1 tracker, once with the rendered camera and the
+    tracker; the plant's error of the two runs within 0.1 mm, every camera row measured."""
+    sol = small_solution(tmp_path)
+    condition = RigCondition(field_offset_T=(0.0, 5e-4, 0.0), stiffness_scale=1.1)
+    errors, logs = {}, {}
+    for kind in ("points-v1", "camera"):
+        design, _ = design_of(sol)
+        plant = Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)
+        camera = CameraSim(tmp_path / "frames", tmp_path / "camera.toml") if kind == "camera" else None
+        if camera is not None:
+            camera.prepare()
+        with SimulatedRig(plant=plant, tracker_noise_mm=0.0, camera=camera) as sim:
+            rig = tmp_path / f"rig-{kind}.toml"
+            rig.write_text(sim.rig_toml(rate_hz=2.0, reply_timeout_s=2.0))
+            log = tmp_path / f"run-{kind}.jsonl"
+            assert main(["run", str(sol), "--rig", str(rig), "--log", str(log), "--closed-loop"]) == 0
+            sim.settle()
+        errors[kind] = _plant_error(plant, sol)
+        logs[kind] = [json.loads(line) for line in log.read_text().splitlines()]
+    rows = [e for e in logs["camera"] if e["event"] == "row"]
+    assert len(rows) == 20 and all(e["measured_points_mm"] is not None for e in rows)
+    assert all("measured_at" in e for e in rows)
+    assert len(rows[10]["measured_points_mm"]) == 10
+    assert abs(errors["camera"] - errors["points-v1"]) <= 0.1, errors
