@@ -1,8 +1,8 @@
 """The Fig. 8 metric of a run, measured from its frames (docs/camera.md, "Measuring a run").
 
 One frame per schedule row, taken after the row (as ``rig-sim --camera`` writes them and
-as a camera recording at the rig's rate gives them; one more frame before the first row
-is allowed and skipped). At each design step t (the last row at t whole links inserted),
+as a camera recording at the rig's rate gives them): the last ``len(schedule)`` frames are
+the rows'; frames before them (taken before the run) are skipped. At each design step t (the last row at t whole links inserted),
 the tracked centerline gives the link ends at arcs l, 2l, ..., t*l from the insertion
 point; the step's error is their mean distance to path points 1..t (the metric of
 docs/conventions.md and of the replay), and the run's error the mean over the steps.
@@ -36,6 +36,7 @@ class Measurement:
     frames_read: int = 0
     frames_refused: int = 0
     tracked: list = field(default_factory=list)  # (frame index, (n, 3) base points)
+    last_image: object = None  # the last design step's frame
 
     @property
     def mean_error_mm(self) -> float:
@@ -68,37 +69,47 @@ def design_steps(schedule, link_length_m: float, n_links: int) -> dict[int, int]
 
 
 def row_of_frames(n_frames: int, n_rows: int, source: str) -> int:
-    """The frame index of row 0 (0, or 1 when a frame before the first row leads)."""
-    if n_frames == n_rows:
-        return 0
-    if n_frames == n_rows + 1:
-        return 1
-    raise InputError(source, None, f"has {n_frames} frames; the schedule has {n_rows} rows (one frame per row "
-                     "expected, optionally one more before the first)")
+    """The frame index of row 0: the last ``n_rows`` frames are the rows' (frames taken
+    before the run started, as rig-sim's first frames, lead)."""
+    if n_frames < n_rows:
+        raise InputError(source, None, f"has {n_frames} frames; the schedule has {n_rows} rows (one frame per "
+                         "row expected, the last one after the last row)")
+    return n_frames - n_rows
 
 
-def measure(frames, sol, tracker, predicted=None) -> Measurement:
-    """``frames``: list of (image, name) in order; ``sol``: a LoadedSolution; ``tracker``:
-    a FrameTracker; ``predicted``: the design's step errors (mm) if known."""
+def measure(frames, sol, tracker, predicted=None, source: str = "frames") -> Measurement:
+    """``frames``: an iterable of (image, name) in order (read one at a time: a long video
+    is never held in memory); ``sol``: a LoadedSolution; ``tracker``: a FrameTracker;
+    ``predicted``: the design's step errors (mm) if known. ``Measurement.last_image`` is
+    the last design step's frame (for the overlay)."""
+    from collections import deque
+
     R0, o = np.asarray(sol.base_rotation, float), np.asarray(sol.base_origin_m, float)
     path_mm = None if sol.path_points_m is None else np.asarray(sol.path_points_m, float) * 1e3
-    first = row_of_frames(len(frames), len(sol.schedule), "frames")
     steps = design_steps(sol.schedule, sol.link_length_m, sol.n_links)
+    n_rows = len(sol.schedule)
+    keep = n_rows - max(steps.values()) if steps else 1  # frames from the last step's to the end
     out = Measurement()
-    results = {}
+    results, names, tail = [], [], deque(maxlen=keep)
     for k, (img, name) in enumerate(frames):
         res = tracker.track(img)
-        results[k] = res
+        results.append(res)
+        names.append(name)
+        tail.append(img)
         if res.ok:
             out.frames_read += 1
             out.tracked.append((k, res.points_mm))
         else:
             out.frames_refused += 1
+    if not results:
+        raise InputError(source, None, "holds no frame")
+    first = row_of_frames(len(results), n_rows, source)
+    out.last_image = tail[0]
     link_mm = sol.link_length_m * 1e3
     for t, r in sorted(steps.items()):
         k = r + first
         res = results[k]
-        m = StepMeasurement(t, r, frames[k][1], float(sol.schedule[r][0]), None,
+        m = StepMeasurement(t, r, names[k], float(sol.schedule[r][0]), None,
                             predicted_error_mm=None if predicted is None or t > len(predicted) else predicted[t - 1])
         if not res.ok:
             m.reason = res.reason

@@ -22,7 +22,8 @@ COLOURS_BGR = [(40, 40, 230), (40, 160, 40), (230, 120, 20), (0, 200, 230), (200
 
 def add_arguments(parser) -> None:
     parser.add_argument("source", metavar="FRAMES_OR_VIDEO",
-                        help="a folder of frames (name order) or a video file: one frame per schedule row")
+                        help="a folder of frames (name order) or a video file: one frame per schedule row "
+                             "(the last len(schedule) frames; earlier ones are skipped)")
     parser.add_argument("--solution", required=True, metavar="SOLUTION.json", help="the design that was run")
     parser.add_argument("--camera", required=True, metavar="CAMERA.toml", help="written by mcr-opt camera-calibrate")
     parser.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
@@ -45,17 +46,14 @@ def run(args) -> int:
     folder = OutputFolder(args.output, owned=OWNED)
     source = open_input(args.source)
     try:
-        frames = list(source.frames())
+        result = measure(source.frames(), sol, FrameTracker(camera), predicted, str(args.source))
     finally:
         source.close()
-    if not frames:
-        raise InputError(args.source, None, "holds no frame")
-    result = measure(frames, sol, FrameTracker(camera), predicted)
     if not result.steps:
         raise InputError(args.solution, "schedule", "reaches no whole-link insertion (no design step to measure)")
     doc_out = {
         "format": "mcr-opt/measure", "version": 1, "solution": str(args.solution), "camera": str(args.camera),
-        "source": str(args.source), "frames": len(frames), "frames_read": result.frames_read,
+        "source": str(args.source), "frames": result.frames_read + result.frames_refused, "frames_read": result.frames_read,
         "frames_refused": result.frames_refused,
         "mean_error_mm": None if np.isnan(result.mean_error_mm) else result.mean_error_mm,
         "predicted_mean_error_mm": None if predicted is None else float(np.mean(predicted)),
@@ -68,7 +66,7 @@ def run(args) -> int:
     with folder.staging() as tmp:
         atomic_write_json(tmp / "measure.json", doc_out)
         atomic_write_text(tmp / "points.csv", points_csv(result.tracked))
-        atomic_write_bytes(tmp / "overlay.png", overlay_png(frames, result, sol, camera))
+        atomic_write_bytes(tmp / "overlay.png", overlay_png(result, sol, camera))
         shapes_figure(result, sol, camera, tmp / "shapes.png")
         atomic_write_text(tmp / "report.txt", report)
     print(report, end="")
@@ -89,14 +87,12 @@ def report_text(doc) -> str:
     return "\n".join(lines) + "\n"
 
 
-def overlay_png(frames, result, sol, camera) -> bytes:
-    """The last measured step's frame with the desired path (white) and each step's
+def overlay_png(result, sol, camera) -> bytes:
+    """The last design step's frame with the desired path (white) and each step's
     measured centerline (one colour per step) drawn in its pixels."""
     import cv2
 
-    last = max((s for s in result.steps), key=lambda s: s.step)
-    k = next(i for i, (_, name) in enumerate(frames) if name == last.frame)
-    img = frames[k][0]
+    img = result.last_image
     img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img[:, :, :3].copy()
     R0, o = np.asarray(sol.base_rotation, float), np.asarray(sol.base_origin_m, float)
 
