@@ -8,7 +8,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pytest
 
 from mcr_opt.camera.render import Degradations, Renderer, replay_centerline_mm
 from mcr_opt.cli import main

@@ -5,7 +5,6 @@ loop with the camera in it against the same loop with the points-v1 tracker."""
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import cv2
@@ -106,3 +105,23 @@ def test_closed_loop_with_the_camera_matches_points_v1(tmp_path):
     assert all("measured_at" in e for e in rows)
     assert len(rows[10]["measured_points_mm"]) == 10
     assert abs(errors["camera"] - errors["points-v1"]) <= 0.1, errors
+
+
+def test_rig_sim_camera_command(tmp_path):
+    """rig-sim --camera: a calibrated camera file, a first frame (nothing inserted), and a
+    rig file whose tracker is that camera; without --plant it is refused."""
+    import subprocess
+    import sys
+
+    sol = small_solution(tmp_path)
+    out = tmp_path / "rig.toml"
+    base = [sys.executable, "-m", "mcr_opt", "rig-sim", "--out", str(out), "--duration", "0.5"]
+    proc = subprocess.run(base + ["--plant", str(sol), "--camera"], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    cfg = read_rig(out)
+    assert cfg.tracker.protocol is CameraTracker
+    frames = tmp_path / "rig-frames"
+    assert Path(cfg.tracker.port) == frames.resolve() and (frames / "frame_000000.png").exists()
+    assert (tmp_path / "rig-camera.toml").exists() and "camera: 1 frames" in proc.stdout
+    proc = subprocess.run(base + ["--camera"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--camera" in proc.stderr

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
 from ..fileio import Section, atomic_write_text, read_toml, toml_value
 
 FORMAT = "mcr-opt/camera"
