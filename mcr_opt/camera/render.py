@@ -51,7 +51,7 @@ class Scene:
     distortion: tuple[float, ...] = (-0.45, 0.9, 3e-4, -2e-4, 0.0)
     distance_mm: float = 318.0
     tilt_deg: tuple[float, float, float] = (2.0, -1.5, 0.8)  # about camera x, y, z
-    look_at_mm: tuple[float, float] = (-6.0, 20.5)  # plane point (x, z) below the camera
+    look_at_mm: tuple[float, float] = (-6.0, 17.0)  # plane point (x, z) below the camera
 
     @property
     def K(self) -> np.ndarray:

@@ -289,8 +289,16 @@ class FrameTracker:
         half_px = 0.5 * w_med / scale
         one = ~full_ok & np.isfinite(ld) & np.isfinite(rd) & dark
         one &= (ld + rd) < 2 * half_px - tol / scale  # narrower than the body: one side is cut
-        keep_l = one & (ld > rd) & (ld > 0.6 * half_px)  # the longer side is the intact one
-        keep_r = one & (rd > ld) & (rd > 0.6 * half_px)
+        # The intact side is where the neighbours' clean sections put the edge; the cut side
+        # is short of it.
+        if full_ok.sum() >= 2:
+            idx = np.arange(len(guide))
+            expect = np.interp(idx, idx[full_ok], 0.5 * (rd - ld)[full_ok])  # centre offset, px
+        else:
+            expect = np.zeros(len(guide))
+        tol_px = tol / scale
+        keep_l = one & (np.abs(ld - (half_px - expect)) < tol_px) & (rd < half_px + expect - tol_px)
+        keep_r = one & (np.abs(rd - (half_px + expect)) < tol_px) & (ld < half_px - expect - tol_px)
         offset = np.where(full_ok, 0.5 * (rd - ld),
                           np.where(keep_r, rd - half_px, np.where(keep_l, half_px - ld, np.nan)))
         valid = np.isfinite(offset)
@@ -447,8 +455,22 @@ class FrameTracker:
         # smoothing over about 0.6 mm of arc (the penalty's length scale is (lam * spacing)^(1/4))
         lam = 0.6**4 / PROFILE_STEP_MM
         spl = [make_smoothing_spline(chord, pts_mm[:, k], w=wts, lam=lam) for k in range(2)]
-        fit = np.column_stack([f(chord) for f in spl])
-        rms = float(np.sqrt(np.mean(np.sum((fit[1:-1] - pts_mm[1:-1]) ** 2, axis=1))))
+        resid = np.linalg.norm(np.column_stack([f(chord) for f in spl]) - pts_mm, axis=1)
+        # A centre far off the others' curve (a section a reflection misled) is dropped and
+        # the curve fitted again, at most a tenth of them and never a stretch longer than a gap.
+        limit = max(0.1, 4.0 * 1.4826 * float(np.median(resid[1:-1])))
+        bad = resid > limit
+        bad[0] = bad[-1] = False
+        if bad.any():
+            if bad.sum() > 0.1 * len(bad):
+                return _refuse(f"{int(bad.sum())} of {len(bad)} cross-sections lie off the body's curve")
+            kept = chord[~bad]
+            if np.max(np.diff(kept)) > st.max_gap_mm + PROFILE_STEP_MM:
+                return _refuse("the body's curve is broken over more than max_gap_mm")
+            pts_mm, chord, wts = pts_mm[~bad], kept, wts[~bad]
+            spl = [make_smoothing_spline(chord, pts_mm[:, k], w=wts, lam=lam) for k in range(2)]
+            resid = np.linalg.norm(np.column_stack([f(chord) for f in spl]) - pts_mm, axis=1)
+        rms = float(np.sqrt(np.mean(resid[1:-1] ** 2)))
         if rms > st.max_fit_rms_mm:
             return _refuse(f"the centres scatter {rms:.2f} mm about a smooth curve (more than "
                            f"max_fit_rms_mm {st.max_fit_rms_mm:g})")
