@@ -112,6 +112,7 @@ def main(argv=None) -> int:
     bad = [(label, tracker.track(img)) for label, img in unreadable_cases(renderer, rng)]
     out = {
         "machine": platform.platform(), "python": platform.python_version(), "opencv": cv2.__version__,
+        "load_average_1min": os.getloadavg()[0],  # other work on the machine slows the timing
         "frames": args.frames, "seed": args.seed, "image_px": list(camera.image_size_px),
         "mm_per_px": camera.mm_per_px(),
         "calibration": camera.info,
