@@ -209,3 +209,18 @@ def test_bad_plane_points_and_camera_file(tmp_path):
     frame = tmp_path / "f.png"
     cv2.imwrite(str(frame), np.zeros((1536, 2048), np.uint8))
     assert main(["track", str(frame), "--camera", str(cam), "-o", str(tmp_path / "p.csv")]) == 2
+
+
+def test_renderer_draws_the_body_to_scale(renderer):
+    """Independent of the tracker: across a straight body along +z, with no degradations,
+    the dark band is the robot's 2 mm wide (at half depth) in the scene's own scale."""
+    shape = planar_centerline(lambda s: 0.0, 30)
+    clean = Degradations(blur_px=0, noise=0, light_min=1.0, glare_spots=0, glare_on_robot=0, bubbles=0, channel=False)
+    img = renderer.frame(shape, degradations=clean, colour=False).astype(float)
+    u, v = renderer.scene.project([[0.0, 0.0, 15.0]])[0]
+    left, right = renderer.scene.project([[-1.0, 0.0, 15.0], [1.0, 0.0, 15.0]])
+    row = img[int(round(v)), :]
+    level = 0.5 * (row.max() + row.min())
+    dark = np.nonzero(row < level)[0]
+    assert abs(dark.min() - left[0]) < 1.0 and abs(dark.max() - right[0]) < 1.0
+    assert abs(u - 0.5 * (dark.min() + dark.max())) < 1.0

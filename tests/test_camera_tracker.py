@@ -57,15 +57,22 @@ def test_camera_tracker_answers_points_v1(renderer, tmp_path):
     link.close()
 
 
-def test_rig_file_names_the_camera(tmp_path):
+def test_rig_file_names_the_camera(renderer, tmp_path, capsys):
+    """The rig file's camera is checked on reading (exit 2 naming the key), its path
+    relative to the rig file."""
+    (tmp_path / "c.toml").write_text(renderer.scene.camera_model().to_toml())
     rig = tmp_path / "rig.toml"
-    sim = SimulatedRig()
-    text = sim.rig_toml() + '\n[tracker]\nport = "frames"\nprotocol = "camera"\n[tracker.options]\ncamera = "c.toml"\n'
+    text = SimulatedRig().rig_toml() + '\n[tracker]\nport = "frames"\nprotocol = "camera"\n[tracker.options]\ncamera = "c.toml"\n'
     rig.write_text(text)
     cfg = read_rig(rig)
-    assert cfg.tracker.protocol is CameraTracker and cfg.tracker.options == {"camera": "c.toml"}
-    rig.write_text(text.replace('camera = "c.toml"', 'camera = "c.toml"\nfps = 3'))
-    assert main(["run", "nonexistent.json", "--rig", str(rig)]) == 2
+    assert cfg.tracker.protocol is CameraTracker and cfg.tracker.options == {"camera": str(tmp_path / "c.toml")}
+    for bad, key in (('camera = "c.toml"\nfps = 3', "tracker.options.fps"), ('camera = "missing.toml"', "missing.toml"),
+                     ('camera = "c.toml"\nmax_frame_age_s = -1', "tracker.options.max_frame_age_s")):
+        rig.write_text(text.replace('camera = "c.toml"', bad))
+        capsys.readouterr()
+        assert main(["run", "nonexistent.json", "--rig", str(rig)]) == 2
+        err = capsys.readouterr().err
+        assert key in err and len(err.strip().splitlines()) == 1, err
 
 
 def _plant_error(plant, sol_path):

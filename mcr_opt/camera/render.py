@@ -13,7 +13,7 @@ against the centerline that was drawn (docs/camera.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -308,7 +308,6 @@ class Renderer:
         board = np.zeros((h, w), np.uint8)
         # white board with a margin of one square around the pattern
         margin = self._mask()
-        big = square(0, 0)
         a = np.array([x0 - square_mm, y0 - square_mm])
         b = np.array([x0 + (nx + 1) * square_mm, y0 + (ny + 1) * square_mm])
         t = np.linspace(0, 1, 33)[:-1]
@@ -316,7 +315,6 @@ class Renderer:
                              np.column_stack([np.full_like(t, b[0]), a[1] + (b[1] - a[1]) * t]),
                              np.column_stack([b[0] - (b[0] - a[0]) * t, np.full_like(t, b[1])]),
                              np.column_stack([np.full_like(t, a[0]), b[1] - (b[1] - a[1]) * t])])
-        del big
         self._fill(margin, to_base(outline))
         for i in range(nx):
             for j in range(ny):
@@ -369,10 +367,6 @@ def _extend_back(points, length: float) -> np.ndarray:
     t = p[1] - p[0]
     t = t / (np.linalg.norm(t) + 1e-12)
     return np.vstack([[p[0] - length * t], p])
-
-
-def with_degradations(d: Degradations, **changes) -> Degradations:
-    return replace(d, **changes)
 
 
 def planar_centerline(curvature_per_mm, length_mm: float, step_mm: float = 0.1) -> np.ndarray:

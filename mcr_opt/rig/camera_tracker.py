@@ -6,7 +6,7 @@ In RIG.toml::
     protocol = "camera"
     port = "frames/"              # a folder of frames, a device index ("0"), or a video/stream URL
     [tracker.options]
-    camera = "camera.toml"        # written by mcr-opt camera-calibrate
+    camera = "camera.toml"        # written by mcr-opt camera-calibrate (relative to the rig file)
     max_frame_age_s = 1.0         # optional: an older frame is answered ERR (a stalled camera)
 
 The camera has no serial line: its link (:class:`CameraLink`) opens the frame source and
@@ -38,9 +38,7 @@ class CameraLink:
 
         self.name = name
         self.timeout_s = timeout_s
-        camera_file = options.get("camera")
-        if not isinstance(camera_file, str):
-            raise InputError("rig file", "tracker.options.camera", "the camera tracker needs the CAMERA.toml path")
+        camera_file = options.get("camera")  # checked, and resolved, by CameraTracker.check_options
         self.max_age_s = options.get("max_frame_age_s")
         self.tracker = FrameTracker(read_camera(camera_file))
         try:
@@ -84,6 +82,27 @@ class CameraTracker(PointsV1Tracker):
     protocol = "camera"
     option_keys = ("camera", "max_frame_age_s")
     responder = PointsTrackerSim  # --dry-run: no robot in view, "OK 0"
+
+    @classmethod
+    def check_options(cls, options: dict, file, key: str) -> dict:
+        """At the door (reading the rig file): the camera file must be a readable
+        CAMERA.toml (a relative path is relative to the rig file), the frame age a positive
+        number. Returns the options with the camera file's path resolved."""
+        from pathlib import Path
+
+        from ..camera.model import read_camera
+        from ..fileio import check_number
+
+        camera = options.get("camera")
+        if not isinstance(camera, str) or not camera.strip():
+            raise InputError(file, f"{key}.camera", "is required: the CAMERA.toml from mcr-opt camera-calibrate")
+        path = Path(camera) if Path(camera).is_absolute() else Path(file).parent / camera
+        read_camera(path)  # InputError names the camera file and its key
+        options["camera"] = str(path)
+        if "max_frame_age_s" in options:
+            options["max_frame_age_s"] = check_number(options["max_frame_age_s"], file, f"{key}.max_frame_age_s",
+                                                      min=0, min_exclusive=True)
+        return options
 
     @classmethod
     def open_link(cls, dev, timeout_s: float) -> CameraLink:

@@ -94,6 +94,9 @@ def _device(sec: Section, name: str, kind: type, default_protocol: str, default_
             allowed = ", ".join(cls.option_keys) or "none"
             raise InputError(sec.file, sec.key(f"options.{key}"),
                              f"unknown option for protocol {cls.protocol!r} (allowed: {allowed})")
+    check = getattr(cls, "check_options", None)  # a protocol that checks its own options (the camera)
+    if check is not None:
+        options = check(dict(options), sec.file, sec.key("options"))
     return DeviceConfig(name, port, baudrate, cls, dict(options))
 
 
