@@ -64,6 +64,16 @@ def test_measure_reproduces_the_replay(tmp_path):
     for name in ("points.csv", "overlay.png", "shapes.png", "report.txt"):
         assert (out / name).stat().st_size > 0
     assert cv2.imread(str(out / "overlay.png")).shape == (1536, 2048, 3)
+    # the same run as a video (Motion-JPEG), read one frame at a time
+    video = tmp_path / "run.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 2, (2048, 1536))
+    for png in sorted(frames.glob("*.png")):
+        writer.write(cv2.imread(str(png)))
+    writer.release()
+    out_v = tmp_path / "measured-video"
+    assert main(["measure", str(video), "--solution", str(sol_path), "--camera", str(cam), "-o", str(out_v)]) == 0
+    doc_v = json.loads((out_v / "measure.json").read_text())
+    assert np.allclose([s["error_mm"] for s in doc_v["steps"]], rep.step_mean_error_mm, atol=0.1)
 
 
 def test_measure_needs_one_frame_per_row(tmp_path):
