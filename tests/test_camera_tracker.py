@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from mcr_opt.camera.render import Degradations, Renderer, planar_centerline
+from mcr_opt.camera.render import Degradations, Renderer, Scene, planar_centerline
 from mcr_opt.camera.rigsim import CameraSim
 from mcr_opt.cli import main
 from mcr_opt.rig.camera_tracker import CameraTracker
@@ -96,12 +96,14 @@ def test_closed_loop_with_the_camera_matches_points_v1(tmp_path):
     for kind in ("points-v1", "camera"):
         design, _ = design_of(sol)
         plant = Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)
-        camera = CameraSim(tmp_path / "frames", tmp_path / "camera.toml") if kind == "camera" else None
+        # a half-size sensor (0.063 mm/px) keeps the rehearsal quick: 20 rows at 4 Hz
+        small = Renderer(Scene(image_size_px=(1024, 768), focal_px=5072.5, principal_px=(515.5, 385.5)))
+        camera = CameraSim(tmp_path / "frames", tmp_path / "camera.toml", renderer=small) if kind == "camera" else None
         if camera is not None:
             camera.prepare()
         with SimulatedRig(plant=plant, tracker_noise_mm=0.0, camera=camera) as sim:
             rig = tmp_path / f"rig-{kind}.toml"
-            rig.write_text(sim.rig_toml(rate_hz=2.0, reply_timeout_s=2.0))
+            rig.write_text(sim.rig_toml(rate_hz=4.0, reply_timeout_s=1.0))
             log = tmp_path / f"run-{kind}.jsonl"
             assert main(["run", str(sol), "--rig", str(rig), "--log", str(log), "--closed-loop"]) == 0
             sim.settle()

@@ -85,6 +85,16 @@ class FrameTracker:
         self.ip = np.asarray(camera.insertion_point_px, float)
         self.ip_small = (self.ip + 0.5) / SCALE - 0.5
 
+    def warm_up(self) -> None:
+        """Import what tracking needs (scikit-image, SciPy's graphs and splines: about half a
+        second on first use), so that a loop's first frame with a robot is not late."""
+        import scipy.interpolate  # noqa: F401
+        import scipy.ndimage  # noqa: F401
+        import scipy.sparse.csgraph  # noqa: F401
+        import skimage.morphology  # noqa: F401
+
+        from ..rig import closed_loop  # noqa: F401
+
     # ------------------------------------------------------------------ entry
     def track(self, image) -> TrackResult:
         import cv2

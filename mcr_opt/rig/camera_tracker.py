@@ -41,6 +41,7 @@ class CameraLink:
         camera_file = options.get("camera")  # checked, and resolved, by CameraTracker.check_options
         self.max_age_s = options.get("max_frame_age_s")
         self.tracker = FrameTracker(read_camera(camera_file))
+        self.tracker.warm_up()  # imports now, not in the middle of a run (a late first answer)
         try:
             self.source = open_source(source)
         except SourceError as exc:
