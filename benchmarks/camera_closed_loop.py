@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mcr_opt.camera.render import to_base_mm
 from mcr_opt.camera.rigsim import CameraSim
 from mcr_opt.cli import main
 from mcr_opt.rig.simulator import Plant, SimulatedRig
@@ -45,7 +46,7 @@ def one_run(solution: Path, tracker: str, tmp: Path, rate_hz: float):
     plant = Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, CONDITION)
     camera = None
     if tracker == "camera":
-        path_mm = (np.asarray(sol.path_points_m) - sol.base_origin_m) @ np.asarray(sol.base_rotation) * 1e3
+        path_mm = to_base_mm(sol.path_points_m, sol.base_origin_m, sol.base_rotation)
         camera = CameraSim(tmp / "frames", tmp / "camera.toml", path_mm)
         camera.prepare()
     noise = 0.2 if tracker == "points-v1 0.2 mm" else 0.0

@@ -92,12 +92,14 @@ def overlay_png(result, sol, camera) -> bytes:
     measured centerline (one colour per step) drawn in its pixels."""
     import cv2
 
+    from .render import to_base_mm
+
     img = result.last_image
     img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img[:, :, :3].copy()
     R0, o = np.asarray(sol.base_rotation, float), np.asarray(sol.base_origin_m, float)
 
     def px(world_mm):
-        base = (np.asarray(world_mm, float) - o * 1e3) @ R0  # R0^T (p - o)
+        base = to_base_mm(np.asarray(world_mm, float) * 1e-3, o, R0)
         return np.round(camera.base_to_px(base) * 16).astype(np.int32).reshape(-1, 1, 2)
 
     if sol.path_points_m is not None:

@@ -421,7 +421,12 @@ def calibration_set(renderer: Renderer, cols: int = 9, rows: int = 6, square_mm:
     return images, plane, (float(ins[0]), float(ins[1]))
 
 
+def to_base_mm(points_m, base_origin_m, base_rotation) -> np.ndarray:
+    """World points [m] -> base frame [mm]: R0^T (p - o)."""
+    R0 = np.asarray(base_rotation, dtype=float)
+    return (np.asarray(points_m, dtype=float) - np.asarray(base_origin_m, dtype=float)) @ R0 * 1e3
+
+
 def replay_centerline_mm(frame, design) -> np.ndarray:
     """A replay Frame's centerline in the base frame, mm (from the insertion point)."""
-    R0 = np.asarray(design.base_rotation, dtype=float)
-    return (np.asarray(frame.points_m) - np.asarray(design.base_origin_m)) @ R0 * 1e3  # R0^T (p - o)
+    return to_base_mm(frame.points_m, design.base_origin_m, design.base_rotation)

@@ -2,7 +2,9 @@
 
 Starts three simulated SCPI supplies and a uStepper on pseudo-terminals, prints their
 port paths, writes a ready rig file naming them and serves until Ctrl-C, SIGTERM or
-``--duration`` seconds; then prints what each instrument ended in.
+``--duration`` seconds; then prints what each instrument ended in. With ``--plant`` a
+simulated robot and a points-v1 tracker that sees it; with ``--camera`` a rendered
+top-view camera instead of that tracker (docs/camera.md).
 """
 
 from __future__ import annotations
@@ -124,17 +126,16 @@ def make_camera(args, plant):
         raise InputError("command line", "--camera", "needs --plant (the camera films the simulated robot)")
     from pathlib import Path
 
-    import numpy as np
-
+    from ..camera.render import to_base_mm
     from ..camera.rigsim import CameraSim
     from ..solution import load_solution
 
     out = Path(args.out)
     folder = Path(args.camera_frames) if args.camera_frames else out.with_name(f"{out.stem}-frames")
     sol = load_solution(args.plant)
-    path_mm = None
-    if sol.path_points_m is not None:  # the channel along the desired path, in the base frame
-        path_mm = (np.asarray(sol.path_points_m) - sol.base_origin_m) @ np.asarray(sol.base_rotation) * 1e3
+    path_mm = None  # the channel along the desired path
+    if sol.path_points_m is not None:
+        path_mm = to_base_mm(sol.path_points_m, sol.base_origin_m, sol.base_rotation)
     camera = CameraSim(folder, out.with_name(f"{out.stem}-camera.toml"), path_mm, seed=args.tracker_seed)
     camera.prepare()
     return camera
