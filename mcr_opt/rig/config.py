@@ -152,6 +152,9 @@ def _device(sec: Section, name: str, kind: type, default_protocol: str, default_
     if address_range is not None:  # a multi-drop protocol: the unit's address on its line
         lo, hi = address_range
         options["address"] = sec.number("address", required=True, integer=True, min=lo, max=hi)
+    read = getattr(cls, "read_options", None)  # a protocol that reads its own options (the camera)
+    if read is not None:
+        options = read(options, sec.file, sec.key("options"))
     return DeviceConfig(name, port, baudrate, cls, options, resource)
 
 

@@ -186,8 +186,16 @@ def signals_deferred():
 
 
 def serial_links(rig: RigConfig):
-    """Link factory of a real run: a SerialLink per port, a VisaLink per VISA resource."""
-    return LinkFactory(rig.reply_timeout_s, rig.visa_backend)
+    """Link factory of a real run: a SerialLink per port, a VisaLink per VISA resource; a
+    protocol with its own ``open_link`` (the camera tracker) opens its own link instead."""
+    factory = LinkFactory(rig.reply_timeout_s, rig.visa_backend)
+
+    def open_link(dev):
+        opener = getattr(dev.protocol, "open_link", None)
+        if opener is not None:
+            return opener(dev, rig.reply_timeout_s)
+        return factory(dev)
+    return open_link
 
 
 class Runner:
@@ -319,6 +327,8 @@ class Runner:
                 entry["measured_points_mm"] = reading.received
                 if reading.reason:
                     entry["tracker"] = reading.reason
+                if getattr(self.tracker, "last_timestamp", None) is not None:  # a camera's frame time
+                    entry["measured_at"] = self.tracker.last_timestamp
                 if self.controller is not None:
                     field_T, currents, entry["closed_loop"] = self._correct(row, reading, deadline + period *
                                                                             rig.correction_deadline)

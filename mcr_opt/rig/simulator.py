@@ -157,6 +157,7 @@ class Plant:
         # threads' scheduling cannot reorder "currents, then advance" (the real order:
         # the runner writes the three CURR lines before the G0).
         self.before_move = None
+        self.on_frame = None  # called as on_frame(plant) after every move, e.g. to render a camera frame
 
     def _field(self) -> np.ndarray:
         amps = np.array([self.amps[a] for a in "xyz"])
@@ -185,6 +186,8 @@ class Plant:
             self.frame = self.replayer.row(target, self._applied_T)
             self.insertion_m = target
             self.frames.append(self.frame)
+            if self.on_frame is not None:
+                self.on_frame(self)
 
     def points_base_mm(self) -> np.ndarray:
         """The centreline every 1 mm of arc from the insertion point, base frame, mm."""
@@ -379,7 +382,9 @@ class SimulatedRig:
 
     def __init__(self, on_command=None, plant=None, tracker=False, tracker_noise_mm: float = 0.2,
                  tracker_seed: int = 0, supply: str = "scpi", electrics: dict | None = None,
-                 teslameter: str | None = None, rating_A: float = 15.0, true_coil=None):
+                 teslameter: str | None = None, rating_A: float = 15.0, true_coil=None, camera=None):
+        """``camera``: a simulated camera (:class:`mcr_opt.camera.rigsim.CameraSim`) that
+        renders the plant into frames; it replaces the points-v1 tracker."""
         from .lab_sims import (CoilCircuit, GenesysBusSim, GenesysUnitSim, KepcoBopSim, LakeShore475Sim,
                                LakeShoreF71Sim, PolarityRelaySim)
 
@@ -387,6 +392,7 @@ class SimulatedRig:
             raise ValueError(f"supply must be one of {SUPPLY_KINDS}, got {supply!r}")
         if teslameter is not None and teslameter not in TESLAMETER_KINDS:
             raise ValueError(f"teslameter must be one of {TESLAMETER_KINDS}, got {teslameter!r}")
+        self.camera = camera
         on_change = plant.current_changed if plant is not None else None
         on_move = plant.moved if plant is not None else None
         self.plant = plant
@@ -422,7 +428,9 @@ class SimulatedRig:
         if plant is not None:
             plant.before_move = self._supplies_drained
         self.tracker = None
-        if plant is not None or tracker:
+        if camera is not None:
+            camera.attach(plant)
+        elif plant is not None or tracker:
             self.tracker = PtyInstrument("tracker", PointsTrackerSim("tracker", plant, tracker_noise_mm,
                                                                      tracker_seed), on_command)
 
@@ -521,6 +529,8 @@ class SimulatedRig:
             lines += ["", "[tracker]", where(self.tracker), "baudrate = 115200",
                       'protocol = "points-v1"']
             lines += [f"{k} = {toml_value(v)}" for k, v in (tracker_keys or {}).items()]
+        if self.camera is not None:
+            lines += ["", *self.camera.rig_lines()]
         if readback or readback_tolerance_A is not None:
             lines += ["", "[readback]", f"enabled = {'true' if readback else 'false'}"]
             if readback_tolerance_A is not None:

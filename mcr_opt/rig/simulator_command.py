@@ -4,7 +4,9 @@ Starts three simulated supplies (``--supply scpi|kepco-bop|tdk-genesys``, the Ge
 with polarity relays), a uStepper and optionally a teslameter on pseudo-terminals,
 prints their port paths, writes a ready rig file naming them (as VISA resources with
 ``--visa``) and serves until Ctrl-C, SIGTERM or ``--duration`` seconds; then prints what
-each instrument ended in.
+each instrument ended in. With ``--plant`` a simulated robot and a points-v1 tracker
+that sees it; with ``--camera`` a rendered top-view camera instead of that tracker
+(docs/camera.md).
 """
 
 from __future__ import annotations
@@ -49,6 +51,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--tracker-noise-mm", type=float, default=0.2,
                         help="Gaussian noise of every tracker coordinate [mm] (default 0.2)")
     parser.add_argument("--tracker-seed", type=int, default=0, help="seed of the tracker noise (default 0)")
+    parser.add_argument("--camera", action="store_true",
+                        help="with --plant: a top-view camera instead of the points-v1 tracker; renders the "
+                             "plant into frames and writes a calibrated camera file (docs/camera.md)")
+    parser.add_argument("--camera-frames", metavar="DIR",
+                        help="folder of the camera's frames (default: <RIG stem>-frames beside the rig file)")
 
 
 def write_checked_rig(path, text: str) -> None:
@@ -92,10 +99,12 @@ def run(args) -> int:
     plant = make_plant(args)
     if plant is not None and args.supply == "tdk-genesys":
         raise InputError("command line", "--plant", "the plant follows bipolar supplies: use --supply scpi or kepco-bop")
+    camera = make_camera(args, plant)
     done = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
     rig = SimulatedRig(on_command=echo if args.echo else None, plant=plant, tracker_noise_mm=args.tracker_noise_mm,
-                       tracker_seed=args.tracker_seed, supply=args.supply, teslameter=args.teslameter)
+                       tracker_seed=args.tracker_seed, supply=args.supply, teslameter=args.teslameter,
+                       camera=camera)
     try:
         start = time.monotonic()
         rig.start()
@@ -128,7 +137,9 @@ def run(args) -> int:
     ins = rig.inserter.responder
     print(f"inserter: {len(rig.inserter.received)} commands, position {ins.position_steps} steps, "
           f"{'stopped' if ins.stopped else 'not stopped'}")
-    if plant is not None:
+    if plant is not None and camera is not None:
+        print(f"camera: {camera.count} frames in {camera.folder}; {plant_summary(plant, args.plant)}")
+    elif plant is not None:
         print(f"tracker: {len(rig.tracker.received)} commands; {plant_summary(plant, args.plant)}")
     return 0
 
@@ -149,6 +160,29 @@ def teslameter_fault(args):
     if not (abs(mT) <= 100 and 0 <= after <= 1e6):
         raise InputError("command line", "--teslameter-fault", "MT within +-100, AFTER_S >= 0")
     return axis, mT, after
+
+
+def make_camera(args, plant):
+    """The simulated top-view camera of ``--camera`` (calibrated, frame folder emptied), or None."""
+    if not getattr(args, "camera", False):
+        return None
+    if plant is None:
+        raise InputError("command line", "--camera", "needs --plant (the camera films the simulated robot)")
+    from pathlib import Path
+
+    from ..camera.render import to_base_mm
+    from ..camera.rigsim import CameraSim
+    from ..solution import load_solution
+
+    out = Path(args.out)
+    folder = Path(args.camera_frames) if args.camera_frames else out.with_name(f"{out.stem}-frames")
+    sol = load_solution(args.plant)
+    path_mm = None  # the channel along the desired path
+    if sol.path_points_m is not None:
+        path_mm = to_base_mm(sol.path_points_m, sol.base_origin_m, sol.base_rotation)
+    camera = CameraSim(folder, out.with_name(f"{out.stem}-camera.toml"), path_mm, seed=args.tracker_seed)
+    camera.prepare()
+    return camera
 
 
 def make_plant(args):
