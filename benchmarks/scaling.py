@@ -47,7 +47,7 @@ from mcr_opt.design import nlp_cache
 from mcr_opt.design.chain import chain_design
 from mcr_opt.design.eigen import eigen_directional
 from mcr_opt.design.formulations import formulation_for, settle
-from mcr_opt.design.insertion import STAGE1_MARGIN
+from mcr_opt.design.two_stage import STAGE1_MARGIN, STAGE1_MAX_ITER
 from mcr_opt.design.paths import path_points_world
 from mcr_opt.design.residual import ResidualNLP
 from mcr_opt.problem_files import load_problem
@@ -96,10 +96,10 @@ def measure(problem, row: dict) -> None:
     """One size, into ``row`` as it goes: the builds, one start of ``insertion``, the replay
     (see the module docstring). A step that fails leaves what was measured before it."""
     built = nlp_cache.STATS["built"]
-    _, row["stage1_build_s"] = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
+    _, row["stage1_build_s"] = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN, max_iter=STAGE1_MAX_ITER))
     assert nlp_cache.STATS["built"] == built + 1, "stage 1 was not built (the cache was not empty)"
     loaded = nlp_cache.STATS["loaded"]
-    _, row["stage1_load_s"] = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN))
+    _, row["stage1_load_s"] = timed(lambda: ResidualNLP(problem, STAGE1_MARGIN, max_iter=STAGE1_MAX_ITER))
     form, row["formulation_warm_s"] = timed(lambda: formulation_for(problem))
     assert nlp_cache.STATS["loaded"] == loaded + 2, "stage 1 was not loaded from the cache"
     n_total = problem.robot.n_links * problem.segments_per_link
@@ -118,7 +118,7 @@ def measure(problem, row: dict) -> None:
 
 def replay_stage1(problem, row: dict) -> None:
     """The replay timed on stage 1's design (its first start), when stage 2 cannot be had."""
-    nlp = ResidualNLP(problem, STAGE1_MARGIN)  # loaded from the cache
+    nlp = ResidualNLP(problem, STAGE1_MARGIN, max_iter=STAGE1_MAX_ITER)  # loaded from the cache
     sample = qmc.LatinHypercube(d=nlp.sample_dim, seed=problem.seed).random(1)[0]
     (p, b, *_), row["stage1_solve_s"] = timed(lambda: nlp.solve(nlp.start(sample)))
     schedule = nlp.fields.schedule(b)

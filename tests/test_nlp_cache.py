@@ -64,7 +64,7 @@ def test_residual_nlp_loaded_from_cache_solves_bit_identically(bile, cache, monk
     assert len(built) == 1  # the second did not build its solver
     assert nlp_cache.STATS["loaded"] == loaded + 1
     assert len(_files(cache)) == 1
-    assert (second.n_x, second._chol_slices) == (first.n_x, first._chol_slices)
+    assert (second.n_x, second._lifted) == (first.n_x, first._lifted)
     np.testing.assert_array_equal(second.lbx, first.lbx)
     np.testing.assert_array_equal(second.ubx, first.ubx)
     x0 = first.start(np.random.default_rng(3).random(first.sample_dim))

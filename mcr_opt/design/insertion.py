@@ -32,14 +32,12 @@ import casadi as ca
 import numpy as np
 
 from ..rig_errors import NOMINAL, WorstCase
-from .fields import field_parametrization_for
-from .formulation import DesignResult, Formulation
+from .formulation import DesignResult
 from .gauge import RotationGauge
 from .insertion_model import InsertionModel
-from .residual import ResidualNLP
+from .two_stage import TwoStageFormulation
 from .solver_options import ipopt_options
 
-STAGE1_MARGIN = 0.05  # link-level stability margin of the starting design (residual NLP)
 # Row stability margin as a fraction of the segmented chain's zero-field smallest
 # eigenvalue (S k_min for S segments per link): the robot must keep this fraction of the
 # stiffness it has without a field, in every row. (Stated in units of k_bar it would be
@@ -260,7 +258,7 @@ class InsertionNLP:
                 int(stats.get("iter_count", -1)), str(stats["return_status"]))
 
 
-class InsertionFormulation(Formulation):
+class InsertionFormulation(TwoStageFormulation):
     """Stage 1: the paper's residual with a link-level stability margin (IPOPT);
     stage 2: the whole insertion (IPOPT), from stage 1's design; with ``[robust]``,
     stage 3: the same NLP over the active rig conditions (below), from stage 2's design.
@@ -277,29 +275,11 @@ class InsertionFormulation(Formulation):
     name, solver, default_starts, default_budget = "insertion", "ipopt", 8, 30
 
     def __init__(self, problem, conditions=None):
-        super().__init__(problem)
-        self.stage1 = ResidualNLP(problem, STAGE1_MARGIN)
-        self.fields = field_parametrization_for(problem)
-        self.profile = self.stage1.profile
-        self.conditions = tuple(conditions) if conditions else (NOMINAL,)
+        super().__init__(problem, conditions)
         self.objective = problem.robust.robust_objective if problem.robust is not None else None
         self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1])
         self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         self._robust_nlps: dict = {}
-
-    @property
-    def sample_dim(self) -> int:
-        return self.stage1.sample_dim
-
-    def start(self, unit_sample):
-        return self.stage1.start(unit_sample)
-
-    def stage1_theta(self, x0) -> np.ndarray:
-        """The starting design: stage 1's solution in this formulation's variables."""
-        p, b, *_ = self.stage1.solve(x0)
-        rows = self.stage1.fields.row_fields(b)
-        return np.concatenate([self.profile.from_directions(self.profile.directions_array(p)),
-                               self.fields.from_row_fields(rows)])
 
     def condition_errors(self, theta) -> np.ndarray:
         """Mean path error [mm] of the design under every declared condition (replay),

@@ -16,35 +16,22 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from ..rig_errors import NOMINAL
-from .fields import field_parametrization_for
-from .formulation import DesignResult, Formulation
-from .insertion import FIELD_STEP_MT_PER_MM, JUMP_LIMIT_RAD, STAGE1_MARGIN, row_margin
+from .formulation import DesignResult
+from .insertion import FIELD_STEP_MT_PER_MM, JUMP_LIMIT_RAD, row_margin
 from .insertion_model import InsertionModel
-from .residual import ResidualNLP
+from .two_stage import TwoStageFormulation
 
 HINGE_WEIGHT = 10.0
 
 
-class LeastSquaresFormulation(Formulation):
+class LeastSquaresFormulation(TwoStageFormulation):
     name, solver, default_starts, default_budget = "least_squares", "scipy-least_squares", 8, 60
 
     def __init__(self, problem, conditions=None):
-        super().__init__(problem)
-        self.stage1 = ResidualNLP(problem, STAGE1_MARGIN)
-        self.profile = self.stage1.profile
-        self.fields = field_parametrization_for(problem)
-        self.conditions = tuple(conditions) if conditions else (NOMINAL,)
+        super().__init__(problem, conditions)
         self.model = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         rows_free = self.fields.free_per_row
         self.smooth = (1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)) * self.fields.change_matrix()[3:] if rows_free else None
-
-    @property
-    def sample_dim(self) -> int:
-        return self.stage1.sample_dim
-
-    def start(self, unit_sample):
-        return self.stage1.start(unit_sample)
 
     def _residuals(self, theta, jacobian: bool):
         m = self.model
@@ -75,9 +62,7 @@ class LeastSquaresFormulation(Formulation):
         return (np.concatenate(parts), np.vstack(jacs)) if jacobian else np.concatenate(parts)
 
     def solve(self, start) -> DesignResult:
-        p, b, *_ = self.stage1.solve(start)
-        theta0 = np.concatenate([self.profile.from_directions(self.profile.directions_array(p)),
-                                 self.fields.from_row_fields(self.stage1.fields.row_fields(b))])
+        theta0 = self.stage1_theta(start)
         m = self.model
         lo = np.full(m.n_theta, -1.0)
         hi = np.full(m.n_theta, 1.0)

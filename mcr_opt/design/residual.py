@@ -47,7 +47,7 @@ def _source_digest() -> str:
 class ResidualNLP:
     """The link-level NLP, built once per problem (and margin), solved from many starts."""
 
-    def __init__(self, problem, stability_margin: float | None = None):
+    def __init__(self, problem, stability_margin: float | None = None, max_iter: int | None = None):
         robot = problem.robot
         self.problem = problem
         self.profile = profile_for(problem)
@@ -57,7 +57,7 @@ class ResidualNLP:
         n, S = robot.n_links, problem.segments_per_link
         self.k_bar = robot.mean_bending_stiffness
         R0 = problem.base_rotation
-        options = ipopt_options(problem)
+        options = ipopt_options(problem, **({"max_iter": max_iter} if max_iter else {}))
 
         # the pivot recursion in units where it is O(1): H / k_bar, the field in units of
         # the coil limit s (a's and b's fourth components then carry |m| s / k_bar and B / s)
