@@ -1,4 +1,4 @@
-"""Closed-loop compute per row (issue 11): median and 99th percentile of the estimator +
+"""Closed-loop compute per row: median and 99th percentile of the estimator +
 controller's time, on the 5-link pancreatic design (50 segments at full insertion), in
 the real run loop at the rig's 2 Hz.
 
@@ -9,7 +9,7 @@ reads every row's ``closed_loop.compute_s`` from the run logs (time.perf_counter
 the controller's step, measurement parsing excluded). Goal: median <= 20 ms, 99th
 percentile <= 50 ms on 2 cores. Writes benchmarks/results/closed_loop_timing.json.
 
-    python benchmarks/closed_loop_timing.py [--solution /tmp/ref/pancreatic_duct/solution.json]
+    python benchmarks/closed_loop_timing.py --solution SOLUTION.json   (e.g. a pancreatic_duct solve)
                                             [--rate-hz 2] [--repeats 2]
 """
 
@@ -55,7 +55,7 @@ def run_once(solution: Path, rate_hz: float, tmp: Path, seed: int):
 
 def main_(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--solution", default="/tmp/ref/pancreatic_duct/solution.json")
+    p.add_argument("--solution", required=True, help="a solution.json (e.g. of mcr-opt solve problems/pancreatic_duct.toml)")
     p.add_argument("--rate-hz", type=float, default=2.0)
     p.add_argument("--repeats", type=int, default=2)
     args = p.parse_args(argv)

@@ -14,7 +14,7 @@ first on a machine).
             pancreatic_duct  --field steps --no-robust   cold + 3 warm
             pancreatic_duct  (the file's [robust] table)  1 warm
 
-Goals (issue 9, item 7): <= 30 s with ``steps`` and <= 60 s with ``rows`` (nominal), and
+Goals: <= 30 s with ``steps`` and <= 60 s with ``rows`` (nominal), and
 the robust solve <= 5x the nominal one.
 
     python benchmarks/solve_time.py [--problems bile_duct pancreatic_duct] [--runs 3]

@@ -20,7 +20,8 @@ or max_mT if smaller; used with "rows"); ``[path] design_steps = "all" | "final"
 agree within ``centerline_tolerance_deg``, default 1); ``[solver] options`` (passed to
 IPOPT unchanged, over our defaults; strings and numbers only, checked against IPOPT by
 :func:`mcr_opt.problem_files.load_problem`), ``workers`` (processes; 0 = one per core) and
-``max_evaluations`` (replays per start of the continuation formulation, default 60);
+``max_evaluations`` (the budget of a start: IPOPT iterations of stage 2 for ``insertion``, default 30;
+evaluations for ``least_squares``, 60; iterations for ``residual``, 500);
 ``[report] compare_moduli_kPa, compare_core_diameter_mm, ramp_rows, perturbation_deg``
 (the free-space ramp comparison: one [Ex, Ey, Ez] or a list of them, with one core
 diameter or a list); ``[robust]`` (field-error scenarios to design against; its keys are

@@ -16,7 +16,7 @@ OUTPUT_FILES = ("solution.json", "report.txt", "*.png")
 
 
 def add_arguments(p):
-    p.add_argument("problem", metavar="PROBLEM.toml", help="problem file (CONTRACTS 4)")
+    p.add_argument("problem", metavar="PROBLEM.toml", help="problem file (docs/file-formats.md)")
     p.add_argument("-o", "--out", metavar="OUTDIR", required=True,
                    help="folder for solution.json, the figures and report.txt")
     p.add_argument("--formulation", choices=list(FORMULATIONS), help="override [solver] formulation")

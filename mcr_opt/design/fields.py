@@ -9,7 +9,7 @@ and the constant Jacobian ``T``) and the solution writer.
 
 - ``steps`` (default): one field per design step (the paper's five field steps); every row
   between two design steps is the linear interpolation between them, from zero field at
-  zero insertion (CONTRACTS 2).
+  zero insertion (docs/file-formats.md, solution.json).
 - ``rows``: one free field per 1 mm row.
 - ``fixed``: the problem's ``[field] fixed_mT`` at every row; nothing to design (chosen
   automatically when the problem fixes the field).
@@ -55,7 +55,7 @@ class FieldParametrization:
         return affine(self.T[idx], b, self.c[idx]) if self.n_vars else self.c[idx]
 
     def schedule(self, b) -> list[tuple[float, np.ndarray]]:
-        """The rig's schedule (CONTRACTS 2): (insertion_m, commanded field_T) per row."""
+        """The rig's schedule (docs/file-formats.md): (insertion_m, commanded field_T) per row."""
         return [(float(s), B) for s, B in zip(self.insertions_m, self.row_fields(b))]
 
     def from_row_fields(self, row_fields_T) -> np.ndarray:

@@ -32,7 +32,7 @@ from .formulation import DesignResult
 from .formulations import formulation_for
 from .paths import path_points_world
 
-REPLAY_SEGMENTS = 10  # CONTRACTS 2: metrics come from the replay at default resolution
+REPLAY_SEGMENTS = 10  # docs/file-formats.md: metrics come from the replay at default resolution
 
 
 @dataclass

@@ -12,14 +12,14 @@ from .residual import step_diagnostics
 
 
 def design_steps(problem: Problem, directions, schedule) -> list[dict]:
-    """CONTRACTS 2 ``steps``: Eq. 2 at the desired angles with the field the rig holds there."""
+    """solution.json ``steps`` (docs/file-formats.md): Eq. 2 at the desired angles with the field the rig holds there."""
     l = problem.robot.link_length_m
     fields = {int(round(s / l)): B for s, B in schedule if abs(s / l - round(s / l)) < 1e-9}
     return step_diagnostics(problem, directions, [fields[t] for t in problem.design_step_list])
 
 
 def design_object(problem: Problem, best, results, robustness: dict) -> dict:
-    """CONTRACTS 2 ``design``: which solver and field parametrization made the schedule,
+    """solution.json ``design`` (docs/file-formats.md): which solver and field parametrization made the schedule,
     what it was designed against (``robust``, null for a nominal design) and how the
     chosen design fared under the checked scenarios (``robustness``, from every solve)."""
     from .formulations import FORMULATIONS
