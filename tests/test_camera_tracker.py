@@ -103,7 +103,9 @@ def test_closed_loop_with_the_camera_matches_points_v1(tmp_path):
             camera.prepare()
         with SimulatedRig(plant=plant, tracker_noise_mm=0.0, camera=camera) as sim:
             rig = tmp_path / f"rig-{kind}.toml"
-            rig.write_text(sim.rig_toml(rate_hz=4.0, reply_timeout_s=1.0))
+            # a rendered frame takes ~0.05 s, on a loaded machine up to 0.2 s: a budget of
+            # nearly the period, so the test measures the loop, not the machine's load
+            rig.write_text(sim.rig_toml(rate_hz=4.0, reply_timeout_s=1.0, tracker_keys={"answer_budget_s": 0.24}))
             log = tmp_path / f"run-{kind}.jsonl"
             assert main(["run", str(sol), "--rig", str(rig), "--log", str(log), "--closed-loop"]) == 0
             sim.settle()

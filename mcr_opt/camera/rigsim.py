@@ -69,8 +69,11 @@ class CameraSim:
         os.replace(tmp, target)
         self.count += 1
 
-    def rig_lines(self) -> list[str]:
+    def rig_lines(self, tracker_keys: dict | None = None) -> list[str]:
+        """The rig file's ``[tracker]`` table for this camera; ``tracker_keys``: more keys of
+        that table (the policy of docs/closed_loop.md)."""
         from ..fileio import toml_value
 
         return ["[tracker]", f"port = {toml_value(str(self.folder.resolve()))}", 'protocol = "camera"',
+                *[f"{k} = {toml_value(v)}" for k, v in (tracker_keys or {}).items()],
                 "", "[tracker.options]", f"camera = {toml_value(str(self.camera_file.resolve()))}"]

@@ -530,7 +530,7 @@ class SimulatedRig:
                       'protocol = "points-v1"']
             lines += [f"{k} = {toml_value(v)}" for k, v in (tracker_keys or {}).items()]
         if self.camera is not None:
-            lines += ["", *self.camera.rig_lines()]
+            lines += ["", *self.camera.rig_lines(tracker_keys)]
         if readback or readback_tolerance_A is not None:
             lines += ["", "[readback]", f"enabled = {'true' if readback else 'false'}"]
             if readback_tolerance_A is not None:
