@@ -7,6 +7,12 @@ sets the new field first and then advances (docs/conventions.md, ``advance_first
 other way round. ``imperfection_rad`` gives every emerging segment a small random
 starting angle (seeded, all three axes): a real robot is never perfectly straight, and a
 symmetric fold can hide from a perfect one.
+The insertion point may not be where the model puts it: ``base_offset_m`` moves it and
+``base_rotation_rad`` turns the insertion direction (both in the nominal base frame, see
+:func:`base_pose_matrix`); the replay sees a robot whose base frame is
+:meth:`RigCondition.placed` (the tracker and the path stay in the nominal frame, as a
+calibrated camera reports them). A uniform field cannot move the base: a design can
+only bend the robot back toward the path from where it really enters.
 
 An error *class* (``[robust]`` key) has a size and makes its corner scenarios (one error
 at a time, both signs) and random draws within its size (for Monte-Carlo checks). Adding
@@ -34,6 +40,22 @@ def _rot_xy(ax_rad: float, ay_rad: float) -> np.ndarray:
     return ry @ rx
 
 
+def base_pose_matrix(angles_rad) -> np.ndarray:
+    """R_err of a base rotation (ax, ay, az): about the nominal base frame's x, then y,
+    then z (``Rz @ Ry @ Rx``); the robot's true base frame is ``R0 @ R_err``."""
+    ax, ay, az = (float(a) for a in angles_rad)
+    cz, sz = np.cos(az), np.sin(az)
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return rz @ _rot_xy(ax, ay)
+
+
+def base_pose_angles(R_err) -> np.ndarray:
+    """(ax, ay, az) of :func:`base_pose_matrix` (its inverse, for |ay| < 90 deg)."""
+    R = np.asarray(R_err, dtype=float)
+    return np.array([np.arctan2(R[2, 1], R[2, 2]), -np.arcsin(np.clip(R[2, 0], -1.0, 1.0)),
+                     np.arctan2(R[1, 0], R[0, 0])])
+
+
 @dataclass(frozen=True)
 class RigCondition:
     """One way the rig differs from the model (all fields default to the nominal rig)."""
@@ -46,6 +68,26 @@ class RigCondition:
     advance_first: bool = False  # within a row: advance, then the new field
     imperfection_rad: float = 0.0  # std of random starting angles of emerging segments
     imperfection_seed: int = 0
+    base_offset_m: tuple = (0.0, 0.0, 0.0)  # insertion point moved, nominal base frame
+    base_rotation_rad: tuple = (0.0, 0.0, 0.0)  # insertion direction turned (base_pose_matrix)
+
+    @property
+    def has_base_pose(self) -> bool:
+        return bool(np.any(self.base_offset_m) or np.any(self.base_rotation_rad))
+
+    def placed(self, design):
+        """``(design as the robot really sits, this condition without the base pose)``.
+
+        ``design`` is anything with ``base_rotation`` and ``base_origin_m`` (a
+        :class:`~mcr_opt.simulate.replay.ChainDesign`): its true base frame is
+        ``R0 @ R_err`` at ``origin + R0 @ offset``. Replay the returned pair: the base pose
+        is then applied exactly once, whether or not the replay applies it itself."""
+        rest = replace(self, base_offset_m=(0.0, 0.0, 0.0), base_rotation_rad=(0.0, 0.0, 0.0))
+        if not self.has_base_pose:
+            return design, rest
+        R0 = np.asarray(design.base_rotation, dtype=float)
+        origin = np.asarray(design.base_origin_m, dtype=float) + R0 @ np.asarray(self.base_offset_m, dtype=float)
+        return replace(design, base_rotation=R0 @ base_pose_matrix(self.base_rotation_rad), base_origin_m=origin), rest
 
     @property
     def field_matrix(self) -> np.ndarray:
@@ -64,14 +106,16 @@ class RigCondition:
         return {"label": self.label, "field_offset_T": list(self.field_offset_T), "gain": self.gain,
                 "misalignment_rad": list(self.misalignment_rad), "stiffness_scale": self.stiffness_scale,
                 "advance_first": self.advance_first, "imperfection_rad": self.imperfection_rad,
-                "imperfection_seed": self.imperfection_seed}
+                "imperfection_seed": self.imperfection_seed, "base_offset_m": list(self.base_offset_m),
+                "base_rotation_rad": list(self.base_rotation_rad)}
 
     @classmethod
     def from_json(cls, d: dict) -> "RigCondition":
         return cls(str(d.get("label", "")), tuple(d.get("field_offset_T", (0, 0, 0))), float(d.get("gain", 1.0)),
                    tuple(d.get("misalignment_rad", (0, 0))), float(d.get("stiffness_scale", 1.0)),
                    bool(d.get("advance_first", False)), float(d.get("imperfection_rad", 0.0)),
-                   int(d.get("imperfection_seed", 0)))
+                   int(d.get("imperfection_seed", 0)), tuple(d.get("base_offset_m", (0, 0, 0))),
+                   tuple(d.get("base_rotation_rad", (0, 0, 0))))
 
 
 NOMINAL = RigCondition()
@@ -189,8 +233,51 @@ class Imperfection(RigErrorClass):
         return {"imperfection_rad": float(np.radians(self.size)), "imperfection_seed": int(rng.integers(1, 2**31))}
 
 
+class BaseOffset(RigErrorClass):
+    """The insertion point up to ``size`` mm off along each base axis (x, y across the
+    insertion, z along it: the robot enters deeper or shallower)."""
+
+    key, unit, max_size = "base_offset_mm", "mm", 10.0
+
+    def scenarios(self):
+        out = []
+        for axis, name in enumerate("xyz"):
+            for sign in (1, -1):
+                o = [0.0, 0.0, 0.0]
+                o[axis] = sign * self.size * 1e-3
+                out.append(RigCondition(label=f"insertion point {'+' if sign > 0 else '-'}{self.size:g} mm {name}",
+                                        base_offset_m=tuple(o)))
+        return out
+
+    def draw(self, rng):
+        return {"base_offset_m": tuple(float(x) for x in rng.uniform(-1, 1, 3) * self.size * 1e-3)}
+
+
+class BaseRotation(RigErrorClass):
+    """The insertion direction turned by up to ``size`` deg about each base axis (x, y
+    tilt it; z rolls the robot about it)."""
+
+    key, unit, max_size = "base_rotation_deg", "deg", 20.0
+
+    def scenarios(self):
+        a = np.radians(self.size)
+        out = []
+        for axis, name in enumerate("xyz"):
+            for sign in (1, -1):
+                w = [0.0, 0.0, 0.0]
+                w[axis] = sign * a
+                out.append(RigCondition(label=f"insertion direction {'+' if sign > 0 else '-'}{self.size:g} deg "
+                                              f"about {name}", base_rotation_rad=tuple(w)))
+        return out
+
+    def draw(self, rng):
+        return {"base_rotation_rad": tuple(float(x) for x in rng.uniform(-1, 1, 3) * np.radians(self.size))}
+
+
 ERROR_CLASSES: dict[str, type[RigErrorClass]] = {
-    c.key: c for c in (StrayField, CoilGain, Misalignment, Stiffness, RowOrder, Imperfection)}
+    c.key: c for c in (StrayField, CoilGain, Misalignment, Stiffness, RowOrder, Imperfection, BaseOffset,
+                       BaseRotation)}
+
 
 class RobustObjective(ABC):
     """How the errors of several rig conditions become one design objective.
@@ -307,7 +394,8 @@ def robust_spec_from_section(sec, present: bool | None = None) -> RobustSpec | N
     """Read and check a ``[robust]`` table (a :class:`mcr_opt.fileio.Section`).
 
     Keys: one per error class (``stray_field_mT``, ``gain``, ``misalignment_deg``,
-    ``stiffness``, ``advance_first`` (true/false), ``imperfection_deg``), and
+    ``stiffness``, ``advance_first`` (true/false), ``imperfection_deg``, ``base_offset_mm``,
+    ``base_rotation_deg``), and
     ``objective`` (worst | mean | quantile), ``quantile``, ``monte_carlo``, ``seed``.
     An absent table (``present`` False) gives None; an empty one, or one with only zero
     sizes, is an error. ``present`` defaults to "the table has keys".
@@ -375,7 +463,10 @@ def _sizes_of_scenarios(conditions: list[RigCondition]) -> dict:
                                      default=0.0),
              "stiffness": max((abs(c.stiffness_scale - 1.0) for c in conditions), default=0.0),
              "advance_first": any(c.advance_first for c in conditions),
-             "imperfection_deg": max((float(np.degrees(c.imperfection_rad)) for c in conditions), default=0.0)}
+             "imperfection_deg": max((float(np.degrees(c.imperfection_rad)) for c in conditions), default=0.0),
+             "base_offset_mm": max((float(np.max(np.abs(c.base_offset_m))) * 1e3 for c in conditions), default=0.0),
+             "base_rotation_deg": max((float(np.degrees(np.max(np.abs(c.base_rotation_rad)))) for c in conditions),
+                                      default=0.0)}
     return {k: (v if isinstance(v, bool) else float(f"{v:.12g}")) for k, v in sizes.items() if v}
 
 
@@ -434,11 +525,13 @@ def _condition_from_json(c, file, key: str) -> RigCondition:
         cond = RigCondition.from_json(c)
         offset = tuple(float(x) for x in cond.field_offset_T)
         mis = tuple(float(x) for x in cond.misalignment_rad)
-        if len(offset) != 3 or len(mis) != 2:
-            raise ValueError("field_offset_T needs 3 values, misalignment_rad 2")
+        base_o = tuple(float(x) for x in cond.base_offset_m)
+        base_r = tuple(float(x) for x in cond.base_rotation_rad)
+        if len(offset) != 3 or len(mis) != 2 or len(base_o) != 3 or len(base_r) != 3:
+            raise ValueError("field_offset_T, base_offset_m and base_rotation_rad need 3 values, misalignment_rad 2")
     except (TypeError, ValueError) as exc:
         raise InputError(file, key, f"is not a rig condition: {exc}") from None
-    values = np.r_[offset, mis, cond.gain, cond.stiffness_scale, cond.imperfection_rad]
+    values = np.r_[offset, mis, base_o, base_r, cond.gain, cond.stiffness_scale, cond.imperfection_rad]
     if not np.all(np.isfinite(values)) or cond.gain <= 0 or cond.stiffness_scale <= 0 or cond.imperfection_rad < 0:
         raise InputError(file, key, "needs finite values, gain and stiffness_scale > 0, imperfection_rad >= 0")
-    return replace(cond, field_offset_T=offset, misalignment_rad=mis)
+    return replace(cond, field_offset_T=offset, misalignment_rad=mis, base_offset_m=base_o, base_rotation_rad=base_r)

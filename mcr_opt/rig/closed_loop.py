@@ -37,6 +37,7 @@ The insertion is never changed. Units inside: SI (m, T, rad); log values in mm a
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -44,6 +45,8 @@ import numpy as np
 
 from .. import model
 from ..simulate.replay import ChainDesign, Replayer, equilibrium
+from .base_pose import BasePose
+from .replan import PlanTwin, path_targets, replan
 
 MM = 1e-3
 
@@ -145,6 +148,7 @@ class Correction:
     predicted_error_mm: float | None  # predicted rms error to the reference after this row
     limited: list = field(default_factory=list)  # which limits acted
     compute_s: float = 0.0
+    base_pose: dict = field(default_factory=dict)  # BasePose.to_log: the estimate and its sigma
 
     def to_log(self) -> dict:
         return {"scheduled_field_T": self.scheduled_T.tolist(),
@@ -152,7 +156,7 @@ class Correction:
                 "fit_error_mm": self.fit_error_mm, "twin_error_mm": self.twin_error_mm,
                 "resynced": self.resynced, "offset_estimate_mT": (self.offset_T * 1e3).tolist(),
                 "scale_estimate": self.scale, "predicted_error_mm": self.predicted_error_mm,
-                "limited": self.limited, "compute_s": self.compute_s}
+                "limited": self.limited, "compute_s": self.compute_s, **self.base_pose}
 
 
 class ClosedLoopController:
@@ -167,7 +171,10 @@ class ClosedLoopController:
                  spacing_m: float = 1e-3, noise_m: float = 0.2e-3, max_step_T: float = 2e-3,
                  offset_prior_T: float = 1e-3, scale_prior: float = 0.15, damping: float = 0.3,
                  horizon: int = 3, resync_factor: float = 4.0, margin: float = 1.0,
-                 margin_weight_m: float = 5e-3):
+                 margin_weight_m: float = 5e-3, base_offset_prior_m: float = 2e-3,
+                 base_rotation_prior_rad: float = float(np.radians(5.0)), path_points_m=None,
+                 replan_mode: str = "thread", replan_every_rows: int = 5, replan_sigma_m: float = 0.3e-3,
+                 replan_sigma_rad: float = float(np.radians(1.5))):
         self.design = design
         self.schedule = [(float(s), np.asarray(B, dtype=float)) for s, B in schedule]
         self.max_field_T = np.broadcast_to(np.asarray(max_field_T, dtype=float), (3,)).copy()
@@ -189,12 +196,16 @@ class ClosedLoopController:
         self.margin_weight = float(margin_weight_m)
         self.twin = _Twin(design, self.S)
         self.R0 = np.asarray(design.base_rotation, dtype=float)
-        # theta = (d_x, d_y, d_z [T], s); information form of its Gaussian estimate
+        # theta = (d_x, d_y, d_z [T], s); with the base pose (self.pose, its error state
+        # (do, dw) reset to zero after every update) the filter's state has 10 entries;
+        # information form of its Gaussian estimate
         self.theta = np.array([0.0, 0.0, 0.0, 1.0])
-        self.info = np.diag(1.0 / np.array([offset_prior_T] * 3 + [scale_prior]) ** 2)
+        self.pose = BasePose()
+        self.info = np.diag(1.0 / np.array([offset_prior_T] * 3 + [scale_prior] + [base_offset_prior_m] * 3
+                                           + [base_rotation_prior_rad] * 3) ** 2)
         # Process noise per row: lets the estimate follow slow changes (a misaligned
-        # coil makes an "offset" that moves with the field).
-        self.process = np.diag(np.array([0.03e-3] * 3 + [0.003]) ** 2)
+        # coil makes an "offset" that moves with the field); the base pose is constant.
+        self.process = np.diag(np.array([0.03e-3] * 3 + [0.003] + [1e-7] * 3 + [1e-6] * 3) ** 2)
         self.q = np.zeros((0, 3))  # the twin's joint angles at the current insertion
         self.insertion = 0.0
         self.B_sent = np.zeros(3)
@@ -202,6 +213,20 @@ class ClosedLoopController:
         self.reference = self._reference()
         self.last_eig = float("nan")
         self._pending = None
+        # re-planning from the estimated base pose (mcr_opt.rig.replan): the path's
+        # targets in the nominal base frame, the planned correction of every row
+        if replan_mode not in ("thread", "sync", "off"):
+            raise ValueError(f"replan_mode must be thread, sync or off, got {replan_mode!r}")
+        self.replan_mode = replan_mode if path_points_m is not None else "off"
+        self.replan_every = int(replan_every_rows)
+        self.replan_sigma = (float(replan_sigma_m), float(replan_sigma_rad))
+        self.planned = np.zeros((len(self.schedule), 3))
+        self.plans: list = []  # (row adopted, Plan)
+        self._plan_job = None  # (thread, result holder) of a plan being made
+        self._last_plan_row = None
+        if path_points_m is not None:
+            path = (np.asarray(path_points_m, dtype=float) - design.base_origin_m) @ self.R0  # nominal frame
+            self.targets = path_targets(path, design.link_length_m, [s for s, _ in self.schedule])
 
     # ------------------------------------------------------------------ reference
     def _reference(self) -> list[np.ndarray]:
@@ -218,8 +243,9 @@ class ClosedLoopController:
 
     # ------------------------------------------------------------------ model pieces
     def _B_eff_base(self, B_world, theta=None) -> np.ndarray:
+        """The field the twin feels, in its own (estimated) base frame."""
         th = self.theta if theta is None else theta
-        return self.R0.T @ (th[3] * np.asarray(B_world) + th[:3])
+        return self.pose.field_in_base(self.R0.T @ (th[3] * np.asarray(B_world) + th[:3]))
 
     def _settle(self, q, insertion, B_world, theta=None):
         n, f = self.twin.layout(insertion)
@@ -236,27 +262,39 @@ class ClosedLoopController:
         return self._settle(q, insertion_to, B_world)
 
     def _points(self, q, insertion):
+        """(W, the twin's arc points as the tracker sees them: nominal frame)."""
         n, f = self.twin.layout(insertion)
         _, _, lengths = self.twin.arrays(n, f)
         W = _arc_weights(lengths, self.spacing)
-        return W, W @ model.chain_points(q, lengths) if n else np.zeros((0, 3))
+        return W, self.pose.to_nominal(W @ model.chain_points(q, lengths)) if n else np.zeros((0, 3))
 
-    def _sensitivities(self, q, insertion, B_world, with_dq=False):
-        """Predicted arc points, d(points)/dq (3n_pts, 3n) and d(points)/dB_eff_world
-        (and, with ``with_dq``, dq/dB_eff_world, the Hessian and the chain arrays)."""
+    def _sensitivities(self, q, insertion, B_world, with_dq=False, with_pose=False):
+        """Predicted arc points (nominal frame), d(points)/dq (3n_pts, 3n) and
+        d(points)/dB_eff_world; with ``with_dq`` also (dq/dB_eff_world, the Hessian, the
+        chain arrays), with ``with_pose`` also d(points)/d(do, dw) (3n_pts, 6) of the base
+        pose's error state: the rigid move and the turned field the chain then feels."""
         n, f = self.twin.layout(insertion)
         k, m, lengths = self.twin.arrays(n, f)
-        H, _, dg_dB, dP = model.equilibrium_sensitivities(q, k, m, self._B_eff_base(B_world), lengths)
+        B_base = self._B_eff_base(B_world)
+        H, _, dg_dB, dP = model.equilibrium_sensitivities(q, k, m, B_base, lengths)
         W = _arc_weights(lengths, self.spacing)
-        pts = W @ model.chain_points(q, lengths)
-        dPq = np.einsum("ip,pkj->ikj", W, dP).reshape(-1, 3 * n)  # (3 n_pts, 3n)
+        pts_base = W @ model.chain_points(q, lengths)
+        R = self.pose.rotation
+        dPq = np.einsum("ab,ipj->iaj", R, np.einsum("ip,pkj->ikj", W, dP)).reshape(-1, 3 * n)  # (3 n_pts, 3n)
+        to_base = self.pose.rotation.T @ self.R0.T  # world tesla -> the twin's base frame
+        rhs = np.column_stack([dg_dB @ to_base, dg_dB @ self.pose.field_jacobian(B_base)])
         try:
-            dq_dB = -np.linalg.solve(H, dg_dB @ self.R0.T)  # (3n, 3) per world tesla
+            dq = -np.linalg.solve(H, rhs)
         except np.linalg.LinAlgError:
-            dq_dB = -np.linalg.lstsq(H, dg_dB @ self.R0.T, rcond=None)[0]
+            dq = -np.linalg.lstsq(H, rhs, rcond=None)[0]
+        dq_dB = dq[:, :3]  # (3n, 3) per world tesla
+        out = [self.pose.to_nominal(pts_base), dPq, dPq @ dq_dB]
         if with_dq:
-            return pts, dPq, dPq @ dq_dB, (dq_dB, H, k, m)
-        return pts, dPq, dPq @ dq_dB
+            out.append((dq_dB, H, k, m))
+        if with_pose:
+            out.append(self.pose.rigid_jacobian(pts_base) + np.column_stack([np.zeros((3 * len(pts_base), 3)),
+                                                                             dPq @ dq[:, 3:]]))
+        return tuple(out)
 
     def _stability_rows(self, q, B_world, extra, s_hat):
         """Hinge residual and its Jacobian (per tesla of *sent* field) keeping the
@@ -287,12 +325,12 @@ class ClosedLoopController:
         :class:`NoSafeField` when no field is within both the coil limits and the row
         limit; on any exception the estimator's state is as before the call, so that the
         caller can send :meth:`fallback` instead."""
-        saved = (self.theta.copy(), self.info.copy(), self.q.copy(), self.last_eig)
+        saved = (self.theta.copy(), self.info.copy(), self.q.copy(), self.last_eig, self.pose.copy())
         try:
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # checked below
                 return self._step(r, measured_mm)
         except BaseException:
-            self.theta, self.info, self.q, self.last_eig = saved
+            self.theta, self.info, self.q, self.last_eig, self.pose = saved
             self._pending = None
             raise
 
@@ -307,7 +345,15 @@ class ClosedLoopController:
         B = self._within_limits(B_sched, np.zeros(3), limited)
         self._pending = None
         return Correction(B, B_sched.copy(), None, None, False, self.theta[:3].copy(), float(self.theta[3]), None,
-                          sorted(set(limited)), time.perf_counter() - t0)
+                          sorted(set(limited)), time.perf_counter() - t0, self.pose_log())
+
+    def pose_log(self) -> dict:
+        """The base pose estimate and its standard deviations, for the row's log."""
+        try:
+            cov = np.linalg.inv(self.info)[4:, 4:]
+        except np.linalg.LinAlgError:
+            cov = None
+        return self.pose.to_log(cov)
 
     # ------------------------------------------------------------------ one row
     def _step(self, r: int, measured_mm) -> Correction:
@@ -318,13 +364,15 @@ class ClosedLoopController:
         twin_err = fit_err = 0.0
         resynced = False
         if len(self.q):
-            pts, dPq, dPdB = self._sensitivities(self.q, s_prev, self.B_sent)
+            pts, dPq, dPdB, dPpose = self._sensitivities(self.q, s_prev, self.B_sent, with_pose=True)
             n = min(len(y), len(pts))
             if n:
                 e = (y[:n] - pts[:n]).reshape(-1)
                 twin_err = float(np.sqrt(np.mean(np.sum((y[:n] - pts[:n]) ** 2, axis=1)))) / MM
-                # theta update: points depend on theta through B_eff = s B_sent + d
-                J = dPdB[:3 * n] @ np.column_stack([np.eye(3), self.B_sent])
+                # theta update: points depend on theta through B_eff = s B_sent + d, and on
+                # the base pose directly (where the chain starts) and through the field
+                # its turned frame feels
+                J = np.column_stack([dPdB[:3 * n] @ np.column_stack([np.eye(3), self.B_sent]), dPpose[:3 * n]])
                 # a robust weight: a shape the twin cannot explain (another branch) must
                 # not throw the constant-error estimate around; it re-seats the twin instead
                 w = 1.0 if twin_err * MM <= self.resync_factor * self.sigma else \
@@ -336,9 +384,13 @@ class ClosedLoopController:
                 dtheta = np.linalg.solve(info_new, w * (J.T @ e) / self.sigma**2)
                 dtheta[:3] = np.clip(dtheta[:3], -0.3e-3, 0.3e-3)
                 dtheta[3] = float(np.clip(dtheta[3], -0.03, 0.03))
-                self.theta = self.theta + dtheta
+                dtheta[4:7] = np.clip(dtheta[4:7], -1e-3, 1e-3)
+                dtheta[7:] = np.clip(dtheta[7:], -0.05, 0.05)
+                _require_finite("the disturbance estimate", dtheta, info_new, twin_err)
+                self.theta = self.theta + dtheta[:4]
                 self.theta[3] = float(np.clip(self.theta[3], 0.5, 1.5))
-                _require_finite("the disturbance estimate", self.theta, info_new, twin_err)
+                self.pose.update(dtheta[4:7], dtheta[7:])
+                _require_finite("the base pose estimate", self.pose.offset_m, self.pose.rotation)
                 self.info = info_new
                 # the twin at the new estimate: Newton from its current state
                 q_new, _ = self._settle(self.q, s_prev, self.B_sent)
@@ -356,7 +408,8 @@ class ClosedLoopController:
                 self.q = q_new
         # feed-forward: the field whose effect on the robot is the scheduled one
         s_hat, d_hat = self.theta[3], self.theta[:3]
-        B_ff = (B_sched - d_hat) / s_hat
+        plan_log = self._plan(r, s_prev)
+        B_ff = (B_sched - d_hat) / s_hat + self.planned[r]
         q_pred, _ = self._advance(self.q, s_prev, s_r, B_ff)
         limited = []
         pred_err = 0.0
@@ -391,10 +444,81 @@ class ClosedLoopController:
         B = self._within_limits(B_sched, target_corr, limited)
         limited = sorted(set(limited))
         out = Correction(B, B_sched.copy(), fit_err, twin_err, resynced, d_hat.copy(), float(s_hat), pred_err,
-                         limited)
+                         limited, base_pose={**self.pose_log(), "planned_correction_T": self.planned[r].tolist(),
+                                             **plan_log})
         self._pending = (r, B.copy(), B_ff, q_pred)
         out.compute_s = time.perf_counter() - t0
         return out
+
+    # ------------------------------------------------------------------ re-planning
+    def _pose_known(self) -> bool:
+        """The base pose is estimated well enough to plan from, and is off the nominal one."""
+        try:
+            sd = np.sqrt(np.clip(np.diag(np.linalg.inv(self.info))[4:], 0.0, None))
+        except np.linalg.LinAlgError:
+            return False
+        if not (np.all(sd[:3] <= self.replan_sigma[0]) and np.all(sd[3:5] <= self.replan_sigma[1])):
+            return False
+        # known, and not where the design put it: otherwise the design's schedule stands
+        off = np.abs(self.pose.offset_m) > np.maximum(3 * sd[:3], self.replan_sigma[0])
+        turned = np.abs(self.pose.angles_rad[:2]) > np.maximum(3 * sd[3:5], self.replan_sigma[1] / 3)
+        return bool(np.any(off) or np.any(turned))
+
+    def _plan(self, r: int, s_prev: float) -> dict:
+        """Adopt a finished plan; start a new one from row r when the base pose is known
+        and the last plan is ``replan_every`` rows old. Returns what to log."""
+        log = self._collect(r)
+        if (self.replan_mode == "off" or self._plan_job is not None or r >= len(self.schedule) - 2
+                or not len(self.q) or not self._pose_known()
+                or (self._last_plan_row is not None and r - self._last_plan_row < self.replan_every)):
+            return log
+        self._last_plan_row = r
+        rows = [s for s, _ in self.schedule[r:]]
+        B_ff = np.array([(B - self.theta[:3]) / self.theta[3] for _, B in self.schedule[r:]])
+        args = (PlanTwin(self.twin, self.R0, self.pose, self.theta, self.spacing), self.q.copy(), s_prev, r, rows,
+                B_ff, self.targets[r:])
+        kw = dict(link_length=self.design.link_length_m, max_field_T=self.max_field_T, margin=self.margin)
+        holder: dict = {}
+
+        def work():
+            try:
+                with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                    plan = replan(*args, **kw)
+                if plan is not None:
+                    _require_finite("the re-plan", plan.corrections_T, *plan.predicted)
+                holder["plan"] = plan
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+                holder["error"] = f"{type(exc).__name__}: {exc}"
+
+        if self.replan_mode == "sync":
+            work()
+            self._plan_job = (None, holder)
+            return {**log, **self._collect(r)}
+        thread = threading.Thread(target=work, name="mcr-opt replan", daemon=True)
+        self._plan_job = (thread, holder)
+        thread.start()
+        return log
+
+    def _collect(self, r: int) -> dict:
+        """A plan that is ready: adopted from row r on if it improves on the schedule."""
+        job = self._plan_job
+        if job is None or (job[0] is not None and job[0].is_alive()):
+            return {}
+        self._plan_job = None
+        plan = job[1].get("plan")
+        if "error" in job[1]:
+            return {"replan_error": job[1]["error"]}
+        if plan is None or not plan.cost_after_mm < plan.cost_before_mm:
+            return {}
+        self._adopt(plan, r)
+        return {**plan.to_log(), "replan_adopted_at_row": r}
+
+    def _adopt(self, plan, r: int) -> None:
+        """Rows r.. of ``plan`` become the planned corrections and the reference."""
+        for j in range(max(r, plan.first_row), len(self.schedule)):
+            self.planned[j] = plan.corrections_T[j - plan.first_row]
+            self.reference[j] = plan.predicted[j - plan.first_row]
+        self.plans.append((r, plan))
 
     def _within_limits(self, B_sched, target_corr, limited) -> np.ndarray:
         """The field to send: ``B_sched`` plus the correction nearest ``target_corr`` that
@@ -434,6 +558,7 @@ class ClosedLoopController:
         """Joint angles that best fit the points (Gauss-Newton, Levenberg damping, a weak
         pull to q0 so that unobserved directions, e.g. twist, stay put)."""
         q = q0.copy()
+        y = self.pose.to_base(y)  # the chain's own frame, from where it really starts
         n, f = self.twin.layout(insertion)
         k, m, lengths = self.twin.arrays(n, f)
         W = _arc_weights(lengths, self.spacing)[:len(y)]

@@ -128,15 +128,19 @@ class Plant:
     offset_mT``; a supply with its output off drives 0 A), the robot advances when the
     inserter moves. The three supplies of a row change one after the other within a few
     milliseconds; the field is applied once they are all in, at the next move or
-    measurement (a real supply's current slews far slower than that anyway).
+    measurement (a real supply's current slews far slower than that anyway). A condition
+    with a base pose puts the robot where it says; the tracker still reports in the
+    nominal base frame (``design``'s), as a camera calibrated to the nominal insertion point does.
     Thread-safe: each instrument answers from its own thread."""
 
     def __init__(self, design, coil_mT_per_A, coil_offset_mT, steps_per_mm: float, condition=None,
                  segments_per_link: int = 10):
         from ..simulate.replay import Replayer
 
-        self.design = design
-        self.replayer = Replayer(design, segments_per_link, condition=condition)
+        self.design = design  # the nominal robot: the tracker reports in its base frame
+        # where the robot really sits (a base-pose condition moves it; path and tracker stay)
+        self.placed_design, rest = (condition.placed(design) if condition is not None else (design, None))
+        self.replayer = Replayer(self.placed_design, segments_per_link, condition=rest)
         self.S = segments_per_link
         self.M = np.asarray(coil_mT_per_A, dtype=float)
         self.offset_mT = np.asarray(coil_offset_mT, dtype=float)

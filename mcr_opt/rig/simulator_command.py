@@ -35,6 +35,12 @@ def add_arguments(parser) -> None:
                         help="the plant robot's moduli / the design's (default 1)")
     parser.add_argument("--plant-misalignment-deg", type=float, default=0.0,
                         help="coil frame rotated about world x by this angle [deg]")
+    parser.add_argument("--plant-base-offset-mm", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                        metavar=("X", "Y", "Z"), help="the plant's insertion point off along the nominal base axes "
+                                                      "[mm]; the tracker still reports in the nominal frame")
+    parser.add_argument("--plant-base-rotation-deg", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                        metavar=("AX", "AY", "AZ"), help="the plant's insertion direction turned about the nominal "
+                                                         "base x, then y, then z [deg]")
     parser.add_argument("--tracker-noise-mm", type=float, default=0.2,
                         help="Gaussian noise of every tracker coordinate [mm] (default 0.2)")
     parser.add_argument("--tracker-seed", type=int, default=0, help="seed of the tracker noise (default 0)")
@@ -126,12 +132,20 @@ def make_plant(args):
     offset = np.asarray(args.plant_field_offset_mT, dtype=float)
     if not np.all(np.isfinite(offset)) or np.any(np.abs(offset) > 50):
         raise InputError("command line", "--plant-field-offset-mT", "must be three numbers within +-50 mT")
+    base_offset = np.asarray(getattr(args, "plant_base_offset_mm", (0.0, 0.0, 0.0)), dtype=float)
+    base_rotation = np.asarray(getattr(args, "plant_base_rotation_deg", (0.0, 0.0, 0.0)), dtype=float)
+    if not np.all(np.isfinite(base_offset)) or np.any(np.abs(base_offset) > 10):
+        raise InputError("command line", "--plant-base-offset-mm", "must be three numbers within +-10 mm")
+    if not np.all(np.isfinite(base_rotation)) or np.any(np.abs(base_rotation) > 20):
+        raise InputError("command line", "--plant-base-rotation-deg", "must be three angles within +-20 deg")
     sol = load_solution(args.plant)
     design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation,
                          sol.base_origin_m)
     condition = RigCondition(label="rig-sim plant", field_offset_T=tuple(offset * 1e-3), gain=args.plant_gain,
                              misalignment_rad=(float(np.radians(args.plant_misalignment_deg)), 0.0),
-                             stiffness_scale=args.plant_stiffness_scale)
+                             stiffness_scale=args.plant_stiffness_scale,
+                             base_offset_m=tuple(float(a) * 1e-3 for a in base_offset),
+                             base_rotation_rad=tuple(float(a) for a in np.radians(base_rotation)))
     # The same coil as the rig file rig-sim writes (inline 2 mT/A, no offset).
     return Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)
 

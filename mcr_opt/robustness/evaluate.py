@@ -67,7 +67,8 @@ class ConditionResult:
 def replay_condition(design: ChainDesign, schedule, path_points_m, condition: RigCondition,
                      segments_per_link: int = 10) -> ConditionResult:
     """Replay ``schedule`` on a rig with ``condition`` and keep what the report needs."""
-    r = replay(design, schedule, segments_per_link, path_points_m, condition=condition)
+    placed, rest = condition.placed(design)  # a base pose moves the robot, not the path
+    r = replay(placed, schedule, segments_per_link, path_points_m, condition=rest)
     S = segments_per_link
     steps = {t: f.points_m[::S][:t + 1] for t, f in whole_link_frames(r.frames, design.link_length_m,
                                                                        design.n_links).items()}

@@ -6,7 +6,10 @@ rig-sim plant use): the coils make ``gain * R_mis @ B + offset`` for each comman
 B (``--field-scale``, ``--misalignment-deg``, ``--field-offset-mT``), the moduli are
 scaled (``--stiffness-scale``), a row advances before it sets its field
 (``--advance-first``), and emerging segments start at seeded random angles
-(``--imperfection-deg``, ``--imperfection-seed``). Frames keep the commanded field.
+(``--imperfection-deg``, ``--imperfection-seed``), and the insertion point is not where
+the model puts it (``--base-offset-mm``, ``--base-rotation-deg``: the robot's base frame
+moved and turned, in the nominal base frame; points and errors stay in the world frame
+of the path). Frames keep the commanded field.
 
 This module imports numpy and the package's own light modules only (never CasADi or
 scipy.optimize), so that the whole command takes a fraction of a second.
@@ -51,6 +54,11 @@ def add_arguments(p):
                    help="std of seeded random starting angles of emerging segments, all axes [deg] (default 0)")
     g.add_argument("--imperfection-seed", type=int, default=0, metavar="N",
                    help="seed of those random angles (default 0)")
+    g.add_argument("--base-offset-mm", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
+                   help="the insertion point off by this much along the nominal base axes [mm] (default 0 0 0)")
+    g.add_argument("--base-rotation-deg", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("AX", "AY", "AZ"),
+                   help="the insertion direction turned about the nominal base x, then y, then z [deg] "
+                        "(default 0 0 0)")
 
 
 def _finite_within(value, lo, hi) -> bool:
@@ -75,6 +83,13 @@ def rig_condition(args):
         raise InputError("--imperfection-deg", None, f"must be 0..5, got {args.imperfection_deg}")
     if not 0 <= args.imperfection_seed < 2**63:
         raise InputError("--imperfection-seed", None, f"must be a non-negative integer, got {args.imperfection_seed}")
+    base_offset = getattr(args, "base_offset_mm", (0.0, 0.0, 0.0))
+    base_rotation = getattr(args, "base_rotation_deg", (0.0, 0.0, 0.0))
+    if not all(_finite_within(a, -10.0, 10.0) for a in base_offset):
+        raise InputError("--base-offset-mm", None, f"must be three finite values within +-10 mm, got {list(base_offset)}")
+    if not all(_finite_within(a, -20.0, 20.0) for a in base_rotation):
+        raise InputError("--base-rotation-deg", None, "must be three finite angles within +-20 deg, "
+                         f"got {list(base_rotation)}")
     parts = []
     if args.field_scale != 1.0:
         parts.append(f"gain {args.field_scale:g}")
@@ -88,12 +103,18 @@ def rig_condition(args):
         parts.append("advance first")
     if args.imperfection_deg:
         parts.append(f"imperfection {args.imperfection_deg:g} deg (seed {args.imperfection_seed})")
+    if any(base_offset):
+        parts.append(f"insertion point {list(base_offset)} mm")
+    if any(base_rotation):
+        parts.append(f"insertion direction {list(base_rotation)} deg")
     return RigCondition(label=", ".join(parts) or "nominal",
                         field_offset_T=tuple(float(b) for b in offset), gain=float(args.field_scale),
                         misalignment_rad=tuple(math.radians(a) for a in args.misalignment_deg),
                         stiffness_scale=float(args.stiffness_scale), advance_first=bool(args.advance_first),
                         imperfection_rad=math.radians(args.imperfection_deg),
-                        imperfection_seed=int(args.imperfection_seed))
+                        imperfection_seed=int(args.imperfection_seed),
+                        base_offset_m=tuple(float(a) * 1e-3 for a in base_offset),
+                        base_rotation_rad=tuple(math.radians(a) for a in base_rotation))
 
 
 def check_replayable(path, sol, segments_per_link: int, condition) -> None:
@@ -137,8 +158,9 @@ def run(args) -> int:
     sol = load_solution(args.solution)
     check_replayable(args.solution, sol, args.segments_per_link, condition)
     design, schedule, path_points = design_from_solution(sol)
-    result = replay(design, schedule, args.segments_per_link, path_points,
-                    perturbation_rad=math.radians(args.perturb_deg), condition=condition)
+    placed, rest = condition.placed(design)
+    result = replay(placed, schedule, args.segments_per_link, path_points,
+                    perturbation_rad=math.radians(args.perturb_deg), condition=rest)
     doc = result.to_json()
     if not condition.is_nominal:
         doc["rig_condition"] = condition.to_json()  # what the frames were replayed under
