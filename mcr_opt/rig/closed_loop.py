@@ -174,7 +174,7 @@ class ClosedLoopController:
                  margin_weight_m: float = 5e-3, base_offset_prior_m: float = 2e-3,
                  base_rotation_prior_rad: float = float(np.radians(5.0)), path_points_m=None,
                  replan_mode: str = "thread", replan_every_rows: int = 5, replan_sigma_m: float = 0.3e-3,
-                 replan_sigma_rad: float = float(np.radians(1.5))):
+                 replan_sigma_rad: float = float(np.radians(1.5)), pose_first_m: float | None = None):
         self.design = design
         self.schedule = [(float(s), np.asarray(B, dtype=float)) for s, B in schedule]
         self.max_field_T = np.broadcast_to(np.asarray(max_field_T, dtype=float), (3,)).copy()
@@ -218,6 +218,7 @@ class ClosedLoopController:
         if replan_mode not in ("thread", "sync", "off"):
             raise ValueError(f"replan_mode must be thread, sync or off, got {replan_mode!r}")
         self.replan_mode = replan_mode if path_points_m is not None else "off"
+        self.pose_first_m = float(design.link_length_m if pose_first_m is None else pose_first_m)
         self.replan_every = int(replan_every_rows)
         self.replan_sigma = (float(replan_sigma_m), float(replan_sigma_rad))
         self.planned = np.zeros((len(self.schedule), 3))
@@ -280,7 +281,7 @@ class ClosedLoopController:
         W = _arc_weights(lengths, self.spacing)
         pts_base = W @ model.chain_points(q, lengths)
         R = self.pose.rotation
-        dPq = np.einsum("ab,ipj->iaj", R, np.einsum("ip,pkj->ikj", W, dP)).reshape(-1, 3 * n)  # (3 n_pts, 3n)
+        dPq = np.einsum("ab,ibj->iaj", R, np.einsum("ip,pkj->ikj", W, dP)).reshape(-1, 3 * n)  # (3 n_pts, 3n)
         to_base = self.pose.rotation.T @ self.R0.T  # world tesla -> the twin's base frame
         rhs = np.column_stack([dg_dB @ to_base, dg_dB @ self.pose.field_jacobian(B_base)])
         try:
@@ -373,6 +374,11 @@ class ClosedLoopController:
                 # the base pose directly (where the chain starts) and through the field
                 # its turned frame feels
                 J = np.column_stack([dPdB[:3 * n] @ np.column_stack([np.eye(3), self.B_sent]), dPpose[:3 * n]])
+                if s_prev < self.pose_first_m:
+                    # the first emerged millimetres fix the base pose: the field's offset
+                    # and gain barely act on so short a robot, and would only trade off
+                    # against the pose, so they wait (their columns held at zero)
+                    J[:, :4] = 0.0
                 # a robust weight: a shape the twin cannot explain (another branch) must
                 # not throw the constant-error estimate around; it re-seats the twin instead
                 w = 1.0 if twin_err * MM <= self.resync_factor * self.sigma else \
@@ -461,7 +467,7 @@ class ClosedLoopController:
             return False
         # known, and not where the design put it: otherwise the design's schedule stands
         off = np.abs(self.pose.offset_m) > np.maximum(3 * sd[:3], self.replan_sigma[0])
-        turned = np.abs(self.pose.angles_rad[:2]) > np.maximum(3 * sd[3:5], self.replan_sigma[1] / 3)
+        turned = np.abs(self.pose.angles_rad[:2]) > np.maximum(3 * sd[3:5], self.replan_sigma[1])
         return bool(np.any(off) or np.any(turned))
 
     def _plan(self, r: int, s_prev: float) -> dict:

@@ -113,7 +113,7 @@ def closed_loop_controller(solution_path, rig, rows):
 
     return ClosedLoopController(design, [(r.insertion_m, r.field_T) for r in rows],
                                 max_field_T=rig.max_field_mT * 1e-3, allowed=allowed,
-                                max_step_T=rig.max_correction_step_mT * 1e-3)
+                                max_step_T=rig.max_correction_step_mT * 1e-3, path_points_m=sol.path_points_m)
 
 
 def shutdown_summary(shutdown: dict) -> str:
