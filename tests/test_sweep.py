@@ -98,3 +98,50 @@ def test_foreign_output_folder_refused_before_the_cluster_starts(tmp_path, capsy
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "notes.txt" in err[0], err
     assert (out / "notes.txt").read_text() == "mine"
+
+
+SCORED = """problem = "base.toml"
+[grid]
+ez_over_ex = [1, 20]
+ex_kPa = [250, 1000]
+[solver]
+formulation = "residual"
+starts = 1
+[score]
+monte_carlo = 3
+[output]
+map = ["worst_declared_mm", "monte_carlo_p95_mm", "max_twist_any_deg"]
+"""
+
+
+def test_bending_modulus_axis_and_scored_points(tmp_path):
+    """Ex as the second axis, every point judged under the rig's errors: the moduli are
+    the grid's, and the scores are the robustness report's own numbers for that design."""
+    out = tmp_path / "out"
+    assert main(["sweep", str(write(tmp_path, SCORED)), "-o", str(out), "--workers", "1"]) == 0
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [(float(r["ez_over_ex"]), float(r["Ex_kPa"])) for r in rows] == [(1, 250), (1, 1000), (20, 250),
+                                                                          (20, 1000)]
+    for r in rows:
+        assert float(r["Ez_kPa"]) == pytest.approx(float(r["ez_over_ex"]) * float(r["Ex_kPa"]))
+        # the worst declared scenario includes the nominal rig, so it is never below the nominal error
+        assert float(r["worst_declared_mm"]) >= float(r["mean_spatial_error_mm"]) - 1e-9
+        assert float(r["monte_carlo_p95_mm"]) >= 0 and r["worst_declared_label"]
+        assert float(r["max_twist_any_deg"]) >= float(r["max_twist_deg"]) - 1e-9
+        assert r["robust_design"] == "False"
+    assert (out / "heatmap.png").read_bytes().startswith(b"\x89PNG")
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda s: s.replace("ex_kPa = [250, 1000]", "ex_kPa = [250, 1000]\nmax_field_mT = [25]"), "grid.ex_kPa"),
+    (lambda s: s.replace("ex_kPa = [250, 1000]", "ex_kPa = [0, 1000]"), "grid.ex_kPa[0]"),
+    (lambda s: s.replace("starts = 1", "starts = 1\nrobust = true"), "solver.robust"),
+    (lambda s: s.replace("starts = 1", 'starts = 1\nrobust = "yes"'), "solver.robust"),
+    (lambda s: s.replace("[score]\nmonte_carlo = 3\n", ""), "output.map"),
+    (lambda s: s.replace("monte_carlo = 3", "monte_carlo = -1"), "score.monte_carlo"),
+])
+def test_bad_scored_sweep_exits_2(tmp_path, capsys, edit, key):
+    path = write(tmp_path, edit(SCORED))
+    assert main(["sweep", str(path), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{key}:" in err[0], err

@@ -79,8 +79,9 @@ def run(args) -> int:
                                dashboard_address=None, silence_logs=logging.ERROR)
         client = Client(cluster)
         where = f"local cluster, {n} worker processes"
-    print(f"{spec.name}: {len(points)} points ({len(spec.ez_over_ex)} Ez/Ex x {len(spec.max_field_mT)} "
-          f"field limits) of {spec.problem.name}, {spec.problem.formulation}, {spec.problem.starts} starts; {where}",
+    second = "bending moduli" if spec.second_axis == "ex_kPa" else "field limits"
+    print(f"{spec.name}: {len(points)} points ({len(spec.ez_over_ex)} Ez/Ex x {len(spec.second_values)} "
+          f"{second}) of {spec.problem.name}, {spec.problem.formulation}, {spec.problem.starts} starts; {where}",
           flush=True)
     try:
         rows = run_sweep(spec, client, report=lambda s: print(s, flush=True))
@@ -95,6 +96,10 @@ def run(args) -> int:
             "format": "mcr-opt/sweep", "version": 1, "name": spec.name, "sweep_file": spec.file,
             "problem": spec.problem.name, "formulation": spec.problem.formulation, "starts": spec.problem.starts,
             "seed": spec.problem.seed, "ez_over_ex": spec.ez_over_ex, "max_field_mT": spec.max_field_mT,
+            "ex_kPa": spec.ex_kPa or None, "robust_design": spec.problem.robust is not None,
+            "score": None if spec.score is None else {"monte_carlo": spec.score["monte_carlo"],
+                                                      "seed": spec.score["seed"],
+                                                      "robust": spec.score["robust"].to_json()},
             "wall_time_s": seconds, "cluster": where, "rows": [_json_row(r) for r in rows]})
         heatmap(spec, rows, tmp / "heatmap.png")
     print(f"{len(rows)} points in {seconds:.1f} s; wrote {out / 'sweep.csv'}, {out / 'heatmap.png'}")

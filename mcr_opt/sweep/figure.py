@@ -1,11 +1,11 @@
-"""The heat map: one panel per mapped metric over (Ez/Ex, field limit)."""
+"""The heat map: one panel per mapped metric over (Ez/Ex, field limit or bending modulus)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ..fileio import atomic_savefig
-from .spec import METRICS, SweepSpec
+from .spec import METRICS, SECOND_AXES, SweepSpec
 from .study import metric_grid
 
 
@@ -19,7 +19,7 @@ def heatmap(spec: SweepSpec, rows: list[dict], path) -> None:
     cols = min(n, 2)
     rows_ = -(-n // cols)
     fig, axes = plt.subplots(rows_, cols, squeeze=False,
-                             figsize=(cols * (2.6 + 0.9 * len(spec.max_field_mT)), rows_ * (1.6 + 0.5 * len(spec.ez_over_ex))))
+                             figsize=(cols * (2.6 + 0.9 * len(spec.second_values)), rows_ * (1.6 + 0.5 * len(spec.ez_over_ex))))
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     for ax, metric in zip(axes.flat, spec.maps):
@@ -28,9 +28,9 @@ def heatmap(spec: SweepSpec, rows: list[dict], path) -> None:
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis_r" if metric != "stable_throughout"
                        else "RdYlGn", vmin=0 if metric == "stable_throughout" else None,
                        vmax=1 if metric == "stable_throughout" else None)
-        ax.set_xticks(range(len(spec.max_field_mT)), [f"{b:g}" for b in spec.max_field_mT])
+        ax.set_xticks(range(len(spec.second_values)), [f"{b:g}" for b in spec.second_values])
         ax.set_yticks(range(len(spec.ez_over_ex)), [f"{r:g}" for r in spec.ez_over_ex])
-        ax.set_xlabel("field limit per axis [mT]")
+        ax.set_xlabel(SECOND_AXES[spec.second_axis])
         ax.set_ylabel("braid Ez / Ex")
         ax.set_title(METRICS[metric], fontsize=9)
         for (i, j), v in np.ndenumerate(grid):
