@@ -29,6 +29,14 @@ controller. At every row the controller
    when a row has no usable measurement - every field component is clipped to the coil
    limit, and the caller's current check must accept the result.
 
+The tracker reports in the *nominal* base frame; the robot may enter elsewhere. The
+filter therefore also estimates the base pose (:class:`~mcr_opt.rig.base_pose.BasePose`:
+offset and rotation of the true base frame in the nominal one; the twin lives in its
+own frame, sees the field turned and is seen moved), the first link's points fixing it
+alone; once the pose is known and off, the remaining rows are re-planned from it
+(:mod:`mcr_opt.rig.replan`, in a thread beside the loop), and the plan's correction and
+predicted shapes become the feed-forward and the reference.
+
 Every stage of the arithmetic is checked finite (:class:`NonFinite`); a failed step
 leaves the estimator as it was.
 

@@ -139,6 +139,7 @@ def replan(ptwin: PlanTwin, q0, insertion0: float, first_row: int, rows, B_ff, t
         q, s_prev = np.asarray(q0, dtype=float).reshape(-1, 3), insertion0
         res, jac, pred, eig_min = [], [], [], np.inf
         for j, s in enumerate(rows):
+            time.sleep(0)  # a plan runs beside the loop: let its thread have the interpreter
             q, _ = ptwin.settle(q, s_prev, Bs[j])
             q, H = ptwin.settle(q, s, Bs[j])
             s_prev = s
