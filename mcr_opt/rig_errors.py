@@ -143,20 +143,23 @@ class RigErrorClass(ABC):
         return f"{self.key} = {self.size:g}{(' ' + self.unit) if self.unit else ''}"
 
 
+def _corners(n_axes: int, value: float):
+    """(axis name, sign "+"/"-", vector with +-value on that axis alone) per axis and sign."""
+    for axis, name in enumerate("xyz"[:n_axes]):
+        for sign in (1, -1):
+            v = [0.0] * n_axes
+            v[axis] = sign * value
+            yield name, "+" if sign > 0 else "-", tuple(v)
+
+
 class StrayField(RigErrorClass):
     """A constant stray field (or coil offset) of up to ``size`` mT on each axis."""
 
     key, unit, max_size = "stray_field_mT", "mT", 50.0
 
     def scenarios(self):
-        out = []
-        for axis, name in enumerate("xyz"):
-            for sign in (1, -1):
-                b = [0.0, 0.0, 0.0]
-                b[axis] = sign * self.size * MT
-                out.append(RigCondition(label=f"stray {'+' if sign > 0 else '-'}{self.size:g} mT {name}",
-                                        field_offset_T=tuple(b)))
-        return out
+        return [RigCondition(label=f"stray {sign}{self.size:g} mT {name}", field_offset_T=b)
+                for name, sign, b in _corners(3, self.size * MT)]
 
     def draw(self, rng):
         return {"field_offset_T": tuple(float(x) for x in rng.uniform(-1, 1, 3) * self.size * MT)}
@@ -181,15 +184,8 @@ class Misalignment(RigErrorClass):
     key, unit, max_size = "misalignment_deg", "deg", 20.0
 
     def scenarios(self):
-        a = np.radians(self.size)
-        out = []
-        for axis, name in enumerate("xy"):
-            for sign in (1, -1):
-                ang = [0.0, 0.0]
-                ang[axis] = sign * a
-                out.append(RigCondition(label=f"misaligned {'+' if sign > 0 else '-'}{self.size:g} deg about {name}",
-                                        misalignment_rad=tuple(ang)))
-        return out
+        return [RigCondition(label=f"misaligned {sign}{self.size:g} deg about {name}", misalignment_rad=ang)
+                for name, sign, ang in _corners(2, float(np.radians(self.size)))]
 
     def draw(self, rng):
         return {"misalignment_rad": tuple(float(x) for x in rng.uniform(-1, 1, 2) * np.radians(self.size))}
@@ -240,14 +236,8 @@ class BaseOffset(RigErrorClass):
     key, unit, max_size = "base_offset_mm", "mm", 10.0
 
     def scenarios(self):
-        out = []
-        for axis, name in enumerate("xyz"):
-            for sign in (1, -1):
-                o = [0.0, 0.0, 0.0]
-                o[axis] = sign * self.size * 1e-3
-                out.append(RigCondition(label=f"insertion point {'+' if sign > 0 else '-'}{self.size:g} mm {name}",
-                                        base_offset_m=tuple(o)))
-        return out
+        return [RigCondition(label=f"insertion point {sign}{self.size:g} mm {name}", base_offset_m=o)
+                for name, sign, o in _corners(3, self.size * 1e-3)]
 
     def draw(self, rng):
         return {"base_offset_m": tuple(float(x) for x in rng.uniform(-1, 1, 3) * self.size * 1e-3)}
@@ -260,15 +250,8 @@ class BaseRotation(RigErrorClass):
     key, unit, max_size = "base_rotation_deg", "deg", 20.0
 
     def scenarios(self):
-        a = np.radians(self.size)
-        out = []
-        for axis, name in enumerate("xyz"):
-            for sign in (1, -1):
-                w = [0.0, 0.0, 0.0]
-                w[axis] = sign * a
-                out.append(RigCondition(label=f"insertion direction {'+' if sign > 0 else '-'}{self.size:g} deg "
-                                              f"about {name}", base_rotation_rad=tuple(w)))
-        return out
+        return [RigCondition(label=f"insertion direction {sign}{self.size:g} deg about {name}", base_rotation_rad=w)
+                for name, sign, w in _corners(3, float(np.radians(self.size)))]
 
     def draw(self, rng):
         return {"base_rotation_rad": tuple(float(x) for x in rng.uniform(-1, 1, 3) * np.radians(self.size))}

@@ -22,6 +22,20 @@ map = ["mean_spatial_error_mm", "stable_throughout"]
 """
 
 
+SCORED = """problem = "base.toml"
+[grid]
+ez_over_ex = [1, 20]
+ex_kPa = [250, 1000]
+[solver]
+formulation = "residual"
+starts = 1
+[score]
+monte_carlo = 3
+[output]
+map = ["worst_declared_mm", "monte_carlo_p95_mm", "max_twist_any_deg"]
+"""
+
+
 def write(tmp_path, sweep=SWEEP):
     (tmp_path / "base.toml").write_text(BASE)
     path = tmp_path / "sweep.toml"
@@ -56,6 +70,13 @@ def test_small_sweep_on_local_cluster(tmp_path):
     (lambda s: s + "colour = 1\n", "output.colour"),
     (lambda s: s.replace("[grid]", "grid_points = 3\n[grid]"), "grid_points"),
     (lambda s: "[grid\n", None),
+    # the bending-modulus axis and the scored points
+    (lambda s: SCORED.replace("ex_kPa = [250, 1000]", "ex_kPa = [250, 1000]\nmax_field_mT = [25]"), "grid.ex_kPa"),
+    (lambda s: SCORED.replace("ex_kPa = [250, 1000]", "ex_kPa = [0, 1000]"), "grid.ex_kPa[0]"),
+    (lambda s: SCORED.replace("starts = 1", "starts = 1\nrobust = true"), "solver.robust"),
+    (lambda s: SCORED.replace("starts = 1", 'starts = 1\nrobust = "yes"'), "solver.robust"),
+    (lambda s: SCORED.replace("[score]\nmonte_carlo = 3\n", ""), "output.map"),
+    (lambda s: SCORED.replace("monte_carlo = 3", "monte_carlo = -1"), "score.monte_carlo"),
 ])
 def test_bad_sweep_file_exits_2_with_one_line(tmp_path, capsys, edit, key):
     path = write(tmp_path, edit(SWEEP))
@@ -100,20 +121,6 @@ def test_foreign_output_folder_refused_before_the_cluster_starts(tmp_path, capsy
     assert (out / "notes.txt").read_text() == "mine"
 
 
-SCORED = """problem = "base.toml"
-[grid]
-ez_over_ex = [1, 20]
-ex_kPa = [250, 1000]
-[solver]
-formulation = "residual"
-starts = 1
-[score]
-monte_carlo = 3
-[output]
-map = ["worst_declared_mm", "monte_carlo_p95_mm", "max_twist_any_deg"]
-"""
-
-
 def test_bending_modulus_axis_and_scored_points(tmp_path):
     """Ex as the second axis, every point judged under the rig's errors: the moduli are
     the grid's, and the scores are the robustness report's own numbers for that design."""
@@ -130,18 +137,3 @@ def test_bending_modulus_axis_and_scored_points(tmp_path):
         assert float(r["max_twist_any_deg"]) >= float(r["max_twist_deg"]) - 1e-9
         assert r["robust_design"] == "False"
     assert (out / "heatmap.png").read_bytes().startswith(b"\x89PNG")
-
-
-@pytest.mark.parametrize("edit, key", [
-    (lambda s: s.replace("ex_kPa = [250, 1000]", "ex_kPa = [250, 1000]\nmax_field_mT = [25]"), "grid.ex_kPa"),
-    (lambda s: s.replace("ex_kPa = [250, 1000]", "ex_kPa = [0, 1000]"), "grid.ex_kPa[0]"),
-    (lambda s: s.replace("starts = 1", "starts = 1\nrobust = true"), "solver.robust"),
-    (lambda s: s.replace("starts = 1", 'starts = 1\nrobust = "yes"'), "solver.robust"),
-    (lambda s: s.replace("[score]\nmonte_carlo = 3\n", ""), "output.map"),
-    (lambda s: s.replace("monte_carlo = 3", "monte_carlo = -1"), "score.monte_carlo"),
-])
-def test_bad_scored_sweep_exits_2(tmp_path, capsys, edit, key):
-    path = write(tmp_path, edit(SCORED))
-    assert main(["sweep", str(path), "-o", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and f"{key}:" in err[0], err
