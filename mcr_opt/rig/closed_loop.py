@@ -501,7 +501,7 @@ class ClosedLoopController:
                 if plan is not None:
                     _require_finite("the re-plan", plan.corrections_T, *plan.predicted)
                 holder["plan"] = plan
-            except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+            except Exception as exc:  # noqa: BLE001  a failed plan is logged and dropped, never raised
                 holder["error"] = f"{type(exc).__name__}: {exc}"
 
         if self.replan_mode == "sync":
