@@ -306,3 +306,16 @@ def test_the_filters_pose_jacobian_is_the_twins_response():
             ctl.pose = saved
         fd = (seen[0] - seen[1]).reshape(-1) / (2 * h)
         np.testing.assert_allclose(J[:, i], fd, atol=2e-5 * max(1.0, np.max(np.abs(fd))))
+
+
+def test_a_failed_plan_is_logged_and_the_loop_goes_on(tmp_path, monkeypatch):
+    import mcr_opt.rig.closed_loop as cl
+
+    def broken(*args, **kwargs):
+        raise KeyError("planner broke")
+
+    monkeypatch.setattr(cl, "replan", broken)
+    truth = RigCondition(base_offset_m=(1e-3, 0, 0), base_rotation_rad=(0, math.radians(3), 0))
+    _, logs, ctl = _closed_loop(_bent_solution(tmp_path), truth, noise_mm=0.05)
+    assert any("planner broke" in entry.get("replan_error", "") for entry in logs)
+    assert not ctl.plans and len(logs) == len(ROWS)
