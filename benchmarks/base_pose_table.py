@@ -74,7 +74,8 @@ def main_(argv=None):
                         logs = sorted(Path(tmp).glob("run-*.jsonl"), key=lambda f: f.stat().st_mtime)
                         row[key].update(pose_summary(logs[-1]))
                         row[key]["compute_median_ms"] = 1e3 * float(np.median(r["compute_s"]))
-                print(f"{name:16s} {cond.label:48s} open {row['open']['mean_mm']} mm (exit {row['open']['exit']})  closed "
+                print(f"{name:16s} {cond.label:48s} open {row['open']['mean_mm']} mm "
+                      f"(exit {row['open']['exit']})  closed "
                       f"{row['closed']['mean_mm']:.2f} mm (steps {np.round(row['closed']['steps_mm'], 2).tolist()}; "
                       f"pose {np.round(row['closed']['base_offset_estimate_mm'], 2).tolist()} mm "
                       f"{np.round(row['closed']['base_rotation_estimate_deg'], 2).tolist()} deg; late "

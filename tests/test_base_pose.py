@@ -1,7 +1,7 @@
 """The insertion point as a rig error (docs/robustness.md) and the closed loop that finds
 it (docs/closed_loop.md): the condition's placement against the replay's rotation
 symmetry, the [robust] classes and flags, the estimator's Jacobians against finite
-differences, the straight fit, and the loop on a small robot."""
+differences, and the loop on a small robot."""
 
 from __future__ import annotations
 
@@ -15,10 +15,9 @@ import pytest
 
 from mcr_opt.cli import main
 from mcr_opt.errors import InputError
-from mcr_opt.rig.base_pose import BasePose, fit_straight, rotation_vector_matrix
+from mcr_opt.rig.base_pose import BasePose, rotation_vector_matrix
 from mcr_opt.rig.closed_loop import ClosedLoopController, resample_arcs
 from mcr_opt.rig.replan import PlanTwin, path_targets, replan
-from mcr_opt.rig.simulator import Plant
 from mcr_opt.rig.simulator_command import make_plant
 from mcr_opt.rig_errors import (ERROR_CLASSES, RigCondition, base_pose_angles, base_pose_matrix,
                                 robust_spec_from_json, robust_spec_from_sizes)
@@ -180,18 +179,6 @@ def test_rigid_and_field_jacobians_against_finite_differences():
         fd = (BasePose(rotation=pose.rotation @ rotation_vector_matrix(w)).field_in_base(B)
               - BasePose(rotation=pose.rotation @ rotation_vector_matrix(-w)).field_in_base(B)) / (2 * h)
         np.testing.assert_allclose(BasePose.field_jacobian(b0)[:, i], fd, atol=1e-9)
-
-
-def test_straight_fit_recovers_offset_and_direction():
-    rng = np.random.default_rng(4)
-    o = np.array([1e-3, -0.4e-3, 0.3e-3])
-    u = base_pose_matrix([0.03, -0.05, 0.0]) @ np.array([0.0, 0.0, 1.0])
-    pts = o + np.outer(1e-3 * np.arange(1, 9), u) + rng.normal(0, 1e-6, (8, 3))
-    o_fit, u_fit = fit_straight(pts)
-    np.testing.assert_allclose(o_fit, o, atol=5e-6)
-    np.testing.assert_allclose(u_fit, u, atol=5e-4)
-    with pytest.raises(ValueError):
-        fit_straight(pts[:1])
 
 
 # ----------------------------------------------------------------------------- the loop

@@ -8,8 +8,7 @@ offset ``o`` and turned by ``R`` (:func:`mcr_opt.rig_errors.base_pose_matrix`): 
 :class:`BasePose` is the estimate: the mean (``o``, ``R``) and the conventions of its
 error state ``(do, dw)``, a small offset and a small rotation applied on the right,
 ``R <- R exp([dw]x)``, so that the filter's information matrix lives in a fixed
-tangent space. :func:`fit_straight` is the estimate that the first emerged millimetres
-alone give (a straight robot: offset and direction, not the roll).
+tangent space.
 """
 
 from __future__ import annotations
@@ -97,21 +96,3 @@ class BasePose:
             out["base_rotation_sigma_deg"] = np.degrees(sd[3:]).tolist()
         return out
 
-
-def fit_straight(points_nominal, spacing_m: float = 1e-3):
-    """The base pose that a straight robot's points give: ``(offset, direction)``.
-
-    ``points_nominal`` are the tracker's points at arcs ``spacing, 2 spacing, ...`` from
-    the insertion point (nominal frame). A straight robot puts point i at
-    ``o + (i + 1) spacing u``: a linear least-squares problem in ``o`` and ``v = u``
-    (6 unknowns, closed form), with ``u`` then normalised. Needs two points or more; the
-    roll about ``u`` is not seen by a straight robot.
-    """
-    y = np.asarray(points_nominal, dtype=float).reshape(-1, 3)
-    if len(y) < 2:
-        raise ValueError("a straight fit needs at least two points")
-    a = spacing_m * np.arange(1, len(y) + 1)
-    A = np.column_stack([np.ones_like(a), a])  # per coordinate: y_k = o_k + a v_k
-    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
-    o, v = coef[0], coef[1]
-    return o, v / np.linalg.norm(v)
