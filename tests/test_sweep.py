@@ -22,6 +22,20 @@ map = ["mean_spatial_error_mm", "stable_throughout"]
 """
 
 
+SCORED = """problem = "base.toml"
+[grid]
+ez_over_ex = [1, 20]
+ex_kPa = [250, 1000]
+[solver]
+formulation = "residual"
+starts = 1
+[score]
+monte_carlo = 3
+[output]
+map = ["worst_declared_mm", "monte_carlo_p95_mm", "max_twist_any_deg"]
+"""
+
+
 def write(tmp_path, sweep=SWEEP):
     (tmp_path / "base.toml").write_text(BASE)
     path = tmp_path / "sweep.toml"
@@ -56,6 +70,13 @@ def test_small_sweep_on_local_cluster(tmp_path):
     (lambda s: s + "colour = 1\n", "output.colour"),
     (lambda s: s.replace("[grid]", "grid_points = 3\n[grid]"), "grid_points"),
     (lambda s: "[grid\n", None),
+    # the bending-modulus axis and the scored points
+    (lambda s: SCORED.replace("ex_kPa = [250, 1000]", "ex_kPa = [250, 1000]\nmax_field_mT = [25]"), "grid.ex_kPa"),
+    (lambda s: SCORED.replace("ex_kPa = [250, 1000]", "ex_kPa = [0, 1000]"), "grid.ex_kPa[0]"),
+    (lambda s: SCORED.replace("starts = 1", "starts = 1\nrobust = true"), "solver.robust"),
+    (lambda s: SCORED.replace("starts = 1", 'starts = 1\nrobust = "yes"'), "solver.robust"),
+    (lambda s: SCORED.replace("[score]\nmonte_carlo = 3\n", ""), "output.map"),
+    (lambda s: SCORED.replace("monte_carlo = 3", "monte_carlo = -1"), "score.monte_carlo"),
 ])
 def test_bad_sweep_file_exits_2_with_one_line(tmp_path, capsys, edit, key):
     path = write(tmp_path, edit(SWEEP))
@@ -98,3 +119,21 @@ def test_foreign_output_folder_refused_before_the_cluster_starts(tmp_path, capsy
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "notes.txt" in err[0], err
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_bending_modulus_axis_and_scored_points(tmp_path):
+    """Ex as the second axis, every point judged under the rig's errors: the moduli are
+    the grid's, and the scores are the robustness report's own numbers for that design."""
+    out = tmp_path / "out"
+    assert main(["sweep", str(write(tmp_path, SCORED)), "-o", str(out), "--workers", "1"]) == 0
+    rows = list(csv.DictReader((out / "sweep.csv").open()))
+    assert [(float(r["ez_over_ex"]), float(r["Ex_kPa"])) for r in rows] == [(1, 250), (1, 1000), (20, 250),
+                                                                          (20, 1000)]
+    for r in rows:
+        assert float(r["Ez_kPa"]) == pytest.approx(float(r["ez_over_ex"]) * float(r["Ex_kPa"]))
+        # the worst declared scenario includes the nominal rig, so it is never below the nominal error
+        assert float(r["worst_declared_mm"]) >= float(r["mean_spatial_error_mm"]) - 1e-9
+        assert float(r["monte_carlo_p95_mm"]) >= 0 and r["worst_declared_label"]
+        assert float(r["max_twist_any_deg"]) >= float(r["max_twist_deg"]) - 1e-9
+        assert r["robust_design"] == "False"
+    assert (out / "heatmap.png").read_bytes().startswith(b"\x89PNG")
