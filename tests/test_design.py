@@ -74,7 +74,8 @@ def test_unit_directions_jacobian_matches_finite_differences(tmp_path, profile):
 
 CONDITIONS = [RigCondition(), RigCondition(label="errors", field_offset_T=(2e-4, -5e-4, 1e-4), gain=1.05,
                                            misalignment_rad=(0.03, -0.02), stiffness_scale=0.9),
-              RigCondition(label="advance first", advance_first=True)]
+              RigCondition(label="advance first", advance_first=True),
+              RigCondition(label="base pose", base_offset_m=(1e-3, 0.0, -5e-4), base_rotation_rad=(0.01, 0.05, 0.0))]
 
 
 @pytest.mark.parametrize("field", ["steps", "rows"])

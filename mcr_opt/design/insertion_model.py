@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import model
-from ..rig_errors import NOMINAL
+from ..rig_errors import NOMINAL, base_pose_matrix
 from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
 from .eigen import eigen_directional
@@ -158,7 +158,7 @@ class InsertionModel:
     def _jacobians(self, ev: ConditionEval, u, du_dp, cond):
         pr, robot = self.problem, self.problem.robot
         S, n_total, n_theta = self.S, self.n_total, self.n_theta
-        R0 = pr.base_rotation
+        R0 = pr.base_rotation @ base_pose_matrix(cond.base_rotation_rad)  # where the robot really sits
         seg = robot.link_length_m / S
         m_mag = robot.link_moment_Am2 / S
         A = cond.field_matrix

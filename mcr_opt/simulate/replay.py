@@ -315,7 +315,8 @@ class Replayer:
 
     def __init__(self, design: ChainDesign, segments_per_link: int = 10, start_inserted_m: float = 0.0,
                  perturbation_rad: float = 0.0, condition: RigCondition | None = None):
-        self.condition = condition or NOMINAL
+        # a base pose moves the robot (the path and the tracker stay): applied here, once
+        design, self.condition = (condition or NOMINAL).placed(design)
         self.k_bar = design.k_bar  # eigenvalues stay in units of the design's own k_bar
         if self.condition.stiffness_scale != 1.0:
             design = dc_replace(design, joint_stiffness=design.joint_stiffness * self.condition.stiffness_scale)
