@@ -1,4 +1,5 @@
-"""Design formulations: exact Jacobians, known answers, determinism, named problems end to end."""
+"""Formulations end to end: they improve on their start, robust designs, the registry's errors,
+the named problems solved by the command, the robust objectives."""
 
 import json
 from dataclasses import replace
@@ -8,154 +9,22 @@ import numpy as np
 import pytest
 
 from mcr_opt.cli import main
-from mcr_opt.design.fields import Rows, Steps
 from mcr_opt.design.formulations import formulation_for, settle
 from mcr_opt.design.insertion import InsertionFormulation
-from mcr_opt.design.insertion_model import InsertionModel
-from mcr_opt.design.magnetization import profile_for
 from mcr_opt.design.multistart import multistart
-from mcr_opt.design.residual import ResidualNLP, step_diagnostics
 from mcr_opt.problem_files import load_problem
 from mcr_opt.rig_errors import RigCondition
-from problem_text import braided_problem
+from design_problems import small, small_text
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PROBLEMS = sorted((ROOT / "problems").glob("*.toml"))
-
-
-def _small_text(profile, formulation, starts, field="steps"):
-    return braided_problem("small", [(0, 0, 0), (0, 40, 0)], increment_mm=5,
-                           tail=f'[magnetization]\nprofile = "{profile}"\n[field]\nparametrization = "{field}"\n'
-                                f'[solver]\nformulation = "{formulation}"\nstarts = {starts}\n')
-
-
-JACOBIAN_RTOL = 2e-4  # central differences of a replay (equilibria solved to 1e-10 torque)
-
-
-def _small(tmp_path, profile="free", formulation="insertion", starts=2, field="steps"):
-    path = tmp_path / f"{profile}_{formulation}_{field}.toml"
-    path.write_text(_small_text(profile, formulation, starts, field))
-    return settle(load_problem(path))
-
-
-def test_steps_fields_interpolate_from_zero_between_design_steps(tmp_path):
-    """The schedule of ``steps``: zero field at zero insertion, the design-step field at
-    every whole-link row, linear in between (the rig's schedule, docs/file-formats.md)."""
-    problem = _small(tmp_path)
-    fields = Steps(problem)
-    b = np.array([0.1, -0.2, 0.3, 0.5, 0.4, -0.6])
-    rows = fields.row_fields(b)
-    S = problem.segments_per_link  # 2 rows per link
-    B1, B2 = problem.max_field_T * b[:3], problem.max_field_T * b[3:]
-    np.testing.assert_allclose(rows[S - 1], B1)
-    np.testing.assert_allclose(rows[2 * S - 1], B2)
-    np.testing.assert_allclose(rows[0], 0.5 * B1)  # halfway from zero field
-    np.testing.assert_allclose(rows[S], 0.5 * (B1 + B2))
-    change = (fields.change_matrix() @ b + fields.change_offset()).reshape(-1, 3)
-    np.testing.assert_allclose(change, np.diff(np.vstack([np.zeros(3), rows]), axis=0))
-    np.testing.assert_allclose(fields.from_row_fields(rows), b)
-    free = Rows(problem)
-    np.testing.assert_allclose(free.row_fields(free.from_row_fields(rows)), rows)
-
-
-@pytest.mark.parametrize("profile", ["free", "planar"])
-def test_unit_directions_jacobian_matches_finite_differences(tmp_path, profile):
-    prof = profile_for(_small(tmp_path, profile))
-    p = np.random.default_rng(2).normal(size=prof.n_vars)
-    u, J = prof.unit_directions(p)
-    assert np.allclose(np.linalg.norm(u, axis=1), 1.0)
-    h = 1e-7
-    for k in range(prof.n_vars):
-        d = np.zeros_like(p)
-        d[k] = h
-        fd = (prof.unit_directions(p + d)[0] - prof.unit_directions(p - d)[0]) / (2 * h)
-        np.testing.assert_allclose(J[:, :, k], fd, atol=1e-7)
-
-
-CONDITIONS = [RigCondition(), RigCondition(label="errors", field_offset_T=(2e-4, -5e-4, 1e-4), gain=1.05,
-                                           misalignment_rad=(0.03, -0.02), stiffness_scale=0.9),
-              RigCondition(label="advance first", advance_first=True),
-              RigCondition(label="base pose", base_offset_m=(1e-3, 0.0, -5e-4), base_rotation_rad=(0.01, 0.05, 0.0))]
-
-
-@pytest.mark.parametrize("field", ["steps", "rows"])
-@pytest.mark.parametrize("profile", ["free", "planar"])
-def test_insertion_model_jacobians_match_finite_differences(tmp_path, profile, field):
-    """Residuals, row eigenvalues and row jumps: implicit-function derivatives against
-    central differences of the replay itself, under nominal and erring rigs."""
-    problem = _small(tmp_path, profile, field=field)
-    prof = profile_for(problem)
-    fields = Steps(problem) if field == "steps" else Rows(problem)
-    model = InsertionModel(problem, prof, fields, CONDITIONS, margin=10.0)  # every eigenvalue active
-    rng = np.random.default_rng(3)
-    dirs = rng.normal(size=(2, 3))
-    if profile == "planar":
-        dirs[:, 1] = 0
-    rows = np.tile([6e-3, 1e-3, 3e-3], (fields.rows, 1)) + 1e-3 * rng.normal(size=(fields.rows, 3))
-    theta = np.concatenate([prof.from_directions(dirs), fields.from_row_fields(rows)])
-    h = 1e-6
-    for s in range(len(CONDITIONS)):
-        ev = model.evaluate(theta, s, jacobian=True)
-        assert ev.replay.stable_throughout
-        for name in ("residuals", "eig", "jump"):
-            J = getattr(ev, "J_" + name)
-            J_fd = np.zeros_like(J)
-            for j in range(len(theta)):
-                d = np.zeros_like(theta)
-                d[j] = h
-                plus = getattr(model._evaluate(theta + d, CONDITIONS[s], False), name)
-                minus = getattr(model._evaluate(theta - d, CONDITIONS[s], False), name)
-                J_fd[:, j] = (plus - minus) / (2 * h)
-            scale = max(np.max(np.abs(J_fd)), 1e-12)
-            assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale, (name, CONDITIONS[s].label)
-
-
-def test_residual_reaches_exact_equilibrium_when_one_exists(tmp_path):
-    """Two links with free magnetization and a free field per step: Eq. 2 can be met
-    exactly (6 equations at step 2, 3 at step 1, 12 unknowns), so the optimum is 0."""
-    problem = _small(tmp_path, "free", "residual")
-    nlp = ResidualNLP(problem)
-    rng = np.random.default_rng(0)
-    best = min((nlp.solve(nlp.start(rng.random(nlp.sample_dim))) for _ in range(4)), key=lambda d: d[2])
-    p, b, objective = best[:3]
-    assert objective < 1e-12
-    directions = nlp.profile.directions_array(p)
-    step_fields = nlp.fields.row_fields(b)[problem.segments_per_link - 1::problem.segments_per_link]
-    k = problem.robot.mean_bending_stiffness
-    for step in step_diagnostics(problem, directions, step_fields):
-        assert np.max(step["residual_Nm"]) < 1e-6 * k
-    assert np.allclose(np.linalg.norm(directions, axis=1), 1.0)
-    assert np.all(np.abs(step_fields) <= problem.max_field_T + 1e-12)
-
-
-def test_stability_margin_makes_design_steps_stable():
-    problem = settle(load_problem(ROOT / "problems" / "bile_duct.toml"))
-    nlp = ResidualNLP(problem, stability_margin=0.05)
-    rng = np.random.default_rng(1)
-    p, b, _, success, *_ = nlp.solve(nlp.start(rng.random(nlp.sample_dim)))
-    S = problem.segments_per_link
-    eigs = [s["min_hessian_eig"] for s in step_diagnostics(
-        problem, nlp.profile.directions_array(p), nlp.fields.row_fields(b)[S - 1::S])]
-    assert success
-    assert min(eigs) > 0.05 - 1e-6
-
-
-def test_same_seed_same_answer_any_worker_count(tmp_path):
-    problem = _small(tmp_path, "free", "residual", starts=4)
-    a, ra, _ = multistart(replace(problem, workers=1), progress=False)
-    b, rb, _ = multistart(replace(problem, workers=2), progress=False)
-    assert a.index == b.index
-    np.testing.assert_array_equal(a.directions, b.directions)
-    assert [r.design.objective for r in ra] == [r.design.objective for r in rb]
-    c, _, _ = multistart(replace(problem, seed=7, workers=1), progress=False)
-    assert not np.array_equal(a.directions, c.directions)
 
 
 @pytest.mark.parametrize("formulation", ["insertion", "least_squares"])
 def test_insertion_design_improves_on_its_start(tmp_path, formulation):
     """The whole-insertion design ends no worse (replayed) than the stage-1 design it
     starts from, stays within the coil limit and keeps the field change per row."""
-    problem = replace(_small(tmp_path, "free", formulation, starts=1), workers=1, max_evaluations=20)
+    problem = replace(small(tmp_path, "free", formulation, starts=1), workers=1, max_evaluations=20)
     form = formulation_for(problem)
     start = form.start(np.random.default_rng(0).random(form.sample_dim))
     p, b, *_ = form.stage1.solve(start)
@@ -178,7 +47,7 @@ def test_insertion_design_improves_on_its_start(tmp_path, formulation):
 def test_robust_design_is_no_worse_than_nominal_in_its_worst_condition(tmp_path):
     """The active-scenario stage never trades a better worst case away, and says which
     conditions it carried in the NLP."""
-    text = _small_text("free", "insertion", 1) + "[robust]\nstray_field_mT = 1.0\nstiffness = 0.2\n"
+    text = small_text("free", "insertion", 1) + "[robust]\nstray_field_mT = 1.0\nstiffness = 0.2\n"
     path = tmp_path / "robust.toml"
     path.write_text(text)
     problem = replace(settle(load_problem(path)), workers=1, max_evaluations=15)
@@ -195,8 +64,8 @@ def test_robust_design_is_no_worse_than_nominal_in_its_worst_condition(tmp_path)
 
 
 def test_unknown_formulation_or_field_parametrization_exits_2_naming_the_key(tmp_path, capsys):
-    for text, key in ((_small_text("free", "genetic", 1), "solver.formulation"),
-                      (_small_text("free", "insertion", 1, field="knots"), "field.parametrization")):
+    for text, key in ((small_text("free", "genetic", 1), "solver.formulation"),
+                      (small_text("free", "insertion", 1, field="knots"), "field.parametrization")):
         path = tmp_path / "bad.toml"
         path.write_text(text)
         assert main(["solve", str(path), "-o", str(tmp_path / "out"), "--no-progress"]) == 2

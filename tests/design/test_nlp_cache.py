@@ -12,7 +12,7 @@ from mcr_opt.design.formulations import settle
 from mcr_opt.design.residual import ResidualNLP
 from mcr_opt.problem_files import load_problem
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(autouse=True)
