@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import Section, check_array, check_number, read_json, read_toml
 from . import drivers  # noqa: F401 - registers the lab drivers by name
+from . import camera_tracker  # noqa: F401 - registers the "camera" tracker by name
 from .coil import CoilModel, read_coil_file, read_coil_table
 from .drive import PolarityRelay
 from .protocols import Inserter, Supply, Tracker, format_current, protocol_class

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from .simulator import ScpiSupplySim
+from .scpi_sim import ScpiSupplySim
 
 # Below this share of the rating a polarity relay may switch (docs/rig.md).
 SWITCH_FRACTION = 0.01

@@ -266,6 +266,3 @@ class PointsV1Tracker(Tracker):
 
         return np.array(pts, dtype=float).reshape(-1, 3), None
 
-
-# The camera tracker lives in its own file; importing it registers "camera".
-from . import camera_tracker  # noqa: E402,F401
