@@ -30,6 +30,8 @@ from mcr_opt.rig_errors import RigCondition
 from mcr_opt.simulate.replay import ChainDesign, path_errors
 from mcr_opt.solution import load_solution
 
+from common import recorded_path
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = [
     RigCondition(label="nominal"),
@@ -138,7 +140,7 @@ def main_(argv=None):
                     figure(name, runs, ROOT / "docs" / "figures" / f"closed_loop_{name}{args.tag}.png")
                 table.append(row)
             results["designs"][name] = table
-    results["solutions"] = {n: str(Path(args.solutions) / n / "solution.json") for n in args.designs}
+    results["solutions"] = {n: recorded_path(Path(args.solutions) / n / "solution.json", "FOLDER") for n in args.designs}
     out = ROOT / "benchmarks" / "results" / f"closed_loop_table{args.tag}.json"
     out.write_text(json.dumps(results, indent=1))
     print(f"wrote {out}")

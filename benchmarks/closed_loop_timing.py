@@ -33,6 +33,8 @@ from mcr_opt.rig_errors import RigCondition
 from mcr_opt.simulate.replay import ChainDesign, path_errors
 from mcr_opt.solution import load_solution
 
+from common import recorded_path
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -73,7 +75,7 @@ def main_(argv=None):
                 by_n.setdefault(len(e["measured_points_mm"] or []) // 10, []).append(cl["compute_s"])
     c = np.array(compute) * 1e3
     result = {
-        "solution": args.solution, "rate_hz": args.rate_hz, "rows": len(c), "repeats": args.repeats,
+        "solution": recorded_path(args.solution, "FOLDER"), "rate_hz": args.rate_hz, "rows": len(c), "repeats": args.repeats,
         "median_ms": float(np.median(c)), "p99_ms": float(np.percentile(c, 99)), "max_ms": float(c.max()),
         "mean_ms": float(c.mean()), "late_rows": int(late),
         "median_ms_by_inserted_links": {str(k): float(np.median(v) * 1e3) for k, v in sorted(by_n.items())},

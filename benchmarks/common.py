@@ -9,6 +9,18 @@ import sys
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parent / "results"
+ROOT = RESULTS.parents[1]
+
+
+def recorded_path(path, folder: str = "OUT") -> str:
+    """A path as a results file records it: relative to the repository where it lies inside
+    it, else as ``FOLDER/<last two parts>`` (the folder the user named, which another
+    machine does not have), so that no results file holds this machine's paths."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(ROOT))
+    except ValueError:
+        return "/".join([folder, *p.parts[-2:]])
 
 
 def machine() -> dict:

@@ -31,7 +31,7 @@ from mcr_opt.design import multistart as ms
 from mcr_opt.design.formulations import FORMULATIONS, settle
 from mcr_opt.problem_files import load_problem
 
-from common import write_result
+from common import recorded_path, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,7 +93,7 @@ def main() -> None:
     ceiling.append(capacity())
     med = {w: statistics.median(t) for w, t in times.items()}
     shutil.rmtree(cache, ignore_errors=True)
-    out = {"problem": args.problem, "formulation": args.formulation, "starts": args.starts,
+    out = {"problem": recorded_path(args.problem), "formulation": args.formulation, "starts": args.starts,
            "nlp_cache": args.nlp_cache, "robust": None,
            "cpu_count": os.cpu_count(), "seconds": times, "median_s": med,
            "start_seconds_sum": per_start, "two_process_ceiling": ceiling, "speedup": med[1] / med[2],

@@ -3,7 +3,7 @@ parametrization, each solved by the real ``mcr-opt solve`` command, then judged 
 robustness report (the default rig errors, 200 seeded Monte-Carlo draws).
 
     python benchmarks/named_problems.py [--problems bile_duct ...] [--variants default rows ...]
-                                        [--out /tmp/named] [--draws 200]
+                                        [--out OUT] [--draws 200]
 
 Writes benchmarks/results/named_problems.json (one record per problem and variant: the
 command, nominal replay error, worst step, stability, twist, solve time, worst scenario,
@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import write_result  # noqa: E402
+from common import recorded_path, write_result  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_FILE = ROOT / "benchmarks" / "results" / "named_problems.json"
@@ -59,7 +59,8 @@ def record(problem: str, variant: str, out: Path, draws: int) -> dict:
     scen = [s for s in rb["scenarios"] if s.get("declared", True)]
     worst = max(scen, key=lambda s: s["mean_spatial_error_mm"])
     mc = rb.get("monte_carlo") or {}
-    return {"problem": problem, "variant": variant, "command": " ".join(cmd),
+    shown = [*cmd[:4], recorded_path(folder), *cmd[5:]]  # the output folder as a placeholder
+    return {"problem": problem, "variant": variant, "command": " ".join(shown),
             "formulation": sol["formulation"], "design": {k: v for k, v in sol.get("design", {}).items()
                                                            if k in ("solver", "field_parametrization")},
             "robust_design": bool(sol.get("design", {}).get("robust")),
@@ -92,7 +93,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problems", nargs="+", default=PROBLEMS)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    ap.add_argument("--out", type=Path, default=Path("/tmp/named_problems"))
+    ap.add_argument("--out", type=Path, default=Path("out/named_problems"))
     ap.add_argument("--draws", type=int, default=200)
     args = ap.parse_args()
     load = os.getloadavg()

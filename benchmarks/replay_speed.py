@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 import mcr_opt  # noqa: F401  (OPENBLAS_NUM_THREADS=1, also inherited by the subprocesses)
-from common import write_result
+from common import recorded_path, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG_SECONDS = 50 / 2.0  # 50 rows at 2 Hz
@@ -171,7 +171,7 @@ def summary(runs: list[dict]) -> dict:
         "replay_speedup": RIG_SECONDS / med["wall"],
         "replay_cpu_s": [r["cpu"] for r in runs], "replay_cpu_median_s": med["cpu"],
         "mean_spatial_error_mm": runs[0]["error"], "sim_mean_spatial_error_mm": runs[0]["sim_error"],
-        "package": runs[0]["file"], "hessian_path": runs[0]["path"],
+        "package": recorded_path(runs[0]["file"], "DIR"), "hessian_path": runs[0]["path"],
     }
 
 

@@ -33,6 +33,8 @@ from mcr_opt.rig_errors import RigCondition
 from mcr_opt.simulate.replay import ChainDesign
 from mcr_opt.solution import load_solution
 
+from common import recorded_path
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -120,7 +122,7 @@ def main_(argv=None):
                   f"closed {r.get('closed_loop_rows', '-')} open {r.get('open_loop_rows', '-')}  "
                   f"safe {r['coils_safe']}  json {r['log_valid_json']}  max step {r['max_correction_change_mT']:.3f} mT"
                   f"\n    {r['reason'][:160]}", flush=True)
-    result = {"solution": args.solution, "from_row": args.from_row, "rate_hz": args.rate_hz,
+    result = {"solution": recorded_path(args.solution, "FOLDER"), "from_row": args.from_row, "rate_hz": args.rate_hz,
               "plant": "0.5 mT stray y + 10 % stiffer", "python": sys.version.split()[0], "runs": out}
     path = ROOT / "benchmarks" / "results" / "tracker_faults.json"
     path.write_text(json.dumps(result, indent=1))

@@ -10,7 +10,7 @@ and scored by
   points and then over the rows (what the body does between design steps);
 - stability throughout, and the solve time.
 
-    python benchmarks/unseen_paths.py [--problems s_curve_5 ...] [--out /tmp/unseen] [-- EXTRA SOLVE FLAGS]
+    python benchmarks/unseen_paths.py [--problems s_curve_5 ...] [--out OUT] [-- EXTRA SOLVE FLAGS]
 
 Writes benchmarks/results/unseen_paths.json and prints a markdown table.
 """
@@ -81,7 +81,7 @@ def run(name: str, out: Path, extra: list[str]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problems", nargs="*", default=sorted(p.stem for p in UNSEEN.glob("*.toml")))
-    ap.add_argument("--out", default="/tmp/mcr-opt-unseen")
+    ap.add_argument("--out", default="out/unseen")
     ap.add_argument("extra", nargs="*", help="flags passed on to mcr-opt solve (after --)")
     args = ap.parse_args()
     load = os.getloadavg()

@@ -52,10 +52,10 @@ TIKHONOV = 1e-3
 # zigzag, the dual infeasibility stalls); at 0.1 the gauge is about as stiff as the
 # design's other directions.
 GAUGE_WEIGHT = 0.1
-ROBUST_ROUNDS = 3  # active-scenario rounds of a robust design
-ACTIVE_FIRST = 3  # worst conditions added to nominal in the first round
-ACTIVE_MORE = 2  # added in later rounds (those worse than the NLP's worst)
-ROBUST_MAX_ITER = 15  # IPOPT iterations per round (from a good nominal design)
+ROBUST_PASSES = 3  # active-scenario passes of a robust design
+ACTIVE_FIRST = 3  # worst conditions added to nominal in the first pass
+ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
+ROBUST_MAX_ITER = 15  # IPOPT iterations per pass (from a good nominal design)
 # From a start near a design (stage 1's) a small, monotone barrier: the adaptive strategy
 # raised it to ~2 on starts whose replay snaps, and the path cost (a few mm^2) then
 # drowned in the barrier terms (measured: 2 more of 8 bile-duct starts converge).
@@ -267,7 +267,7 @@ class InsertionFormulation(TwoStageFormulation):
     min-max): the NLP holds nominal plus the conditions whose replay is worst at the
     current design; after each solve every declared condition is replayed, and any
     that is now worse than the NLP's worst joins the NLP, until none does (at most
-    ``ROBUST_ROUNDS`` rounds). At the end the declared conditions left out of the NLP are
+    ``ROBUST_PASSES`` passes). At the end the declared conditions left out of the NLP are
     certified by replay to be no worse than those in it, so the design solves the
     problem over *all* conditions at a fraction of the cost of carrying them all.
     """
@@ -307,15 +307,15 @@ class InsertionFormulation(TwoStageFormulation):
         return self._result(theta, f, ok, iters, status)
 
     def robustify(self, result: DesignResult) -> DesignResult:
-        """Stage 3: the active-scenario rounds from a nominal design."""
+        """Stage 3: the active-scenario passes from a nominal design."""
         if len(self.conditions) == 1:
             return result
         theta, f, ok, iters = result.variables, result.objective, result.converged, result.iterations
         status = result.status
         active = (0,)
-        rounds = []
+        passes = []
         errors = self.condition_errors(theta)
-        for _ in range(ROBUST_ROUNDS):
+        for _ in range(ROBUST_PASSES):
             worst_in = max(errors[list(active)])
             outside = [int(i) for i in np.argsort(-errors) if int(i) not in active and errors[i] >= worst_in - 1e-9]
             if not outside and len(active) > 1:
@@ -327,11 +327,11 @@ class InsertionFormulation(TwoStageFormulation):
             theta_new, f_new, ok_new, it, status_new = nlp.solve(theta)
             iters += it
             errors_new = self.condition_errors(theta_new)
-            rounds.append({"active": [self.conditions[i].label for i in active], "iterations": it,
+            passes.append({"active": [self.conditions[i].label for i in active], "iterations": it,
                            "worst_mm": float(np.max(errors_new))})
             if self._value(errors_new) <= self._value(errors):  # never trade a better design away
                 theta, f, errors, ok, status = theta_new, f_new, errors_new, ok_new, status_new
-        info = {"rounds": rounds, "condition_errors_mm": [float(e) for e in errors],
+        info = {"passes": passes, "condition_errors_mm": [float(e) for e in errors],
                 "active": [self.conditions[i].label for i in active]}
         return self._result(theta, f, ok, iters, status, info)
 
