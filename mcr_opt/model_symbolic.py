@@ -95,16 +95,12 @@ def symbolic_generators(q, m_body, B):
     return ca.vertcat(*a_rows), ca.vertcat(*b_rows)
 
 
-def symbolic_pivots(a, b, k, mu, eps: float = 0.0):
+def symbolic_pivots(a, b, k, mu):
     """The LDL^T pivots of H - mu I as CasADi expressions: the O(n) recursion of
     :func:`mcr_opt.model.ldl_pivots` (a 4x4 state carried from the base).
 
-    The recursion divides by each pivot, so as constraints its later pivots have poles
-    where an earlier one crosses zero, and a solver started at an unstable design would
-    have to cross them. With ``eps`` > 0 the division is regularised, 1/D ->
-    D / (D^2 + eps^2): smooth everywhere, the same inertia wherever every |D| >> eps, and
-    within (eps/D)^2 of the exact pivots there (so a constraint D >= 10 eps holds the
-    exact pivots to 1 %).
+    The recursion divides by each pivot, so its later pivots have poles where an earlier
+    one crosses zero: as NLP constraints use :func:`lifted_pivot_residuals` instead.
     """
     P = ca.SX.zeros(4, 4)
     D = []
@@ -113,18 +109,17 @@ def symbolic_pivots(a, b, k, mu, eps: float = 0.0):
         Pa = P @ ae
         d = k[e] - mu + ca.dot(ae, be) - ca.dot(ae, Pa)
         r = be - Pa
-        P = P + (r @ r.T) * (1 / d if eps == 0 else d / (d * d + eps * eps))
+        P = P + (r @ r.T) / d
         D.append(d)
     return ca.vertcat(*D)
 
 
 @lru_cache(maxsize=None)
-def pivot_function(n: int, eps: float = 0.0) -> ca.Function:
-    """pivots(q, m, k, B, mu) -> the n*3 LDL^T pivots of the energy Hessian minus mu I
-    (regularised by ``eps``, see :func:`symbolic_pivots`)."""
+def pivot_function(n: int) -> ca.Function:
+    """pivots(q, m, k, B, mu) -> the n*3 LDL^T pivots of the energy Hessian minus mu I."""
     q, m, k, B, mu = _pivot_args(n)
     a, b = symbolic_generators(q, m, B)
-    return ca.Function("pivots", [q, m, k, B, mu], [symbolic_pivots(a, b, k, mu, eps)],
+    return ca.Function("pivots", [q, m, k, B, mu], [symbolic_pivots(a, b, k, mu)],
                        ["q", "m", "k", "B", "mu"], ["D"])
 
 

@@ -185,7 +185,8 @@ class InsertionModel:
                 dB_dtheta[:, self.n_p:] = R0.T @ A @ self.fields.T[3 * (r - 1):3 * r]
             axes, rots = model.elementary_frames(q)
             _, _, H = chain.derivatives(q, k, m, B_base)  # structured O(n) where the kernel is there
-            rhs = _gradient_sensitivity(axes, rots, m, B_base, dm_dtheta, dB_dtheta)
+            M = model._moment_terms(q, m, B_base, frames=(axes, rots))[1]
+            rhs = _gradient_sensitivity(axes, rots, M, B_base, dm_dtheta, dB_dtheta)
             dq = -np.column_stack([H.solve(rhs[:, c]) for c in range(n_theta)]) if n_theta else rhs
             points = model.points_from_rotations(rots, seg)
             for col, world, w in targets:
@@ -215,16 +216,15 @@ class InsertionModel:
         return grad / self.k_bar
 
 
-def _gradient_sensitivity(axes, rots, m_body, B, dm_dtheta, dB_dtheta) -> np.ndarray:
-    """d g / d theta at fixed joint angles (3n, n_theta), for g = dU/dq, in O(n n_theta).
+def _gradient_sensitivity(axes, rots, M, B, dm_dtheta, dB_dtheta) -> np.ndarray:
+    """d g / d theta at fixed joint angles (3n, n_theta), for g = dU/dq, in O(n n_theta);
+    ``M`` the distal moment sums per elementary joint (``model._moment_terms``).
 
     The magnetic torque about elementary axis w_e is tau_e = (B x w_e) . sum_{i >= seg(e)} R_i m_i
     = B . (w_e x M_e), so with W_i = R_i dm_i/dtheta summed from the tip,
     d tau_e = (B x w_e) . S_seg(e) + (w_e x M_e) . dB, and dg = -d tau.
     """
     n = len(rots)
-    m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body).reshape(-1, 3))
-    M = np.repeat(np.cumsum(m_world[::-1], axis=0)[::-1], 3, axis=0)
     W = np.einsum("nij,njt->nit", rots, dm_dtheta.reshape(n, 3, -1))
     suffix = np.repeat(np.cumsum(W[::-1], axis=0)[::-1], 3, axis=0)  # (3n, 3, n_theta)
     bw = model._cross(B, axes)

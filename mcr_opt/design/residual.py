@@ -8,10 +8,11 @@ The rows between design steps follow the linear interpolation of the schedule.
 
 With ``stability_margin`` set, each design step also requires the energy Hessian's
 smallest eigenvalue to be at least margin * k_bar (k_bar the mean bending joint stiffness,
-the zero-field eigenvalue of the link chain), as 3t smooth inequalities: every LDL^T
-pivot of H - margin k_bar I is >= 0 (Sylvester's law of inertia; the O(n) recursion of
-:func:`mcr_opt.model_symbolic.symbolic_pivots`, no factor variables). That is the start
-of the ``insertion`` formulation.
+the zero-field eigenvalue of the link chain): every LDL^T pivot of H - margin k_bar I at
+least ``PIVOT_FLOOR`` (Sylvester's law of inertia), the O(n) pivot recursion carried as
+lifted unknowns and polynomial equalities
+(:func:`mcr_opt.model_symbolic.lifted_pivot_residuals`; no factor variables). That is the
+start of the ``insertion`` formulation.
 It only asks that the desired shapes be (stable) equilibria; whether the rig's 1 mm rows
 get from one to the next on that branch is what ``insertion`` adds.
 """
@@ -150,9 +151,8 @@ class ResidualNLP:
         values there: every constraint then holds at the start."""
         x = x0.copy()
         n_p = self.profile.n_vars
-        if n_p:  # the unit constraints hold at the start too
-            u = self.profile.directions_array(x[:n_p])
-            x[:n_p] = self.profile.from_directions(u / np.linalg.norm(u, axis=1, keepdims=True))
+        if n_p:  # the unit constraints hold at the start too (from_directions normalises)
+            x[:n_p] = self.profile.from_directions(self.profile.directions_array(x[:n_p]))
         for _ in range(30):
             recursions = self._recursions(x)
             if min(D.min() for D, _, _ in recursions) >= START_PIVOT:
@@ -197,9 +197,8 @@ class ResidualFormulation(Formulation):
         return DesignResult(self.profile.directions_array(p), self.fields.schedule(b), ok, status, f, iters)
 
 
-def step_diagnostics(problem, directions, step_fields_T, mu: float = 0.0):
-    """Per design step: |lambda| per joint [N m], min Hessian eigenvalue / k_bar, and the
-    LDL^T pivots of H / k_bar - mu I."""
+def step_diagnostics(problem, directions, step_fields_T):
+    """Per design step: |lambda| per joint [N m] and min Hessian eigenvalue / k_bar."""
     robot = problem.robot
     n = robot.n_links
     m_all = robot.link_moment_Am2 * np.asarray(directions).reshape(-1, 3)
@@ -213,7 +212,5 @@ def step_diagnostics(problem, directions, step_fields_T, mu: float = 0.0):
         out.append({"inserted_links": t, "field_T": np.asarray(B),
                     "joint_angles_desired_rad": q,
                     "residual_Nm": np.linalg.norm(lam, axis=1),
-                    "min_hessian_eig": float(np.linalg.eigvalsh(H)[0]) / robot.mean_bending_stiffness,
-                    "pivots": model.ldl_pivots(*model.hessian_generators(q, k_all[n - t:], m_all[n - t:], B_base),
-                                               mu * robot.mean_bending_stiffness) / robot.mean_bending_stiffness})
+                    "min_hessian_eig": float(np.linalg.eigvalsh(H)[0]) / robot.mean_bending_stiffness})
     return out
