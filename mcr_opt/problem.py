@@ -64,9 +64,9 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import Section, check_array, check_number, read_toml
+from .design.magnetization import PROFILES
 from .robot import Robot
 
-PROFILES = ("free", "planar", "tip_driven", "fixed")
 DEFAULT_MAX_CHANGE_MT_PER_ROW = 2.0
 
 # bounds of the lab-unit keys (see the module docstring's table)
@@ -224,20 +224,11 @@ def _base_frame(top: Section) -> dict:
 
 
 def _magnetization(top: Section, robot: Robot) -> dict:
-    """[magnetization]: the profile, and for "fixed" the body-frame direction per link."""
+    """[magnetization]: the profile, and the keys that profile reads (design/magnetization.py)."""
     sec = top.sub("magnetization")
     profile = sec.string("profile", "free", choices=PROFILES)
-    directions = None
-    if profile == "fixed":
-        directions = sec.array("directions", (robot.n_links, 3), required=True, min=-1e6, max=1e6)
-        norms = np.linalg.norm(directions, axis=1)
-        nonzero = norms > 1e-12
-        if not np.any(nonzero):
-            raise sec.error("directions", "at least one link must be magnetized")
-        directions = directions.copy()
-        directions[nonzero] /= norms[nonzero, None]
-    elif sec.has("directions"):
-        raise sec.error("directions", 'only allowed with profile = "fixed"')
+    # Each profile reads its own keys (the fixed profile its body-frame directions).
+    directions = PROFILES[profile].read_directions(sec, robot.n_links)
     sec.finish()
     return {"profile": profile, "fixed_directions": directions}
 

@@ -77,14 +77,66 @@ class LoadedSolution:
     schedule: list
 
 
+@dataclass(frozen=True)
+class Schedule:
+    """A solution's schedule as the rig and the replay read it, checked."""
+
+    n_links: int
+    link_length_m: float
+    increment_m: float  # the problem's rig increment (1 mm for a file without the key)
+    rows: list  # [(insertion_m, field_T (3,))]
+
+    @property
+    def robot_length_m(self) -> float:
+        return self.n_links * self.link_length_m
+
+
+# Slack of a nanometre for the floating-point sums that built a schedule.
+_EPS_M = 1e-9
+
+
+def read_schedule_doc(doc: dict, path) -> Schedule:
+    """The ``robot`` extent, ``insertion.increment_m`` and ``schedule`` of a solution
+    document, every value checked (InputError naming the key). The one reader of the
+    schedule: :func:`load_solution` and the rig's checks (rig/config.py) both use it."""
+    robot = doc.get("robot")
+    if not isinstance(robot, dict):
+        raise InputError(path, "robot", "is required (n_links and link_length_m bound the insertion)")
+    n = check_number(robot.get("n_links"), path, "robot.n_links", integer=True, min=1)
+    l = check_number(robot.get("link_length_m"), path, "robot.link_length_m", min=0, min_exclusive=True)
+    increment = 1e-3
+    ins = doc.get("insertion")
+    if ins is not None:
+        if not isinstance(ins, dict):
+            raise InputError(path, "insertion", "must be an object with increment_m")
+        if "increment_m" in ins:
+            increment = check_number(ins["increment_m"], path, "insertion.increment_m", min=0,
+                                     min_exclusive=True)
+    items = doc.get("schedule")
+    if not isinstance(items, list) or not items:
+        raise InputError(path, "schedule", "must be a non-empty list of rows")
+    rows = []
+    for r, item in enumerate(items):
+        key = f"schedule[{r}]"
+        if not isinstance(item, dict):
+            raise InputError(path, key, "must be an object with insertion_m and field_T")
+        for name in ("insertion_m", "field_T"):
+            if name not in item:
+                raise InputError(path, f"{key}.{name}", "is required")
+        insertion = check_number(item["insertion_m"], path, f"{key}.insertion_m", min=0)
+        if insertion > n * l + _EPS_M:
+            raise InputError(path, f"{key}.insertion_m",
+                             f"{insertion * 1e3:.6g} mm is beyond the robot's length {n * l * 1e3:.6g} mm "
+                             "(robot.n_links x robot.link_length_m)")
+        rows.append((insertion, check_array(item["field_T"], path, f"{key}.field_T", (3,))))
+    return Schedule(n, l, increment, rows)
+
+
 def load_solution(path) -> LoadedSolution:
     """Read a solution file; any missing or bad value raises InputError naming the key."""
     doc = read_json(path, FORMAT, VERSION)
-    robot = doc.get("robot")
-    if not isinstance(robot, dict):
-        raise InputError(path, "robot", "is required (a table)")
-    n = check_number(robot.get("n_links"), path, "robot.n_links", integer=True, min=1)
-    l = check_number(robot.get("link_length_m"), path, "robot.link_length_m", min=0, min_exclusive=True)
+    sched = read_schedule_doc(doc, path)
+    n, l, robot = sched.n_links, sched.link_length_m, doc["robot"]
     k = check_array(robot.get("joint_stiffness_Nm_per_rad"), path, "robot.joint_stiffness_Nm_per_rad", (n, 3))
     if np.any(k <= 0):
         raise InputError(path, "robot.joint_stiffness_Nm_per_rad", "must be positive")
@@ -99,14 +151,4 @@ def load_solution(path) -> LoadedSolution:
     pts = None
     if isinstance(doc.get("path"), dict) and "link_points_m" in doc["path"]:
         pts = check_array(doc["path"]["link_points_m"], path, "path.link_points_m", (n + 1, 3))
-    rows = doc.get("schedule")
-    if not isinstance(rows, list) or not rows:
-        raise InputError(path, "schedule", "must be a non-empty list of rows")
-    schedule = []
-    for i, row in enumerate(rows):
-        if not isinstance(row, dict):
-            raise InputError(path, f"schedule[{i}]", "must be a table")
-        s = check_number(row.get("insertion_m"), path, f"schedule[{i}].insertion_m", min=0, max=n * l * (1 + 1e-9))
-        B = check_array(row.get("field_T"), path, f"schedule[{i}].field_T", (3,))
-        schedule.append((s, B))
-    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule)
+    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, sched.rows)

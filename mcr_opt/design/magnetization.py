@@ -30,6 +30,7 @@ class MagnetizationProfile:
 
     name = ""
     block = 0  # variables per link (0: nothing to design)
+    takes_directions = False  # the profile reads [magnetization] directions
 
     def __init__(self, problem):
         self.n = problem.robot.n_links
@@ -37,6 +38,16 @@ class MagnetizationProfile:
         self.fixed = self._fixed_directions(problem)
         self.D = self._selection()
         self.u0 = np.zeros(3 * self.n) if self.block else self.fixed.reshape(-1)
+
+    @classmethod
+    def read_directions(cls, sec, n_links: int) -> np.ndarray | None:
+        """The profile's own keys of ``[magnetization]`` (a :class:`mcr_opt.fileio.Section`):
+        body-frame directions per link for a profile that takes them, else None (and the
+        ``directions`` key is refused)."""
+        if sec.has("directions"):
+            takers = ", ".join(f'"{c.name}"' for c in PROFILES.values() if c.takes_directions)
+            raise sec.error("directions", f"only allowed with profile = {takers}")
+        return None
 
     def _fixed_directions(self, problem) -> np.ndarray | None:
         return None
@@ -151,6 +162,18 @@ class TipDriven(MagnetizationProfile):
 
 class Fixed(MagnetizationProfile):
     name = "fixed"
+    takes_directions = True
+
+    @classmethod
+    def read_directions(cls, sec, n_links):
+        directions = sec.array("directions", (n_links, 3), required=True, min=-1e6, max=1e6)
+        norms = np.linalg.norm(directions, axis=1)
+        nonzero = norms > 1e-12
+        if not np.any(nonzero):
+            raise sec.error("directions", "at least one link must be magnetized")
+        directions = directions.copy()
+        directions[nonzero] /= norms[nonzero, None]
+        return directions
 
     def _fixed_directions(self, problem):
         return np.asarray(problem.fixed_directions, dtype=float)

@@ -17,6 +17,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import Section, check_array, check_number, read_json, read_toml
+from ..solution import FORMAT as SOLUTION_FORMAT
+from ..solution import VERSION as SOLUTION_VERSION
+from ..solution import read_schedule_doc
 from . import drivers  # noqa: F401 - registers the lab drivers by name
 from . import camera_tracker  # noqa: F401 - registers the "camera" tracker by name
 from .coil import CoilModel, read_coil_file, read_coil_table
@@ -289,29 +292,6 @@ def check_currents(currents, rig: RigConfig) -> str | None:
     return None
 
 
-def _insertion_bounds(obj: dict, file: str) -> tuple[float, float]:
-    """(robot length, problem increment) [m] that bound a schedule's insertion.
-
-    The robot's length is ``robot.n_links * robot.link_length_m`` (docs/file-formats.md: both
-    required); the increment is ``insertion.increment_m`` as ``solve`` writes it, or the
-    default of 1 mm for a solution without that (added) key.
-    """
-    robot = obj.get("robot")
-    if not isinstance(robot, dict):
-        raise InputError(file, "robot", "is required (n_links and link_length_m bound the insertion)")
-    n = check_number(robot.get("n_links"), file, "robot.n_links", integer=True, min=1)
-    l = check_number(robot.get("link_length_m"), file, "robot.link_length_m", min=0, min_exclusive=True)
-    increment = 1e-3
-    ins = obj.get("insertion")
-    if ins is not None:
-        if not isinstance(ins, dict):
-            raise InputError(file, "insertion", "must be an object with increment_m")
-        if "increment_m" in ins:
-            increment = check_number(ins["increment_m"], file, "insertion.increment_m", min=0,
-                                     min_exclusive=True)
-    return n * l, increment
-
-
 def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
     """Read a solution's ``schedule`` and check every row against the robot and the rig.
 
@@ -326,42 +306,26 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
     (per row this is ``round(steps_per_mm * increment_mm)`` whenever that is whole).
     """
     file = str(solution_path)
-    obj = read_json(solution_path, "mcr-opt/solution", 1)
-    length_m, increment_m = _insertion_bounds(obj, file)
-    schedule = obj.get("schedule")
-    if not isinstance(schedule, list) or not schedule:
-        raise InputError(file, "schedule", "must be a non-empty list of rows")
+    sched = read_schedule_doc(read_json(solution_path, SOLUTION_FORMAT, SOLUTION_VERSION), file)
     rows = []
     position_steps = 0
     previous_m = 0.0
-    # Slack of a nanometre for the floating-point sums that built the schedule.
-    eps_m = 1e-9
-    for r, item in enumerate(schedule):
+    eps_m = 1e-9  # the floating-point sums that built the schedule
+    for r, (insertion, field_T) in enumerate(sched.rows):
         key = f"schedule[{r}]"
-        if not isinstance(item, dict):
-            raise InputError(file, key, "must be an object with insertion_m and field_T")
-        for name in ("insertion_m", "field_T"):
-            if name not in item:
-                raise InputError(file, f"{key}.{name}", "is required")
-        insertion = check_number(item["insertion_m"], file, f"{key}.insertion_m", min=0)
-        if insertion > length_m + eps_m:
-            raise InputError(file, f"{key}.insertion_m",
-                             f"{insertion * 1e3:.6g} mm is beyond the robot's length {length_m * 1e3:.6g} mm "
-                             "(robot.n_links x robot.link_length_m)")
         increment_mm = (insertion - previous_m) * 1e3
         if increment_mm < -eps_m * 1e3:
             raise InputError(file, f"{key}.insertion_m",
                              f"goes backwards ({previous_m * 1e3:.6g} -> {insertion * 1e3:.6g} mm); "
                              "the runner only inserts")
-        if increment_mm > increment_m * 1e3 + eps_m * 1e3:
+        if increment_mm > sched.increment_m * 1e3 + eps_m * 1e3:
             raise InputError(file, f"{key}.insertion_m",
                              f"increment {increment_mm:.6g} mm is beyond the problem's increment "
-                             f"{increment_m * 1e3:.6g} mm (insertion.increment_m)")
+                             f"{sched.increment_m * 1e3:.6g} mm (insertion.increment_m)")
         if rig.max_increment_mm is not None and abs(increment_mm) > rig.max_increment_mm + 1e-9:
             raise InputError(file, f"{key}.insertion_m",
                              f"increment {increment_mm:.4g} mm is beyond max_increment_mm "
                              f"{rig.max_increment_mm:g} of {rig.file}")
-        field_T = check_array(item["field_T"], file, f"{key}.field_T", (3,))
         field_mT = field_T * 1e3
         why = check_field(field_mT, rig)
         if why:
