@@ -64,7 +64,6 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import Section, check_array, check_number, read_toml
-from .design.magnetization import PROFILES
 from .robot import Robot
 
 DEFAULT_MAX_CHANGE_MT_PER_ROW = 2.0
@@ -110,7 +109,7 @@ class Problem:
     base_origin_m: np.ndarray
     base_rotation: np.ndarray  # world <- base
     profile: str
-    fixed_directions: np.ndarray | None  # (N, 3) body-frame unit vectors, profile "fixed"
+    fixed_directions: np.ndarray | None  # (N, 3) body frame, as given ([magnetization] directions)
     max_field_T: float  # per axis
     fixed_field_T: np.ndarray | None  # world frame
     path_joint_angles_rad: np.ndarray  # (N, 3)
@@ -224,11 +223,12 @@ def _base_frame(top: Section) -> dict:
 
 
 def _magnetization(top: Section, robot: Robot) -> dict:
-    """[magnetization]: the profile, and the keys that profile reads (design/magnetization.py)."""
+    """[magnetization]: the profile's name and its keys, read as given; the profile
+    (design/magnetization.py) checks them when the design is settled."""
     sec = top.sub("magnetization")
-    profile = sec.string("profile", "free", choices=PROFILES)
-    # Each profile reads its own keys (the fixed profile its body-frame directions).
-    directions = PROFILES[profile].read_directions(sec, robot.n_links)
+    profile = sec.string("profile", "free")
+    directions = (sec.array("directions", (robot.n_links, 3), min=-1e6, max=1e6)
+                  if sec.has("directions") else None)
     sec.finish()
     return {"profile": profile, "fixed_directions": directions}
 

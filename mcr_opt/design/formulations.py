@@ -14,6 +14,7 @@ import dataclasses
 from ..errors import InputError
 from .fields import DEFAULT_FIELD_PARAMETRIZATION, SELECTABLE
 from .formulation import Formulation
+from .magnetization import profile_class
 from .insertion import InsertionFormulation
 from .least_squares import LeastSquaresFormulation
 from .residual import ResidualFormulation
@@ -30,6 +31,7 @@ def settle(problem, flags: dict | None = None):
     the flag rather than the file key.
     """
     flags = flags or {}
+    profile_class(problem)  # the profile's name and keys
     name = problem.formulation or DEFAULT_FORMULATION
     if name not in FORMULATIONS:
         raise InputError(*_where(problem, flags, "formulation", "solver.formulation"),

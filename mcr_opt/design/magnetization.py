@@ -40,13 +40,12 @@ class MagnetizationProfile:
         self.u0 = np.zeros(3 * self.n) if self.block else self.fixed.reshape(-1)
 
     @classmethod
-    def read_directions(cls, sec, n_links: int) -> np.ndarray | None:
-        """The profile's own keys of ``[magnetization]`` (a :class:`mcr_opt.fileio.Section`):
-        body-frame directions per link for a profile that takes them, else None (and the
-        ``directions`` key is refused)."""
-        if sec.has("directions"):
+    def checked_directions(cls, problem) -> np.ndarray | None:
+        """The problem's ``[magnetization] directions`` as this profile takes them (unit
+        rows, or None); a value the profile does not accept is an InputError naming the key."""
+        if problem.fixed_directions is not None:
             takers = ", ".join(f'"{c.name}"' for c in PROFILES.values() if c.takes_directions)
-            raise sec.error("directions", f"only allowed with profile = {takers}")
+            raise InputError(problem.file, "magnetization.directions", f"only allowed with profile = {takers}")
         return None
 
     def _fixed_directions(self, problem) -> np.ndarray | None:
@@ -165,28 +164,36 @@ class Fixed(MagnetizationProfile):
     takes_directions = True
 
     @classmethod
-    def read_directions(cls, sec, n_links):
-        directions = sec.array("directions", (n_links, 3), required=True, min=-1e6, max=1e6)
+    def checked_directions(cls, problem):
+        if problem.fixed_directions is None:
+            raise InputError(problem.file, "magnetization.directions", f'is required with profile = "{cls.name}"')
+        directions = np.array(problem.fixed_directions, dtype=float)
         norms = np.linalg.norm(directions, axis=1)
         nonzero = norms > 1e-12
         if not np.any(nonzero):
-            raise sec.error("directions", "at least one link must be magnetized")
-        directions = directions.copy()
+            raise InputError(problem.file, "magnetization.directions", "at least one link must be magnetized")
         directions[nonzero] /= norms[nonzero, None]
         return directions
 
     def _fixed_directions(self, problem):
-        return np.asarray(problem.fixed_directions, dtype=float)
+        return self.checked_directions(problem)
 
 
 PROFILES: dict[str, type[MagnetizationProfile]] = {c.name: c for c in (Free, Planar, TipDriven, Fixed)}
 
 
-def profile_for(problem) -> MagnetizationProfile:
-    """The problem's profile object; an unknown name is an input error naming the key."""
+def profile_class(problem) -> type[MagnetizationProfile]:
+    """The problem's profile class, its keys checked; an unknown name or a key the profile
+    does not take is an input error naming the key."""
     try:
         cls = PROFILES[problem.profile]
     except KeyError:
         raise InputError(problem.file, "magnetization.profile",
                          f"must be one of {', '.join(PROFILES)}; got {problem.profile!r}") from None
-    return cls(problem)
+    cls.checked_directions(problem)
+    return cls
+
+
+def profile_for(problem) -> MagnetizationProfile:
+    """The problem's profile object (:func:`profile_class`)."""
+    return profile_class(problem)(problem)
