@@ -1,4 +1,4 @@
-"""Stopping a multi-process solve: workers end within a second, none is orphaned, and
+"""Stopping a multi-process solve: workers end promptly, none is orphaned, and
 the previous solution in the output folder stays as it was."""
 
 import os
@@ -12,7 +12,9 @@ import pytest
 
 from problem_text import braided_problem
 
-STOP_WITHIN_S = 1.0
+# What this catches is a hang or an orphan, not speed: idle the stop takes about 0.2 s, on
+# a 2-core machine running other jobs it has taken just over 1 s.
+STOP_WITHIN_S = 5.0
 
 
 def _children(pid: int) -> set[int]:

@@ -14,7 +14,7 @@ from mcr_opt.cli import main
 from mcr_opt.rig.coil import fit_coil, read_coil_file
 from mcr_opt.rig.config import read_rig, read_schedule
 
-HARDWARE = Path(__file__).resolve().parents[1] / "hardware"
+HARDWARE = Path(__file__).resolve().parents[2] / "hardware"
 TRUE_M = np.array([[2.2, 0.15, -0.08], [-0.05, 1.9, 0.12], [0.1, -0.03, 2.05]])
 TRUE_OFFSET = np.array([0.04, -0.02, 0.06])
 

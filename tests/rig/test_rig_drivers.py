@@ -22,7 +22,7 @@ from mcr_opt.rig.lab_sims import CoilCircuit, GenesysBusSim, GenesysUnitSim, Kep
 from mcr_opt.rig.protocols import PointsV1Tracker, ScpiSupply
 from mcr_opt.rig.transport import BadReply, DeviceTimeout, RigFault, VisaLink
 
-HARDWARE = Path(__file__).resolve().parent.parent / "hardware"
+HARDWARE = Path(__file__).resolve().parents[2] / "hardware"
 
 
 class ExpectedLink:

@@ -23,7 +23,7 @@ from mcr_opt.rig_errors import (ERROR_CLASSES, RigCondition, base_pose_angles, b
                                 robust_spec_from_json, robust_spec_from_sizes)
 from mcr_opt.robustness.evaluate import replay_condition
 from mcr_opt.simulate.replay import ChainDesign, Replayer, path_errors, replay
-from test_simulate_command import ROWS, design, solution_doc
+from small_solutions import ROWS, design, solution_doc
 
 OFF = RigCondition(label="off", base_offset_m=(1e-3, -0.5e-3, 0.2e-3), base_rotation_rad=(0.02, 0.05, -0.03))
 

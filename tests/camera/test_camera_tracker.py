@@ -20,7 +20,7 @@ from mcr_opt.rig.config import read_rig
 from mcr_opt.rig.protocols import TRACKER_PROTOCOLS
 from mcr_opt.rig.simulator import Plant, SimulatedRig
 from mcr_opt.rig_errors import RigCondition
-from test_rig_closed_loop import design_of, small_solution
+from small_solutions import design_of, small_solution
 
 
 @pytest.fixture(scope="module")

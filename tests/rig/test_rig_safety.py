@@ -6,7 +6,6 @@ supply saw CURR 0 then OUTP OFF, the inserter M0."""
 from __future__ import annotations
 
 import fcntl
-import json
 import os
 import signal
 import subprocess

@@ -20,32 +20,11 @@ import pytest
 
 from mcr_opt.cli import main
 from mcr_opt.rig_errors import RigCondition
-from mcr_opt.simulate.replay import ChainDesign, Replayer, replay
+from mcr_opt.simulate.replay import Replayer, replay
 
-# --- a 2 x 10 mm robot (paper's section and moduli) and a bending schedule -------------------
-N, L = 2, 10e-3
-I_BEND = math.pi * (2e-3) ** 4 / 64
-K = np.array([500e3 * I_BEND, 500e3 * I_BEND, 10000e3 * 2 * I_BEND]) / L
-M_LINK = 100e3 * math.pi * ((2e-3) ** 2 - (1e-3) ** 2) / 4 * L
-MOMENTS = np.array([[0.0, 0.0, M_LINK], [M_LINK * 0.6, 0.0, M_LINK * 0.8]])
-ROWS = [(1e-3 * i, [4e-3 * i / 20, 0.0, 1e-3]) for i in range(1, 21)]  # 1 mm rows, field ramps to 4 mT
+from small_solutions import K, MOMENTS, ROWS, design, solution_doc
+
 SAME_RAD = 1e-12  # the CLI and a direct replay run the same code: round-off only
-
-
-def solution_doc(rows=ROWS):
-    return {
-        "format": "mcr-opt/solution", "version": 1, "problem": "two-link",
-        "robot": {"n_links": N, "link_length_m": L,
-                  "joint_stiffness_Nm_per_rad": np.tile(K, (N, 1)).tolist(),
-                  "magnetization_Am2": MOMENTS.tolist()},
-        "base_frame": {"origin_m": [0, 0, 0], "rotation": np.eye(3).tolist()},
-        "path": {"link_points_m": [[0, 0, 0], [0, 0, L], [0, 0, 2 * L]]},
-        "schedule": [{"insertion_m": s, "field_T": list(B)} for s, B in rows],
-    }
-
-
-def design():
-    return ChainDesign(L, np.tile(K, (N, 1)), MOMENTS.copy())
 
 
 @pytest.fixture

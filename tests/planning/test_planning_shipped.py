@@ -8,7 +8,7 @@ import pytest
 from mcr_opt.planning import plan_from_csv
 from mcr_opt.robot import Robot
 
-PATHS = Path(__file__).resolve().parents[1] / "problems" / "paths"
+PATHS = Path(__file__).resolve().parents[2] / "problems" / "paths"
 NAMED_DEG = {"bile_duct": [0, 30, 50, 60, 40], "pancreatic_duct": [0, -20, -40, -30, -10]}
 TOLERANCE_DEG = 1.0
 K = Robot(5, 0.01, 2e-3, 1e-3, 1e5, (500e3, 500e3, 10000e3)).joint_stiffness

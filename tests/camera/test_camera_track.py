@@ -20,7 +20,7 @@ from mcr_opt.camera.track import FrameTracker
 from mcr_opt.cli import main
 from mcr_opt.rig.closed_loop import resample_arcs
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -334,7 +334,7 @@ def test_port_that_cannot_be_opened(sim, tmp_path):
         assert sim.supplies[axis].commands() == ["CURR 0", "OUTP OFF"]
 
 
-# SIGTERM and SIGINT to a running subprocess: tests/test_rig_safety.py, with every other
+# SIGTERM and SIGINT to a running subprocess: tests/rig/test_rig_safety.py, with every other
 # signal that stops a run.
 
 

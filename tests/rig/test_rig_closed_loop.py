@@ -17,35 +17,12 @@ from mcr_opt.rig.protocols import PointsV1Tracker
 from mcr_opt.rig.simulator import Plant, SimulatedRig
 from mcr_opt.rig.transport import BadReply
 from mcr_opt.rig_errors import RigCondition
-from mcr_opt.simulate.replay import ChainDesign, replay
-from mcr_opt.solution import load_solution
+from mcr_opt.simulate.replay import replay
+from small_solutions import design_of, small_solution
 from test_rig_runner import LATENCY_SLACK_S, assert_log_complete, assert_switched_off, read_log
 from test_rig_runner import write_rig as runner_rig
 
 RATE_HZ, TIMEOUT_S = 10.0, 0.3
-
-
-def small_solution(tmp_path: Path) -> Path:
-    """A 2-link planar robot, 20 rows at 1 mm, a field that bends it in the x-z plane:
-    quick to replay, so the end-to-end tests stay short."""
-    l, n = 0.01, 2
-    k = [[3.93e-5, 3.93e-5, 1.57e-3]] * n
-    m = [[0.0, 0.0, 2.0e-3], [1.5e-3, 0.0, 1.5e-3]]
-    rows = [{"insertion_m": 0.001 * (r + 1), "field_T": [0.004 + 0.0002 * r, 0.0, 0.006]} for r in range(20)]
-    doc = {"format": "mcr-opt/solution", "version": 1, "problem": "small",
-           "base_frame": {"origin_m": [0, 0, 0], "rotation": np.eye(3).tolist()},
-           "robot": {"n_links": n, "link_length_m": l, "joint_stiffness_Nm_per_rad": k, "magnetization_Am2": m},
-           "path": {"link_points_m": [[0, 0, 0], [0, 0, 0.01], [0.004, 0, 0.019]]},
-           "insertion": {"increment_m": 0.001, "rate_hz": 2.0}, "schedule": rows}
-    path = tmp_path / "small.json"
-    path.write_text(json.dumps(doc))
-    return path
-
-
-def design_of(path) -> tuple[ChainDesign, object]:
-    sol = load_solution(path)
-    return ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation,
-                       sol.base_origin_m), sol
 
 
 def plant_rig(solution, condition=None, noise_mm=0.2, **kw):
