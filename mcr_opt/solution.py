@@ -75,6 +75,7 @@ class LoadedSolution:
     base_rotation: np.ndarray
     path_points_m: np.ndarray | None
     schedule: list
+    retraction_schedule: list | None = None  # the designed way out (``retraction``), if any
 
 
 def load_solution(path) -> LoadedSolution:
@@ -109,4 +110,42 @@ def load_solution(path) -> LoadedSolution:
         s = check_number(row.get("insertion_m"), path, f"schedule[{i}].insertion_m", min=0, max=n * l * (1 + 1e-9))
         B = check_array(row.get("field_T"), path, f"schedule[{i}].field_T", (3,))
         schedule.append((s, B))
-    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule)
+    retraction = _load_retraction(doc.get("retraction"), path, schedule[-1][0])
+    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule, retraction)
+
+
+RETRACTION_VERSION = 1
+
+
+def _load_retraction(value, path, end_m: float) -> list | None:
+    """The ``retraction`` schedule (docs/file-formats.md): rows from the insertion's end
+    inwards, each no further out than the one before; None when the key is absent or null."""
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise InputError(path, "retraction", "must be a table (or null)")
+    if value.get("version") != RETRACTION_VERSION:
+        raise InputError(path, "retraction.version", f"must be {RETRACTION_VERSION}, got {value.get('version')!r}")
+    rows = value.get("schedule")
+    if not isinstance(rows, list) or not rows:
+        raise InputError(path, "retraction.schedule", "must be a non-empty list of rows")
+    out, last = [], end_m
+    for i, row in enumerate(rows):
+        key = f"retraction.schedule[{i}]"
+        if not isinstance(row, dict):
+            raise InputError(path, key, "must be a table")
+        s = check_number(row.get("insertion_m"), path, f"{key}.insertion_m", min=0)
+        if s > last * (1 + 1e-9) + 1e-12:
+            raise InputError(path, f"{key}.insertion_m", f"is {s:g} m, further out than the {last:g} m before it "
+                             "(a retraction only withdraws)")
+        out.append((s, check_array(row.get("field_T"), path, f"{key}.field_T", (3,))))
+        last = s
+    return out
+
+
+def retraction_document(schedule, **more) -> dict:
+    """The solution's ``retraction`` value for field-first withdraw rows ``schedule``;
+    ``more``: the keys that say how it was made and how it replays."""
+    return {"version": RETRACTION_VERSION, "order": "field first, then withdraw",
+            "schedule": [{"insertion_m": float(s), "field_T": np.asarray(B, dtype=float).tolist()}
+                         for s, B in schedule], **more}

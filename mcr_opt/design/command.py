@@ -33,6 +33,9 @@ def add_arguments(p):
     p.add_argument("--no-robust", action="store_true",
                    help="ignore the problem's [robust] table: a nominal design (faster; still checked "
                         "against the rig errors afterwards)")
+    p.add_argument("--retract", action="store_true",
+                   help="also design the retraction's fields (the magnetization fixed) and write them "
+                        "as the solution's `retraction` (docs/design.md, Retraction)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -87,6 +90,11 @@ def run(args) -> int:
         text += "\n" + ramp_table(ramp)
     if problem.planning_report is not None:
         extra["planning"] = problem.planning_report
+    if args.retract:
+        from .retraction import design_retraction, retraction_table
+
+        extra["retraction"] = design_retraction(problem, best.directions, best.schedule)
+        text += "\n" + retraction_table(extra["retraction"])
     solution = build_solution(problem, best, results, seconds, steps, path_points_world(problem), extra)
     # every file goes into a hidden staging folder that replaces OUTDIR only when all are
     # written: a failure (or a kill) part-way leaves the previous solution intact

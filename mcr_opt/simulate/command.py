@@ -39,6 +39,11 @@ def add_arguments(p):
     p.add_argument("--perturb-deg", type=float, default=0.0, metavar="D",
                    help="small deterministic asymmetric starting angle of every emerging segment [deg] "
                         "(default 0)")
+    p.add_argument("--retract", nargs="?", const="auto", choices=("auto", "designed", "reversed"), default=None,
+                   metavar="designed|reversed",
+                   help="replay the way out after the insertion: the solution's designed retraction "
+                        "(designed; `solve --retract`), or the insertion run backwards (reversed); "
+                        "without a value, designed when the solution has one, else reversed")
     g = p.add_argument_group("rig errors (what-if replays on a rig that is not the model)")
     g.add_argument("--field-scale", type=float, default=1.0, metavar="G",
                    help="the coils make G x every commanded field (a calibration error; default 1)")
@@ -128,18 +133,22 @@ def check_replayable(path, sol, segments_per_link: int, condition) -> None:
     """
     from .replay import MAX_FIELD_T
 
-    B = np.array([b for _, b in sol.schedule], dtype=float)
-    over = np.flatnonzero(np.max(np.abs(B), axis=1) > MAX_FIELD_T)
-    if over.size:
-        i = int(over[0])
-        raise InputError(path, f"schedule[{i}].field_T", f"is {B[i].tolist()} T; fields are limited to "
-                         f"{MAX_FIELD_T:g} T per axis (a coil makes tens of mT: a unit slip?)")
-    applied = B @ condition.field_matrix.T + np.asarray(condition.field_offset_T)
-    over = np.flatnonzero(np.max(np.abs(applied), axis=1) > MAX_FIELD_T)
-    if over.size:
-        raise InputError("--field-scale/--field-offset-mT", None,
-                         f"make schedule[{int(over[0])}] of {path} {applied[over[0]].tolist()} T; "
-                         f"fields are limited to {MAX_FIELD_T:g} T per axis")
+    tables = [("schedule", sol.schedule)]
+    if sol.retraction_schedule is not None:
+        tables.append(("retraction.schedule", sol.retraction_schedule))
+    for key, rows in tables:
+        B = np.array([b for _, b in rows], dtype=float)
+        over = np.flatnonzero(np.max(np.abs(B), axis=1) > MAX_FIELD_T)
+        if over.size:
+            i = int(over[0])
+            raise InputError(path, f"{key}[{i}].field_T", f"is {B[i].tolist()} T; fields are limited to "
+                             f"{MAX_FIELD_T:g} T per axis (a coil makes tens of mT: a unit slip?)")
+        applied = B @ condition.field_matrix.T + np.asarray(condition.field_offset_T)
+        over = np.flatnonzero(np.max(np.abs(applied), axis=1) > MAX_FIELD_T)
+        if over.size:
+            raise InputError("--field-scale/--field-offset-mT", None,
+                             f"make {key}[{int(over[0])}] of {path} {applied[over[0]].tolist()} T; "
+                             f"fields are limited to {MAX_FIELD_T:g} T per axis")
     n_seg = sol.n_links * segments_per_link
     if n_seg > MAX_SEGMENTS:
         raise InputError(path, "robot.n_links", f"{sol.n_links} links x {segments_per_link} segments "
@@ -160,6 +169,8 @@ def run(args) -> int:
     check_replayable(args.solution, sol, args.segments_per_link, condition)
     design, schedule, path_points = design_from_solution(sol)
     placed, rest = condition.placed(design)
+    if args.retract:
+        return _run_retraction(args, sol, placed, rest, condition)
     result = replay(placed, schedule, args.segments_per_link, path_points,
                     perturbation_rad=math.radians(args.perturb_deg), condition=rest)
     doc = result.to_json()
@@ -173,5 +184,35 @@ def run(args) -> int:
     print(f"{len(result.frames)} frames at {args.segments_per_link} segments/link{where}: mean error "
           f"{m['mean_spatial_error_mm']:.3f} mm, steps {np.round(m['step_mean_error_mm'], 2).tolist()}, "
           f"stable throughout: {m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _run_retraction(args, sol, placed, rest, condition) -> int:
+    """``simulate --retract``: the insertion, then the way out on the same robot (docs/replay.md)."""
+    from .retraction import DESIGNED, REVERSED, retract, reversed_schedule
+
+    source = args.retract
+    if source == "auto":
+        source = DESIGNED if sol.retraction_schedule is not None else REVERSED
+    if source == DESIGNED and sol.retraction_schedule is None:
+        raise InputError(args.solution, "retraction", "is absent: design one with `mcr-opt solve --retract`, "
+                         "or replay the insertion backwards with `--retract reversed`")
+    rows = sol.retraction_schedule if source == DESIGNED else reversed_schedule(sol.schedule)
+    out = retract(placed, sol.schedule, rows, args.segments_per_link, sol.path_points_m,
+                  perturbation_rad=math.radians(args.perturb_deg), condition=rest, source=source)
+    doc = out.to_json()
+    if not condition.is_nominal:
+        doc["rig_condition"] = condition.to_json()
+    if args.perturb_deg:
+        doc["perturbation_deg"] = args.perturb_deg
+    atomic_write_json(args.out, doc)
+    m = doc["metrics"]
+    where = "" if condition.is_nominal else f" ({condition.label})"
+    fmt = lambda v: "n/a" if v is None else f"{v:.3f} mm"
+    print(f"retraction ({source}), {len(out.result.frames)} frames at {args.segments_per_link} segments/link{where}: "
+          f"follow-the-leader error mean {fmt(m['mean_path_error_mm'])}, max {fmt(m['max_path_error_mm'])}; "
+          f"whole-link steps {np.round(m['step_mean_error_mm'], 2).tolist()}; stable throughout: "
+          f"{m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")
     print(f"wrote {args.out}")
     return 0

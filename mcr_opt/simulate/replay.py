@@ -360,6 +360,27 @@ class Replayer:
         lam, self._eigvec, _ = self._hess.min_eigenpair(start=start)
         return lam
 
+    def withdraw(self, insertion_m: float, field_T) -> Frame:
+        """One retraction row, in the rig's order: the field first, then the base withdraws
+        to ``insertion_m`` (never further out than now). The withdrawn segments re-enter
+        the straight, clamped sleeve one at a time (the free chain loses its base segment,
+        the rest keep their joint angles), each followed by the equilibrium, as in
+        :meth:`row` (docs/replay.md, "Retraction")."""
+        if float(insertion_m) > self.chain.insertion + 1e-9 * self.chain.seg_len:
+            raise ValueError(f"a retraction row goes out to {float(insertion_m):.6g} m, "
+                             f"beyond the {self.chain.insertion:.6g} m inserted")
+        return self.row(insertion_m, field_T)
+
+    def snapshot(self):
+        """The robot's state (free angles, base fraction, applied field): :meth:`restore`
+        continues from it, as if the rows since had not been run."""
+        return self.chain.q.copy(), self.chain.f, self.B_prev.copy()
+
+    def restore(self, state) -> None:
+        q, f, B = state
+        self.chain.q, self.chain.f, self.B_prev = q.copy(), f, B.copy()
+        self._hess, self._eigvec = _NO_HESSIAN, None
+
     def row(self, insertion_m: float, field_T) -> Frame:
         chain, R0 = self.chain, self.R0
         s_target = float(insertion_m)
@@ -406,9 +427,18 @@ def replay(design: ChainDesign, schedule, segments_per_link: int = 10,
     design's own k_bar.
     """
     robot = Replayer(design, segments_per_link, start_inserted_m, perturbation_rad, condition)
-    frames = [robot.row(row[0], row[1]) for row in schedule]
-    step_err, mean_err = path_errors(frames, design, segments_per_link, path_points_m)
-    return ReplayResult(segments_per_link, frames, step_err, mean_err, max_twist_deg(frames),
+    return run_rows(robot, schedule, path_points_m)
+
+
+def run_rows(robot: Replayer, schedule, path_points_m=None, withdraw: bool = False) -> ReplayResult:
+    """The rows of ``schedule`` on ``robot`` from its current state, and their metrics.
+    ``withdraw``: retraction rows (:meth:`Replayer.withdraw`), e.g. after an insertion on
+    the same robot (docs/replay.md, "Retraction")."""
+    step = robot.withdraw if withdraw else robot.row
+    frames = [step(row[0], row[1]) for row in schedule]
+    S = robot.chain.S
+    step_err, mean_err = path_errors(frames, robot.design, S, path_points_m)
+    return ReplayResult(S, frames, step_err, mean_err, max_twist_deg(frames),
                         all(f.stable for f in frames if len(f.joint_angles_rad)),
                         all(f.converged for f in frames))
 
