@@ -3,6 +3,7 @@ derivatives against central differences of the replay, and the design against th
 insertion run backwards it starts from."""
 
 import numpy as np
+import pytest
 
 from mcr_opt.design.retraction import RetractionModel, design_retraction
 from mcr_opt.simulate.retraction import reversed_schedule
@@ -46,3 +47,29 @@ def test_designed_retraction_is_stable_and_no_worse_than_the_reversed_insertion(
         assert doc["metrics"]["mean_path_error_mm"] <= doc["reversed_metrics"]["mean_path_error_mm"] + 1e-9
     dB = np.diff(np.vstack([insertion(problem)[-1][1]] + [r["field_T"] for r in doc["schedule"]]), axis=0)
     assert np.max(np.abs(dB)) <= problem.max_field_change_T * (1 + 1e-6)
+
+
+def test_solve_retract_writes_the_retraction_that_simulate_replays(tmp_path, capsys):
+    import json
+
+    from mcr_opt.cli import main
+    from problem_text import braided_problem
+
+    prob = tmp_path / "p.toml"
+    prob.write_text(braided_problem("t", [(0, 0, 0), (0, 30, 0)], increment_mm=5,
+                                    tail='[solver]\nformulation = "residual"\nstarts = 1\n'))
+    out = tmp_path / "out"
+    assert main(["solve", str(prob), "-o", str(out), "--no-progress", "--no-figures", "--retract"]) == 0
+    assert "retraction:" in (out / "report.txt").read_text()
+    doc = json.loads((out / "solution.json").read_text())
+    assert doc["retraction"]["version"] == 1 and doc["retraction"]["source"] in ("designed", "reversed")
+    sim = tmp_path / "sim.json"
+    capsys.readouterr()
+    assert main(["simulate", str(out / "solution.json"), "-o", str(sim), "--retract",
+                 "--segments-per-link", "2"]) == 0
+    frames = json.loads(sim.read_text())["frames"]
+    assert [f["field_T"] for f in frames] == [r["field_T"] for r in doc["retraction"]["schedule"]]
+    got, written = json.loads(sim.read_text())["metrics"], doc["retraction"]["metrics"]
+    assert set(got) == set(written)
+    for key, value in written.items():  # the same replay (eigenvalue searches started elsewhere)
+        assert got[key] == (value if isinstance(value, bool) else pytest.approx(value, rel=1e-9, abs=1e-12)), key
