@@ -381,3 +381,68 @@ def test_rig_sim_command_writes_a_usable_rig(tmp_path):
     _, out = rig_sim_rehearsal(tmp_path, ramp(3))
     assert "x: 8 commands, CURR 0 A, output off" in out
     assert "inserter: 5 commands, position 600 steps, stopped" in out
+
+
+# ----------------------------------------------------------------------------- retraction
+BACK = [(0.002, (0.0, 0.0, 0.01)), (0.001, (0.004, 0.0, 0.0)), (0.0, (0.0, 0.0, 0.0))]
+
+
+def with_retraction(sol: Path, rows, version=1) -> Path:
+    doc = json.loads(sol.read_text())
+    doc["retraction"] = {"version": version, "schedule": [{"insertion_m": s, "field_T": list(b)} for s, b in rows]}
+    sol.write_text(json.dumps(doc))
+    return sol
+
+
+def test_retraction_streams_after_the_schedule(sim, tmp_path):
+    """--retract: the schedule, then the designed retraction, each row field first and
+    then a signed move; the inserter ends where it started, the coils at zero and off."""
+    sol = with_retraction(write_solution(tmp_path / "sol.json", ramp(3)), BACK)
+    log = tmp_path / "run.jsonl"
+    assert run_cli(sol, "--rig", write_rig(sim, tmp_path), "--log", log, "--retract", sim=sim) == 0
+    assert sim.inserter.commands() == ["G0 A0"] + ["G0 A200"] * 3 + ["G0 A-200"] * 3 + ["M0"]
+    assert sim.inserter.responder.position_steps == 0
+    fields = [b for _, b in ramp(3)] + [b for _, b in BACK]
+    sent = np.array([[float(c.split()[1]) for c in sim.supplies[a].commands()[3:9]] for a in "xyz"]).T
+    np.testing.assert_allclose(sent, np.array(fields) * 1e3 / 2.0, atol=1e-4)  # the sim rig's 2 mT/A
+    assert_switched_off(sim)
+    entries = read_log(log)
+    assert assert_log_complete(entries, 6)["outcome"] == "completed"
+    assert entries[0]["retract"] is True
+    assert [e["steps"] for e in entries if e["event"] == "row"] == [200] * 3 + [-200] * 3
+    # without --retract the same file runs its schedule only
+    sim2_log = tmp_path / "run2.jsonl"
+    assert run_cli(sol, "--rig", write_rig(sim, tmp_path), "--log", sim2_log, sim=sim) == 0
+    assert sum(e["event"] == "row" for e in read_log(sim2_log)) == 3
+
+
+@pytest.mark.parametrize("case", ["absent", "version", "goes_out", "big_withdrawal", "field", "closed_loop"])
+def test_bad_retraction_refused_with_exit_2_and_nothing_sent(sim, tmp_path, capsys, case):
+    sol = write_solution(tmp_path / "sol.json", ramp(3))
+    back, extra, key = list(BACK), [], None
+    if case == "absent":
+        key = "retraction"
+    elif case == "version":
+        with_retraction(sol, back, version=2)
+        key = "retraction.version"
+    elif case == "goes_out":
+        back[1] = (0.0025, (0.0, 0.0, 0.0))
+        key = "retraction.schedule[1].insertion_m"
+    elif case == "big_withdrawal":  # 2 mm in one row of a 1 mm problem
+        back[0] = (0.001, (0.0, 0.0, 0.0))
+        key = "retraction.schedule[0].insertion_m"
+    elif case == "field":
+        back[2] = (0.0, (0.0, -0.031, 0.0))
+        key = "retraction.schedule[2].field_T[1]"
+    else:
+        extra, key = ["--closed-loop"], "--retract"
+    if case not in ("absent", "version"):
+        with_retraction(sol, back)
+    log = tmp_path / "run.jsonl"
+    assert run_cli(sol, "--rig", write_rig(sim, tmp_path), "--log", log, "--retract", *extra, sim=sim) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0], err
+    if case != "closed_loop":
+        assert str(sol) in err[0]
+    assert all(not inst.commands() for inst in sim.instruments.values())
+    assert not log.exists()

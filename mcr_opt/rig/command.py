@@ -32,6 +32,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--closed-loop", action="store_true",
                         help="correct every row's field from the tracker's measured shape (needs [tracker]; "
                              "docs/closed_loop.md)")
+    parser.add_argument("--retract", action="store_true",
+                        help="after the schedule, run the solution's designed retraction (`retraction`, "
+                             "from `mcr-opt solve --retract`): field first, then withdraw, every row "
+                             "(docs/rig.md, Retraction)")
 
 
 def default_log_path(solution) -> Path:
@@ -41,10 +45,15 @@ def default_log_path(solution) -> Path:
 
 def run(args) -> int:
     rig = read_rig(args.rig)
-    rows = read_schedule(args.solution, rig)  # every limit checked before any port opens
+    retract = bool(getattr(args, "retract", False))
+    if retract and args.closed_loop:
+        raise InputError("--retract", None, "cannot be combined with --closed-loop (the closed loop "
+                         "follows the insertion only)")
+    rows = read_schedule(args.solution, rig, retract=retract)  # every limit checked before any port opens
     currents = np.abs([r.currents_A for r in rows]).max(axis=0)
     fields = np.abs([r.field_T for r in rows]).max(axis=0) * 1e3
-    summary = (f"{len(rows)} rows at {rig.rate_hz:g} Hz ({len(rows) / rig.rate_hz:.1f} s); limits OK: "
+    back = sum(r.key.startswith("retraction") for r in rows)
+    summary = (f"{len(rows)} rows{f' ({len(rows) - back} in, {back} out)' if back else ''} at {rig.rate_hz:g} Hz ({len(rows) / rig.rate_hz:.1f} s); limits OK: "
                f"max |B| {np.round(fields, 3).tolist()} mT of {rig.max_field_mT.tolist()}, "
                f"max |I| {np.round(currents, 3).tolist()} A of {rig.max_current_A.tolist()}")
     controller = closed_loop_controller(args.solution, rig, rows) if args.closed_loop else None
@@ -70,7 +79,7 @@ def run(args) -> int:
     try:
         outcome = Runner(rig, rows, serial_links(rig), log=log, controller=controller,
                          meta={"solution": str(args.solution), "rig": str(args.rig),
-                               "closed_loop": bool(args.closed_loop)}).run()
+                               "closed_loop": bool(args.closed_loop), "retract": retract}).run()
     finally:
         log.close()
     coils = shutdown_summary(outcome.shutdown)

@@ -96,6 +96,7 @@ class Row:
     field_T: tuple[float, float, float]
     currents_A: tuple[float, float, float]
     steps: int
+    key: str = ""  # the solution key it was read from, e.g. "schedule[3]", for messages
 
 
 def _per_axis(sec: Section, name: str, default) -> np.ndarray:
@@ -312,7 +313,7 @@ def _insertion_bounds(obj: dict, file: str) -> tuple[float, float]:
     return n * l, increment
 
 
-def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
+def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple[Row, ...]:
     """Read a solution's ``schedule`` and check every row against the robot and the rig.
 
     Reads ``format``, ``version``, ``robot.n_links``/``link_length_m``, the optional
@@ -324,6 +325,10 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
     slew bound (:func:`mcr_opt.rig.slew.check_schedule_slew`).
     Steps are rounded on the cumulative insertion, so that rounding never accumulates
     (per row this is ``round(steps_per_mm * increment_mm)`` whenever that is whole).
+
+    ``retract``: the solution's ``retraction.schedule`` follows (docs/rig.md, "Retraction"),
+    its rows checked the same way except that each withdraws (never goes out), by at most
+    the increment; the slew bound holds across the whole run.
     """
     file = str(solution_path)
     obj = read_json(solution_path, "mcr-opt/solution", 1)
@@ -331,29 +336,67 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
     schedule = obj.get("schedule")
     if not isinstance(schedule, list) or not schedule:
         raise InputError(file, "schedule", "must be a non-empty list of rows")
+    rows = _checked_rows(schedule, "schedule", file, rig, length_m, increment_m)
+    if retract:
+        rows += _checked_rows(_retraction_items(obj, file), "retraction.schedule", file, rig, length_m,
+                              increment_m, after=rows[-1])
+    rows = tuple(rows)
+    if rig.electrics is not None:
+        check_schedule_slew(rows, rig.electrics, rig.rate_hz, file, rig.file)
+    return rows
+
+
+RETRACTION_VERSION = 1  # of the solution's ``retraction`` (docs/file-formats.md)
+
+
+def _retraction_items(obj: dict, file: str) -> list:
+    ret = obj.get("retraction")
+    if ret is None:
+        raise InputError(file, "retraction", "is absent: design one with `mcr-opt solve --retract` "
+                         "(docs/rig.md, Retraction)")
+    if not isinstance(ret, dict):
+        raise InputError(file, "retraction", "must be an object with version and schedule")
+    if ret.get("version") != RETRACTION_VERSION:
+        raise InputError(file, "retraction.version", f"must be {RETRACTION_VERSION}, got {ret.get('version')!r}")
+    items = ret.get("schedule")
+    if not isinstance(items, list) or not items:
+        raise InputError(file, "retraction.schedule", "must be a non-empty list of rows")
+    return items
+
+
+def _checked_rows(items: list, name: str, file: str, rig: RigConfig, length_m: float, increment_m: float,
+                  after: Row | None = None) -> list[Row]:
+    """The rows of ``items`` (the solution's list ``name``), checked; an insertion from
+    zero, or, ``after`` the insertion's last row, a retraction from there."""
+    withdraw = after is not None
     rows = []
-    position_steps = 0
-    previous_m = 0.0
+    index = 0 if after is None else after.index + 1
+    position_steps = 0 if after is None else round(rig.steps_per_mm * after.insertion_m * 1e3)
+    previous_m = 0.0 if after is None else after.insertion_m
     # Slack of a nanometre for the floating-point sums that built the schedule.
     eps_m = 1e-9
-    for r, item in enumerate(schedule):
-        key = f"schedule[{r}]"
+    for r, item in enumerate(items):
+        key = f"{name}[{r}]"
         if not isinstance(item, dict):
             raise InputError(file, key, "must be an object with insertion_m and field_T")
-        for name in ("insertion_m", "field_T"):
-            if name not in item:
-                raise InputError(file, f"{key}.{name}", "is required")
+        for field in ("insertion_m", "field_T"):
+            if field not in item:
+                raise InputError(file, f"{key}.{field}", "is required")
         insertion = check_number(item["insertion_m"], file, f"{key}.insertion_m", min=0)
         if insertion > length_m + eps_m:
             raise InputError(file, f"{key}.insertion_m",
                              f"{insertion * 1e3:.6g} mm is beyond the robot's length {length_m * 1e3:.6g} mm "
                              "(robot.n_links x robot.link_length_m)")
         increment_mm = (insertion - previous_m) * 1e3
-        if increment_mm < -eps_m * 1e3:
+        if withdraw and increment_mm > eps_m * 1e3:
+            raise InputError(file, f"{key}.insertion_m",
+                             f"goes out ({previous_m * 1e3:.6g} -> {insertion * 1e3:.6g} mm); "
+                             "a retraction only withdraws")
+        if not withdraw and increment_mm < -eps_m * 1e3:
             raise InputError(file, f"{key}.insertion_m",
                              f"goes backwards ({previous_m * 1e3:.6g} -> {insertion * 1e3:.6g} mm); "
                              "the runner only inserts")
-        if increment_mm > increment_m * 1e3 + eps_m * 1e3:
+        if abs(increment_mm) > increment_m * 1e3 + eps_m * 1e3:
             raise InputError(file, f"{key}.insertion_m",
                              f"increment {increment_mm:.6g} mm is beyond the problem's increment "
                              f"{increment_m * 1e3:.6g} mm (insertion.increment_m)")
@@ -372,12 +415,9 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
         if why:
             raise InputError(file, f"{key}.field_T", why)
         target = round(rig.steps_per_mm * insertion * 1e3)
-        rows.append(Row(r, insertion, tuple(field_T.tolist()), tuple(float(c) for c in currents),
-                        int(target - position_steps)))
+        rows.append(Row(index + r, insertion, tuple(field_T.tolist()), tuple(float(c) for c in currents),
+                        int(target - position_steps), key))
         position_steps, previous_m = target, insertion
-    rows = tuple(rows)
-    if rig.electrics is not None:
-        check_schedule_slew(rows, rig.electrics, rig.rate_hz, file, rig.file)
     return rows
 
 

@@ -109,7 +109,7 @@ def check_schedule_slew(rows, electrics: Electrics, rate_hz: float, file, rig_fi
             else:
                 why = (f"I_{axis} changes {a:.4g} -> {b:.4g} A in one period ({dt:g} s); coil {axis} "
                        f"can change by at most {bound:.4g} A there")
-            raise InputError(file, f"schedule[{row.index}].field_T",
+            raise InputError(file, f"{row.key or f'schedule[{row.index}]'}.field_T",
                              f"row {row.index}, axis {axis}: {why} ({electrics.describe(k)}, "
                              f"[coil.electrics] of {rig_file}; docs/rig.md, slew limits)")
         previous = np.asarray(row.currents_A, dtype=float)
