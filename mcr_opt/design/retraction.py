@@ -35,7 +35,7 @@ import casadi as ca
 import numpy as np
 
 from .. import model
-from ..simulate.replay import Replayer, run_rows
+from ..simulate.replay import Replayer, new_evaluator, run_rows
 from ..simulate.retraction import REVERSED, DESIGNED, Retraction, reversed_schedule
 from ..solution import retraction_document
 from .chain import chain_design
@@ -164,7 +164,7 @@ class RetractionModel:
         J_res = np.zeros((self.n_res, n_theta))
         J_eig = np.zeros((len(self.eig_rows), n_theta))
         J_jump = np.zeros((self.n_jump, n_theta))
-        chain = self.robot._ev
+        chain = new_evaluator()
         fn = eigen_directional(n_total)
         jumps: dict = {}
         for j, (k, sl) in enumerate(self.jump_slices):
@@ -225,6 +225,7 @@ class RetractionNLP:
         c0 = np.zeros(m.n_theta)
         c0[:3] = -m.B_end
         change = ca.mtimes(ca.DM(C), b) + ca.DM(c0)
+        self._change = lambda x: C @ np.asarray(x, dtype=float) + c0
         f += 0.5 * ca.sumsqr(change / (FIELD_STEP_MT_PER_MM * 1e-3))
         f += 0.5 * TIKHONOV * ca.sumsqr(b)
         dB = m.problem.max_field_change_T
@@ -246,6 +247,13 @@ class RetractionNLP:
 
     def objective(self, b) -> float:
         return float(self._objective(b))
+
+    def feasible(self, b, tol: float = 1e-6) -> bool:
+        """Every constraint holds at ``b`` (to ``tol`` relative): what IPOPT reports as
+        acceptable may not, and the rig is not to get a row beyond a limit."""
+        g = np.concatenate([self.values(b)[self.model.n_res:], self._change(b)])
+        slack = tol * np.maximum(1.0, np.abs(np.where(np.isfinite(self.lbg), self.lbg, self.ubg)))
+        return bool(np.all(g >= self.lbg - slack) and np.all(g <= self.ubg + slack))
 
     def solve(self, b0):
         b0 = np.clip(np.asarray(b0, dtype=float), -1.0, 1.0)
@@ -273,7 +281,7 @@ def design_retraction(problem, directions, insertion_schedule, *, max_iter: int 
     b, f, ok, iters, status = nlp.solve(b0)
     designed = m.replay(b)
     f0 = nlp.objective(b0)
-    accepted = bool(designed.result.stable_throughout and f <= f0)
+    accepted = bool(designed.result.stable_throughout and f <= f0 and nlp.feasible(b))
     chosen = designed if accepted else reference
     rows = m.schedule(b) if accepted else reversed_rows
     return retraction_document(
