@@ -117,18 +117,25 @@ def load_solution(path) -> LoadedSolution:
 RETRACTION_VERSION = 1
 
 
-def _load_retraction(value, path, end_m: float) -> list | None:
-    """The ``retraction`` schedule (docs/file-formats.md): rows from the insertion's end
-    inwards, each no further out than the one before; None when the key is absent or null."""
-    if value is None:
-        return None
+def retraction_items(value, path) -> list:
+    """The raw rows of a solution's ``retraction`` value (a table of ``version`` 1 with a
+    non-empty ``schedule``), or InputError naming the key; the rows are the caller's to check."""
     if not isinstance(value, dict):
-        raise InputError(path, "retraction", "must be a table (or null)")
+        raise InputError(path, "retraction", "must be a table with version and schedule")
     if value.get("version") != RETRACTION_VERSION:
         raise InputError(path, "retraction.version", f"must be {RETRACTION_VERSION}, got {value.get('version')!r}")
     rows = value.get("schedule")
     if not isinstance(rows, list) or not rows:
         raise InputError(path, "retraction.schedule", "must be a non-empty list of rows")
+    return rows
+
+
+def _load_retraction(value, path, end_m: float) -> list | None:
+    """The ``retraction`` schedule (docs/file-formats.md): rows from the insertion's end
+    inwards, each no further out than the one before; None when the key is absent or null."""
+    if value is None:
+        return None
+    rows = retraction_items(value, path)
     out, last = [], end_m
     for i, row in enumerate(rows):
         key = f"retraction.schedule[{i}]"

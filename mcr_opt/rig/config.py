@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import Section, check_array, check_number, read_json, read_toml
+from ..solution import retraction_items
 from . import drivers  # noqa: F401 - registers the lab drivers by name
 from . import camera_tracker  # noqa: F401 - registers the "camera" tracker by name
 from .coil import CoilModel, read_coil_file, read_coil_table
@@ -346,22 +347,11 @@ def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple
     return rows
 
 
-RETRACTION_VERSION = 1  # of the solution's ``retraction`` (docs/file-formats.md)
-
-
 def _retraction_items(obj: dict, file: str) -> list:
-    ret = obj.get("retraction")
-    if ret is None:
+    if obj.get("retraction") is None:
         raise InputError(file, "retraction", "is absent: design one with `mcr-opt solve --retract` "
                          "(docs/rig.md, Retraction)")
-    if not isinstance(ret, dict):
-        raise InputError(file, "retraction", "must be an object with version and schedule")
-    if ret.get("version") != RETRACTION_VERSION:
-        raise InputError(file, "retraction.version", f"must be {RETRACTION_VERSION}, got {ret.get('version')!r}")
-    items = ret.get("schedule")
-    if not isinstance(items, list) or not items:
-        raise InputError(file, "retraction.schedule", "must be a non-empty list of rows")
-    return items
+    return retraction_items(obj["retraction"], file)
 
 
 def _checked_rows(items: list, name: str, file: str, rig: RigConfig, length_m: float, increment_m: float,
