@@ -73,3 +73,20 @@ def test_solve_retract_writes_the_retraction_that_simulate_replays(tmp_path, cap
     assert set(got) == set(written)
     for key, value in written.items():  # the same replay (eigenvalue searches started elsewhere)
         assert got[key] == (value if isinstance(value, bool) else pytest.approx(value, rel=1e-9, abs=1e-12)), key
+
+
+def test_fixed_field_writes_the_reversed_insertion(tmp_path):
+    from mcr_opt.design.formulations import settle
+    from mcr_opt.design.retraction import retraction_table
+    from mcr_opt.problem_files import load_problem
+    from problem_text import braided_problem
+
+    prob = tmp_path / "fixed.toml"
+    prob.write_text(braided_problem("f", [(0, 0, 0), (0, 30, 0)], increment_mm=5,
+                                    tail='[field]\nfixed_mT = [5, 0, 2]\n[solver]\nformulation = "residual"\n'))
+    problem = settle(load_problem(prob))
+    rows = [(problem.increment_m * r, np.array([5e-3, 0.0, 2e-3])) for r in range(1, 5)]
+    doc = design_retraction(problem, DIRECTIONS, rows)
+    assert doc["source"] == "reversed" and doc["design"] is None
+    assert [r["field_T"] for r in doc["schedule"]] == [[5e-3, 0.0, 2e-3]] * 4
+    assert "retraction: reversed" in retraction_table(doc)
