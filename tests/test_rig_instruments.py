@@ -112,6 +112,26 @@ def test_slew_limit_refused_before_any_port_opens(tmp_path, capsys):
         assert_coils_off(sim)
 
 
+def test_slew_limit_holds_across_the_retraction(tmp_path, capsys):
+    """--retract: the slew bound runs on across the insertion's end; a retraction row that
+    breaks it is named by its own key, and nothing is sent."""
+    electrics = {"inductance_mH": 500.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
+    rows = [(0.001 * (r + 1), (0.0, 0.0004 * (r + 1), 0.0)) for r in range(3)]  # y up to 0.6 A
+    sol = write_solution(tmp_path / "sol.json", rows)
+    doc = json.loads(sol.read_text())
+    doc["retraction"] = {"version": 1, "schedule": [{"insertion_m": 0.002, "field_T": [0.0, 0.0008, 0.0]},
+                                                    {"insertion_m": 0.001, "field_T": [0.0, 0.0052, 0.0]}]}
+    sol.write_text(json.dumps(doc))  # y jumps 0.4 -> 2.6 A in the retraction's second row
+    with SimulatedRig(supply="kepco-bop", electrics=electrics) as sim:
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=20.0, visa=True).replace("ASRL/dev/", "ASRL/nonexistent/dev/"))
+        log = tmp_path / "run.jsonl"
+        assert run_cli(sol, "--rig", rig, "--log", log, "--retract") == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "retraction.schedule[1].field_T" in err[0] and "row 4, axis y" in err[0], err
+        assert not log.exists()
+
+
 @pytest.mark.parametrize("supply, meter, axis", [("kepco-bop", "lakeshore-f71", "y"), ("kepco-bop", "lakeshore-475", "z"),
                                                   ("scpi", "lakeshore-f71", "x"), ("tdk-genesys", "lakeshore-f71", "z")])
 def test_teslameter_coil_fault_stops_within_two_rows(tmp_path, supply, meter, axis):
