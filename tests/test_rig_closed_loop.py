@@ -273,3 +273,33 @@ def test_closed_loop_end_to_end(tmp_path, condition):
         assert errors[True] <= errors[False] + 0.1
     else:
         assert errors[True] < 0.5 * errors[False], errors
+
+
+def test_retraction_on_the_plant_follows_the_replay(tmp_path):
+    """`run --retract` on the simulated plant (open loop, tracker read and logged): the
+    plant's robot after every retraction row is the retraction replay's
+    (mcr_opt.simulate.retraction), the tracker's centreline shortens with it, and the
+    run ends with the robot back in its sleeve and the coils off."""
+    from mcr_opt.simulate.retraction import retract, reversed_schedule
+
+    sol = small_solution(tmp_path)
+    doc = json.loads(sol.read_text())
+    back = reversed_schedule([(r["insertion_m"], np.array(r["field_T"])) for r in doc["schedule"]])
+    doc["retraction"] = {"version": 1, "schedule": [{"insertion_m": s, "field_T": b.tolist()} for s, b in back]}
+    sol.write_text(json.dumps(doc))
+    sim, plant = plant_rig(sol, noise_mm=0.0)
+    with sim:
+        log = tmp_path / "run.jsonl"
+        assert run(sol, write_rig(sim, tmp_path), log, "--retract", sim=sim) == 0
+        assert_switched_off(sim)
+    design, loaded = design_of(sol)
+    expected = retract(design, loaded.schedule, loaded.retraction_schedule, 10).result.frames
+    got = plant.frames[1 + len(loaded.schedule):]  # after the probe and the insertion
+    assert len(got) == len(expected) == 20
+    for a, b in zip(got, expected):
+        assert a.insertion_m == pytest.approx(b.insertion_m, abs=1e-12)
+        np.testing.assert_allclose(a.points_m, b.points_m, atol=1e-6)  # 1 um: the supplies' 0.1 mA
+    assert plant.insertion_m == 0.0 and not plant.errors
+    rows = [e for e in read_log(log) if e["event"] == "row"]
+    # each row reads the tracker before it acts: the centreline 1 mm shorter every row
+    assert [len(e["measured_points_mm"]) for e in rows[20:]] == list(range(20, 0, -1))
