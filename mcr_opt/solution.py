@@ -75,6 +75,7 @@ class LoadedSolution:
     base_rotation: np.ndarray
     path_points_m: np.ndarray | None
     schedule: list
+    retraction_schedule: list | None = None  # the designed way out (``retraction``), if any
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,7 @@ class Schedule:
     link_length_m: float
     increment_m: float  # the problem's rig increment (1 mm for a file without the key)
     rows: list  # [(insertion_m, field_T (3,))]
+    retraction: list | None = None  # the same, of ``retraction.schedule`` when there is one
 
     @property
     def robot_length_m(self) -> float:
@@ -112,24 +114,56 @@ def read_schedule_doc(doc: dict, path) -> Schedule:
         if "increment_m" in ins:
             increment = check_number(ins["increment_m"], path, "insertion.increment_m", min=0,
                                      min_exclusive=True)
-    items = doc.get("schedule")
+    rows = _rows(doc.get("schedule"), path, "schedule", n * l)
+    retraction = None
+    if doc.get("retraction") is not None:
+        retraction = _rows(retraction_items(doc["retraction"], path), path, "retraction.schedule", n * l)
+        last = rows[-1][0]
+        for i, (s, _) in enumerate(retraction):
+            if s > last + _EPS_M:
+                raise InputError(path, f"retraction.schedule[{i}].insertion_m",
+                                 f"is {s * 1e3:.6g} mm, further out than the {last * 1e3:.6g} mm before it "
+                                 "(a retraction only withdraws)")
+            last = s
+    return Schedule(n, l, increment, rows, retraction)
+
+
+RETRACTION_VERSION = 1
+
+
+def retraction_items(value, path) -> list:
+    """The raw rows of a solution's ``retraction`` value (a table of ``version`` 1 with a
+    non-empty ``schedule``), or InputError naming the key."""
+    if not isinstance(value, dict):
+        raise InputError(path, "retraction", "must be a table with version and schedule")
+    if value.get("version") != RETRACTION_VERSION:
+        raise InputError(path, "retraction.version", f"must be {RETRACTION_VERSION}, got {value.get('version')!r}")
+    items = value.get("schedule")
     if not isinstance(items, list) or not items:
-        raise InputError(path, "schedule", "must be a non-empty list of rows")
+        raise InputError(path, "retraction.schedule", "must be a non-empty list of rows")
+    return items
+
+
+def _rows(items, path, name: str, length_m: float) -> list:
+    """``[(insertion_m, field_T)]`` of the solution's row list ``name``, each row checked:
+    an object with both keys, the insertion within the robot's length, a 3-vector field."""
+    if not isinstance(items, list) or not items:
+        raise InputError(path, name, "must be a non-empty list of rows")
     rows = []
     for r, item in enumerate(items):
-        key = f"schedule[{r}]"
+        key = f"{name}[{r}]"
         if not isinstance(item, dict):
             raise InputError(path, key, "must be an object with insertion_m and field_T")
-        for name in ("insertion_m", "field_T"):
-            if name not in item:
-                raise InputError(path, f"{key}.{name}", "is required")
+        for field in ("insertion_m", "field_T"):
+            if field not in item:
+                raise InputError(path, f"{key}.{field}", "is required")
         insertion = check_number(item["insertion_m"], path, f"{key}.insertion_m", min=0)
-        if insertion > n * l + _EPS_M:
+        if insertion > length_m + _EPS_M:
             raise InputError(path, f"{key}.insertion_m",
-                             f"{insertion * 1e3:.6g} mm is beyond the robot's length {n * l * 1e3:.6g} mm "
+                             f"{insertion * 1e3:.6g} mm is beyond the robot's length {length_m * 1e3:.6g} mm "
                              "(robot.n_links x robot.link_length_m)")
         rows.append((insertion, check_array(item["field_T"], path, f"{key}.field_T", (3,))))
-    return Schedule(n, l, increment, rows)
+    return rows
 
 
 def load_solution(path) -> LoadedSolution:
@@ -151,4 +185,12 @@ def load_solution(path) -> LoadedSolution:
     pts = None
     if isinstance(doc.get("path"), dict) and "link_points_m" in doc["path"]:
         pts = check_array(doc["path"]["link_points_m"], path, "path.link_points_m", (n + 1, 3))
-    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, sched.rows)
+    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, sched.rows, sched.retraction)
+
+
+def retraction_document(schedule, **more) -> dict:
+    """The solution's ``retraction`` value for field-first withdraw rows ``schedule``;
+    ``more``: the keys that say how it was made and how it replays."""
+    return {"version": RETRACTION_VERSION, "order": "field first, then withdraw",
+            "schedule": [{"insertion_m": float(s), "field_T": np.asarray(B, dtype=float).tolist()}
+                         for s, B in schedule], **more}

@@ -99,6 +99,7 @@ class Row:
     field_T: tuple[float, float, float]
     currents_A: tuple[float, float, float]
     steps: int
+    key: str = ""  # the solution key it was read from, e.g. "schedule[3]", for messages
 
 
 def _per_axis(sec: Section, name: str, default) -> np.ndarray:
@@ -292,11 +293,12 @@ def check_currents(currents, rig: RigConfig) -> str | None:
     return None
 
 
-def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
+def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple[Row, ...]:
     """Read a solution's ``schedule`` and check every row against the robot and the rig.
 
     Reads ``format``, ``version``, ``robot.n_links``/``link_length_m``, the optional
-    ``insertion.increment_m`` and ``schedule``; other keys are ignored. Refused (exit 2,
+    ``insertion.increment_m`` and ``schedule`` (through :func:`mcr_opt.solution.read_schedule_doc`,
+    the one reader of the format); other keys are ignored. Refused (exit 2,
     before any port opens): a non-finite value; an insertion beyond the robot's length;
     an insertion that goes backwards; an increment beyond the problem's increment (or
     the rig's ``max_increment_mm``); a field or current beyond the coil limits (and the
@@ -304,24 +306,52 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
     slew bound (:func:`mcr_opt.rig.slew.check_schedule_slew`).
     Steps are rounded on the cumulative insertion, so that rounding never accumulates
     (per row this is ``round(steps_per_mm * increment_mm)`` whenever that is whole).
+
+    ``retract``: the solution's ``retraction.schedule`` follows (docs/rig.md, "Retraction"),
+    its rows checked the same way except that each withdraws (never goes out), by at most
+    the increment; the slew bound holds across the whole run.
     """
     file = str(solution_path)
     sched = read_schedule_doc(read_json(solution_path, SOLUTION_FORMAT, SOLUTION_VERSION), file)
+    rows = _checked_rows(sched.rows, "schedule", file, rig, sched.increment_m)
+    if retract:
+        if sched.retraction is None:
+            raise InputError(file, "retraction", "is absent: design one with `mcr-opt solve --retract` "
+                             "(docs/rig.md, Retraction)")
+        rows += _checked_rows(sched.retraction, "retraction.schedule", file, rig, sched.increment_m,
+                              after=rows[-1])
+    rows = tuple(rows)
+    if rig.electrics is not None:
+        check_schedule_slew(rows, rig.electrics, rig.rate_hz, file, rig.file)
+    return rows
+
+
+def _checked_rows(items: list, name: str, file: str, rig: RigConfig, increment_m: float,
+                  after: Row | None = None) -> list[Row]:
+    """``items`` ([(insertion_m, field_T)] of the solution's list ``name``) as rows, each
+    checked against the rig; an insertion from zero, or, ``after`` the insertion's last
+    row, a retraction from there."""
+    withdraw = after is not None
     rows = []
-    position_steps = 0
-    previous_m = 0.0
+    index = 0 if after is None else after.index + 1
+    position_steps = 0 if after is None else round(rig.steps_per_mm * after.insertion_m * 1e3)
+    previous_m = 0.0 if after is None else after.insertion_m
     eps_m = 1e-9  # the floating-point sums that built the schedule
-    for r, (insertion, field_T) in enumerate(sched.rows):
-        key = f"schedule[{r}]"
+    for r, (insertion, field_T) in enumerate(items):
+        key = f"{name}[{r}]"
         increment_mm = (insertion - previous_m) * 1e3
-        if increment_mm < -eps_m * 1e3:
+        if withdraw and increment_mm > eps_m * 1e3:
+            raise InputError(file, f"{key}.insertion_m",
+                             f"goes out ({previous_m * 1e3:.6g} -> {insertion * 1e3:.6g} mm); "
+                             "a retraction only withdraws")
+        if not withdraw and increment_mm < -eps_m * 1e3:
             raise InputError(file, f"{key}.insertion_m",
                              f"goes backwards ({previous_m * 1e3:.6g} -> {insertion * 1e3:.6g} mm); "
                              "the runner only inserts")
-        if increment_mm > sched.increment_m * 1e3 + eps_m * 1e3:
+        if abs(increment_mm) > increment_m * 1e3 + eps_m * 1e3:
             raise InputError(file, f"{key}.insertion_m",
                              f"increment {increment_mm:.6g} mm is beyond the problem's increment "
-                             f"{sched.increment_m * 1e3:.6g} mm (insertion.increment_m)")
+                             f"{increment_m * 1e3:.6g} mm (insertion.increment_m)")
         if rig.max_increment_mm is not None and abs(increment_mm) > rig.max_increment_mm + 1e-9:
             raise InputError(file, f"{key}.insertion_m",
                              f"increment {increment_mm:.4g} mm is beyond max_increment_mm "
@@ -336,12 +366,9 @@ def read_schedule(solution_path, rig: RigConfig) -> tuple[Row, ...]:
         if why:
             raise InputError(file, f"{key}.field_T", why)
         target = round(rig.steps_per_mm * insertion * 1e3)
-        rows.append(Row(r, insertion, tuple(field_T.tolist()), tuple(float(c) for c in currents),
-                        int(target - position_steps)))
+        rows.append(Row(index + r, insertion, tuple(field_T.tolist()), tuple(float(c) for c in currents),
+                        int(target - position_steps), key))
         position_steps, previous_m = target, insertion
-    rows = tuple(rows)
-    if rig.electrics is not None:
-        check_schedule_slew(rows, rig.electrics, rig.rate_hz, file, rig.file)
     return rows
 
 
