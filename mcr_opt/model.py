@@ -9,6 +9,12 @@ flattened row-major (qx0, qy0, qz0, qx1, ...).
 Energy ``U(q) = 1/2 sum k q^2 - sum_i (R_i m_i) . B``; the paper's Eq. 2 residual is
 ``lambda = J^T tau - K q = -dU/dq``.
 
+Gravity and buoyancy (docs/conventions.md, "Gravity"): the optional ``gravity = (n, w)``
+adds ``- sum_i (R_i n_i) . w``, the potential of a distributed load w [N/m, base frame]
+on the rigid links, with n_i the body-frame "moments" of :func:`gravity_moments`. It has
+the magnetic term's form with a second field, so the derivatives reuse its machinery and
+the Hessian's semiseparable rank grows from 4 to 5 (the two fields share the axes).
+
 The gradient and Hessian are written out analytically (every elementary joint e rotates
 everything distal to it about its world axis w_e), so the replay costs O(n^2) per
 Hessian for any chain size with nothing to build. The same chain as CasADi expressions
@@ -143,17 +149,44 @@ def _lower_mask(n: int) -> np.ndarray:
     return np.tril(np.ones((n, n), dtype=bool))
 
 
-def energy(q, k, m_body, B, frames=None) -> float:
+def gravity_moments(lengths) -> np.ndarray:
+    """The body-frame "moments" n_i (n, 3) [m^2] of a uniform load per unit length on a
+    chain of rigid links of these lengths (base first).
+
+    A rigid link's distributed weight acts at its midpoint (exactly, for its potential),
+    so with w the load per unit length, sum_i w l_i . c_i over the link centres
+    c_i = sum_(j<i) R_j e_z l_j + R_i e_z l_i / 2 regroups per link j into
+    (R_j n_j) . w with n_j = l_j (sum_(i>j) l_i + l_j / 2) e_z: the link's lever arm
+    times the load it carries, its own half included.
+    """
+    l = np.asarray(lengths, dtype=float).reshape(-1)
+    beyond = np.cumsum(l[::-1])[::-1] - l  # sum_(i>j) l_i
+    n = np.zeros((len(l), 3))
+    n[:, 2] = l * (beyond + 0.5 * l)
+    return n
+
+
+def _frames_for(q, frames, gravity):
+    """The frames the gravity term needs too (computed once where the caller has none)."""
+    return elementary_frames(q) if gravity is not None and frames is None else frames
+
+
+def energy(q, k, m_body, B, frames=None, gravity=None) -> float:
     """U(q) for joint angles (n,3), stiffness (n,3), body moments (n,3), base-frame field.
 
     ``frames``: ``elementary_frames(q)`` if the caller has it already (the same numbers
-    either way; see :func:`energy_derivatives`).
+    either way; see :func:`energy_derivatives`). ``gravity``: (n_body (n,3), w (3,)) of
+    the module docstring, or None.
     """
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     rots = chain_rotations(q) if frames is None else frames[1]
     m = np.asarray(m_body, dtype=float).reshape(-1, 3)
     # sum_i (R_i m_i) . B = sum_i m_i . (R_i^T B)
-    return float(0.5 * np.sum(np.asarray(k).reshape(-1, 3) * q**2) - np.sum((np.asarray(B, dtype=float) @ rots) * m))
+    U = float(0.5 * np.sum(np.asarray(k).reshape(-1, 3) * q**2) - np.sum((np.asarray(B, dtype=float) @ rots) * m))
+    if gravity is not None:
+        n_body, w = gravity
+        U -= float(np.sum((np.asarray(w, dtype=float) @ rots) * np.asarray(n_body, dtype=float).reshape(-1, 3)))
+    return U
 
 
 def _moment_terms(q, m_body, B, frames=None):
@@ -172,25 +205,49 @@ def _skew(b) -> np.ndarray:
     return np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
 
 
-def _generators(axes, M, B):
+def _generators(axes, M, B, N=None, w=None):
     """The rank-4 generators (a, b), each (3n, 4), of the Hessian's magnetic part:
     -d tau_e / d q_f = a_e . b_f for f <= e (see :func:`energy_derivatives`). Built
-    contiguous, then joined: cheaper than writing into column slices."""
+    contiguous, then joined: cheaper than writing into column slices.
+
+    With the gravity term's distal sums N and load w, rank 5: the two fields' parts
+    share b's first three components (the axes), so
+    a_e = (a3(M, B) + a3(N, w), -w_e . M_e, -w_e . N_e), b_f = (w_f, w_f . B, w_f . w)."""
     wb = axes @ B
     wm = np.einsum("ej,ej->e", axes, M)
     a3 = np.multiply.outer(wm, B)
     a3 += (M @ B)[:, None] * axes
     a3 -= M * wb[:, None]
-    return np.concatenate((a3, -wm[:, None]), axis=1), np.concatenate((axes, wb[:, None]), axis=1)
+    if N is None:
+        return np.concatenate((a3, -wm[:, None]), axis=1), np.concatenate((axes, wb[:, None]), axis=1)
+    ww = axes @ w
+    wn = np.einsum("ej,ej->e", axes, N)
+    a3 += np.multiply.outer(wn, w)
+    a3 += (N @ w)[:, None] * axes
+    a3 -= N * ww[:, None]
+    return (np.concatenate((a3, -wm[:, None], -wn[:, None]), axis=1),
+            np.concatenate((axes, wb[:, None], ww[:, None]), axis=1))
 
 
-def hessian_generators(q, k, m_body, B, frames=None):
+def _gravity_terms(q, gravity, frames):
+    """(N, tau, n . w) of the gravity term (the magnetic machinery with (n, w)), or Nones."""
+    if gravity is None:
+        return None, None, 0.0
+    n_body, w = gravity
+    w = np.asarray(w, dtype=float)
+    _, N, tau, nw = _moment_terms(q, n_body, w, frames)
+    return N, tau, nw
+
+
+def hessian_generators(q, k, m_body, B, frames=None, gravity=None):
     """(a, b, k): the energy Hessian as diag(k) plus the semiseparable lower triangle
-    H_ef = a_e . b_f (f <= e), mirrored; a and b are (3n, 4)."""
+    H_ef = a_e . b_f (f <= e), mirrored; a and b are (3n, 4), or (3n, 5) with gravity."""
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     B = np.asarray(B, dtype=float)
+    frames = _frames_for(q, frames, gravity)
     axes, M, _, _ = _moment_terms(q, m_body, B, frames)
-    a, b = _generators(axes, M, B)
+    N, _, _ = _gravity_terms(q, gravity, frames)
+    a, b = _generators(axes, M, B, N, None if gravity is None else np.asarray(gravity[1], dtype=float))
     return a, b, np.asarray(k, dtype=float).reshape(-1)
 
 
@@ -198,7 +255,7 @@ def ldl_pivots(a, b, k, mu: float = 0.0) -> np.ndarray:
     """The LDL^T pivots of H - mu I for H = diag(k) + (a_e . b_f mirrored), in O(n).
 
     Eliminating the joints from the base, the multipliers of row e are L_ef = a_e . c_f,
-    so everything eliminated so far is the 4x4 matrix P = sum_f D_f c_f c_f^T:
+    so everything eliminated so far is the 4x4 (rank r: r x r) matrix P = sum_f D_f c_f c_f^T:
     D_e = k_e - mu + a_e . b_e - a_e^T P a_e, c_e = (b_e - P a_e) / D_e,
     P <- P + D_e c_e c_e^T. By Sylvester's law of inertia, the number of negative pivots
     is the number of eigenvalues of H below mu, so all pivots > 0 is lambda_min > mu
@@ -214,9 +271,9 @@ def ldl_recursion(a, b, k, mu: float = 0.0):
     stability constraints of :func:`mcr_opt.model_symbolic.lifted_pivot_residuals`."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     k = np.asarray(k, dtype=float).reshape(-1)
-    n = len(k)
-    P = np.zeros((4, 4))
-    D, C, Ps = np.empty(n), np.zeros((n, 4)), np.empty((n, 4, 4))
+    n, r = len(k), a.shape[1]
+    P = np.zeros((r, r))
+    D, C, Ps = np.empty(n), np.zeros((n, r)), np.empty((n, r, r))
     for e in range(n):
         Ps[e] = P
         Pa = P @ a[e]
@@ -227,17 +284,21 @@ def ldl_recursion(a, b, k, mu: float = 0.0):
     return D, C, Ps
 
 
-def energy_gradient(q, k, m_body, B, frames=None):
+def energy_gradient(q, k, m_body, B, frames=None, gravity=None):
     """(U, grad) of the chain energy, without the Hessian (O(n))."""
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     k = np.asarray(k, dtype=float).reshape(-1)
     B = np.asarray(B, dtype=float)
+    frames = _frames_for(q, frames, gravity)
     _, _, tau, mB = _moment_terms(q, m_body, B, frames)
     qf = q.reshape(-1)
-    return 0.5 * float(k @ qf**2) - mB, k * qf - tau
+    if gravity is None:
+        return 0.5 * float(k @ qf**2) - mB, k * qf - tau
+    _, tau_g, nw = _gravity_terms(q, gravity, frames)
+    return 0.5 * float(k @ qf**2) - mB - nw, k * qf - tau - tau_g
 
 
-def energy_derivatives(q, k, m_body, B, symmetric: bool = True, frames=None):
+def energy_derivatives(q, k, m_body, B, symmetric: bool = True, frames=None, gravity=None):
     """(U, grad, Hessian) of the chain energy, analytic, flattened row-major.
 
     With M_e the sum of world moments distal to elementary joint e (its own link
@@ -254,16 +315,24 @@ def energy_derivatives(q, k, m_body, B, symmetric: bool = True, frames=None):
     ``frames`` is ``elementary_frames(q)`` where the caller has it already (a replay
     evaluates the same pose again at a new field, or after its line search): the
     geometry is the part of the cost that does not depend on k, m or B.
+    ``gravity``: (n_body, w) of the module docstring (a second field: rank 5), or None.
     """
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     k = np.asarray(k, dtype=float).reshape(-1)
     B = np.asarray(B, dtype=float)
+    frames = _frames_for(q, frames, gravity)
     axes, M, tau, mB = _moment_terms(q, m_body, B, frames)
     qf = q.reshape(-1)
     U = 0.5 * float(k @ qf**2) - mB
     grad = k * qf - tau
     ne = len(qf)
-    a, b = _generators(axes, M, B)
+    if gravity is None:
+        a, b = _generators(axes, M, B)
+    else:
+        N, tau_g, nw = _gravity_terms(q, gravity, frames)
+        U -= nw
+        grad = grad - tau_g
+        a, b = _generators(axes, M, B, N, np.asarray(gravity[1], dtype=float))
     H = a @ b.T  # -d tau_e / d q_f, valid for f <= e
     H.flat[::ne + 1] += k
     if symmetric:
@@ -271,19 +340,20 @@ def energy_derivatives(q, k, m_body, B, symmetric: bool = True, frames=None):
     return U, grad, H
 
 
-def equilibrium_sensitivities(q, k, m_body, B, lengths):
+def equilibrium_sensitivities(q, k, m_body, B, lengths, gravity=None):
     """Analytic pieces for the implicit-function derivative of an equilibrium.
 
     Returns (H, dg_dm, dg_dB, dP_dq) for the chain gradient g = dU/dq:
     H (3n, 3n) the energy Hessian; dg_dm (3n, 3n) the derivative of g w.r.t. the body
     moments (row-major per segment); dg_dB (3n, 3) w.r.t. the base-frame field;
     dP_dq (n+1, 3, 3n) of every chain point w.r.t. the joint angles. At an equilibrium
-    q*(theta) with g = 0, dq*/dtheta = -H^-1 dg/dtheta.
+    q*(theta) with g = 0, dq*/dtheta = -H^-1 dg/dtheta. ``gravity`` (see
+    :func:`energy_derivatives`) enters H only: the load depends on neither m nor B.
     """
     q = np.asarray(q, dtype=float).reshape(-1, 3)
     n = len(q)
     B = np.asarray(B, dtype=float)
-    _, _, H = energy_derivatives(q, k, m_body, B)
+    _, _, H = energy_derivatives(q, k, m_body, B, gravity=gravity)
     axes, rots = elementary_frames(q)
     m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body, dtype=float).reshape(-1, 3))
     distal = np.cumsum(m_world[::-1], axis=0)[::-1]

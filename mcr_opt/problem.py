@@ -25,7 +25,8 @@ evaluations for ``least_squares``, 60; iterations for ``residual``, 500);
 ``[report] compare_moduli_kPa, compare_core_diameter_mm, ramp_rows, perturbation_deg``
 (the free-space ramp comparison: one [Ex, Ey, Ez] or a list of them, with one core
 diameter or a list); ``[robust]`` (field-error scenarios to design against; its keys are
-read by :func:`mcr_opt.rig_errors.robust_spec_from_section`).
+read by :func:`mcr_opt.rig_errors.robust_spec_from_section`); ``[environment]`` (gravity and
+buoyancy, read by :func:`mcr_opt.environment.environment_from_section`; absent: left out).
 
 Every number has a range a real robot, coil and rig can have; outside it the file is
 refused by key (exit 2). The ranges (lab units, as in the file):
@@ -62,6 +63,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .environment import NONE as NO_ENVIRONMENT
+from .environment import Environment, environment_from_section
 from .errors import InputError
 from .fileio import Section, check_array, check_number, read_toml
 from .robot import Robot
@@ -128,6 +131,12 @@ class Problem:
     field_parametrization: str | None = None  # None: the design's default (docs/file-formats.md, design)
     max_field_change_T: float = DEFAULT_MAX_CHANGE_MT_PER_ROW * 1e-3  # per component, per row
     robust: Any = None  # rig_errors.RobustSpec, or None without a [robust] table
+    environment: Environment = NO_ENVIRONMENT  # gravity and buoyancy; default: left out
+
+    @property
+    def weight_N_per_m(self) -> np.ndarray:
+        """The robot's weight minus buoyancy per unit length, world frame [N/m]."""
+        return self.environment.weight_N_per_m(self.robot.diameter_m)
 
     @property
     def segments_per_link(self) -> int:
@@ -170,6 +179,7 @@ def parse_problem(path, overrides: dict | None = None, *,
     parts.update(_solver(top, overrides))
     parts.update(_report(top, path, robot, parts["fixed_field_T"]))
     parts.update(_robust(top))
+    parts["environment"] = environment_from_section(top.sub("environment"))
     top.finish()
     return Problem(name=name, description=description, file=str(path), robot=robot, **parts)
 

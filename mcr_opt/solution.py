@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .environment import NONE as NO_ENVIRONMENT
+from .environment import Environment, environment_from_json
 from .errors import InputError
 from .fileio import check_array, check_number, read_json
 
@@ -37,6 +39,7 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
         "steps": steps,
         "schedule": [{"insertion_m": s, "field_T": B} for s, B in best.schedule],
         "insertion": {"increment_m": problem.increment_m, "rate_hz": problem.rate_hz},
+        "environment": problem.environment.to_json(),
         "metrics": {
             "mean_spatial_error_mm": replay.mean_spatial_error_mm,
             "step_mean_error_mm": replay.step_mean_error_mm,
@@ -75,6 +78,17 @@ class LoadedSolution:
     base_rotation: np.ndarray
     path_points_m: np.ndarray | None
     schedule: list
+    environment: Environment = NO_ENVIRONMENT  # gravity and buoyancy (mcr_opt.environment)
+    diameter_m: float = 0.0  # the robot's outer diameter (read where the environment needs it)
+
+    @property
+    def weight_N_per_m(self) -> np.ndarray:
+        """The robot's weight minus buoyancy per unit length, world frame [N/m]."""
+        return self.environment.weight_N_per_m(self.diameter_m)
+
+    def with_environment(self, environment: Environment) -> "LoadedSolution":
+        """The same solution replayed in another environment (``simulate --environment``)."""
+        return replace(self, environment=environment)
 
 
 def load_solution(path) -> LoadedSolution:
@@ -109,4 +123,9 @@ def load_solution(path) -> LoadedSolution:
         s = check_number(row.get("insertion_m"), path, f"schedule[{i}].insertion_m", min=0, max=n * l * (1 + 1e-9))
         B = check_array(row.get("field_T"), path, f"schedule[{i}].field_T", (3,))
         schedule.append((s, B))
-    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule)
+    environment = environment_from_json(doc, path)
+    diameter = 0.0
+    if "diameter_m" in robot or environment.active:
+        diameter = check_number(robot.get("diameter_m"), path, "robot.diameter_m", min=0, min_exclusive=True)
+    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule, environment,
+                          float(diameter))

@@ -9,8 +9,11 @@ from ..simulate.replay import ChainDesign
 
 def chain_design(problem, directions, robot=None) -> ChainDesign:
     """The problem's robot (or ``robot``) with these body-frame directions (N, 3); the
-    moment of each link is its M V times the direction (unit for a finished design)."""
+    moment of each link is its M V times the direction (unit for a finished design); the
+    problem's environment gives its weight (none by default)."""
     robot = robot or problem.robot
+    env = getattr(problem, "environment", None)
+    weight = env.weight_N_per_m(robot.diameter_m) if env is not None else np.zeros(3)
     return ChainDesign(robot.link_length_m, robot.joint_stiffness_table,
                        robot.link_moment_Am2 * np.asarray(directions, dtype=float).reshape(-1, 3),
-                       problem.base_rotation, problem.base_origin_m)
+                       problem.base_rotation, problem.base_origin_m, weight)

@@ -26,6 +26,10 @@ The derivative of an eigenvalue is v^T (dH/dtheta) v along its unit eigenvector 
 (:func:`.eigen.eigen_directional`). The rig condition enters as the
 applied field A B + offset, scaled stiffness and the order of a row's two operations;
 the sensitivities hold at each row's final equilibrium whatever the order was.
+
+Gravity (the problem's ``[environment]``, docs/conventions.md "Gravity") is part of the
+replayed equilibria and of every Hessian (H, its eigenvalue and that eigenvalue's
+derivative along q); the load depends on no design variable, so dg/dtheta is unchanged.
 """
 
 from __future__ import annotations
@@ -73,6 +77,9 @@ class InsertionModel:
         self.margin = margin
         self.path_world = path_points_world(problem)
         self.k_bar = robot.mean_bending_stiffness
+        self.weight_world = problem.environment.weight_N_per_m(robot.diameter_m) if hasattr(
+            problem, "environment") else np.zeros(3)
+        self.gravity = bool(np.any(self.weight_world))
         self.targets = self._targets(w_between)
         # the (row, free-chain segment slice) of every per-link jump, rows 2.. (1-based)
         self.jump_slices = [(r, sl) for r in range(2, self.rows + 1) for sl in self._link_slices(r)]
@@ -184,7 +191,9 @@ class InsertionModel:
             if self.n_b:
                 dB_dtheta[:, self.n_p:] = R0.T @ A @ self.fields.T[3 * (r - 1):3 * r]
             axes, rots = model.elementary_frames(q)
-            _, _, H = chain.derivatives(q, k, m, B_base)  # structured O(n) where the kernel is there
+            grav = (model.gravity_moments(np.full(r, seg)), R0.T @ self.weight_world) if self.gravity else None
+            extra = () if grav is None else (grav,)
+            _, _, H = chain.derivatives(q, k, m, B_base, *extra)  # structured O(n) where the kernel is there
             M = model._moment_terms(q, m, B_base, frames=(axes, rots))[1]
             rhs = _gradient_sensitivity(axes, rots, M, B_base, dm_dtheta, dB_dtheta)
             dq = -np.column_stack([H.solve(rhs[:, c]) for c in range(n_theta)]) if n_theta else rhs
@@ -192,7 +201,7 @@ class InsertionModel:
             for col, world, w in targets:
                 J_res[i:i + 3] = w * (R0 @ _point_sensitivity(axes, points, col, dq)) / MM
                 i += 3
-            J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta)
+            J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta, grav)
             if dq_prev is not None:
                 delta = q - _emerged(ev.replay.frames[r - 2].joint_angles_rad, r)
                 shifted = np.vstack([np.zeros((3 * (r - len(dq_prev) // 3), n_theta)), dq_prev])
@@ -203,15 +212,16 @@ class InsertionModel:
             dq_prev = dq
         ev.J_residuals, ev.J_eig, ev.J_jump = J_res, J_eig, J_jump
 
-    def _eigen_gradient(self, r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta):
+    def _eigen_gradient(self, r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta, gravity=None):
         """Gradient of (lambda_min / k_bar) at row r's equilibrium w.r.t. theta."""
         _, v, _ = H.min_eigenpair()
         v = v / np.linalg.norm(v)
         n_total = self.n_total
         pad = lambda a, fill: np.vstack([np.asarray(a).reshape(-1, 3), np.full((n_total - r, 3), fill)]).reshape(-1)
-        fn = eigen_directional(n_total)
+        fn = eigen_directional(n_total, gravity is not None)
+        extra = () if gravity is None else (pad(gravity[0], 0.0), gravity[1])
         _, dc_dq, dc_dm, dc_dB = (np.array(o).reshape(-1) for o in fn(
-            pad(q, 0.0), pad(m, 0.0), pad(k, 1.0), B_base, pad(v, 0.0)))
+            pad(q, 0.0), pad(m, 0.0), pad(k, 1.0), B_base, pad(v, 0.0), *extra))
         grad = dc_dq[:3 * r] @ dq + dc_dm[:3 * r] @ dm_dtheta + dc_dB @ dB_dtheta
         return grad / self.k_bar
 

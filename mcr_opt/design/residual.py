@@ -15,6 +15,10 @@ lifted unknowns and polynomial equalities
 start of the ``insertion`` formulation.
 It only asks that the desired shapes be (stable) equilibria; whether the rig's 1 mm rows
 get from one to the next on that branch is what ``insertion`` adds.
+
+With gravity (the problem's ``[environment]``) the residual and the pivots include the
+load's term (:mod:`mcr_opt.model`, at link level: each link's weight at its midpoint), and
+the lifted recursion carries rank-5 generators (c 5 and P 15 unknowns per joint).
 """
 
 from __future__ import annotations
@@ -65,12 +69,19 @@ class ResidualNLP:
         self._s = problem.max_field_T
         self._k_tilde = robot.joint_stiffness_table.reshape(-1) / self.k_bar
         self.n_design = self.profile.n_vars + self.fields.n_vars
+        # gravity: the load in the base frame, scaled like the field (w / |w|, n |w| / k_bar)
+        w_base = R0.T @ problem.environment.weight_N_per_m(robot.diameter_m)
+        self.gravity = bool(np.any(w_base))
+        self._rank = 5 if self.gravity else 4
+        self._w_scale = float(np.linalg.norm(w_base)) if self.gravity else 1.0
+        self._w_base = w_base
         # after p and b: per design step t, the lifted recursion's d (3t), c (12t), P (10 (3t - 1))
+        # (rank 5 with gravity: c (15t), P (15 (3t - 1)))
         self._lifted = []
         offset = self.n_design
         if stability_margin is not None:
             for t in self.steps:
-                size = 15 * 3 * t - 10
+                size = sum(model_symbolic.lifted_sizes(t, self._rank))
                 self._lifted.append((t, offset))
                 offset += size
         self.n_x = offset
@@ -85,16 +96,18 @@ class ResidualNLP:
             cons = list(self.profile.unit_residuals(p))
             lifted = []
             for t in self.steps:
-                fns = model_symbolic.chain_functions(t)
+                fns = model_symbolic.chain_functions(t, self.gravity)
                 B_base = affine(R0.T, self.fields.fields_at_rows(b, [t * S]))
                 args = (q_path[:t].reshape(-1), m_all[3 * (n - t):], k_all[3 * (n - t):], B_base)
-                J += ca.sumsqr(fns["residual"](*args) / self.k_bar)
+                grav = self._gravity_terms(t)
+                J += ca.sumsqr(fns["residual"](*args, *grav) / self.k_bar)
                 if stability_margin is not None:
-                    ne = 3 * t
-                    d, c, P = ca.SX.sym(f"d{t}", ne), ca.SX.sym(f"c{t}", 4 * ne), ca.SX.sym(f"P{t}", 10 * (ne - 1))
-                    cons.append(model_symbolic.lifted_pivot_function(t)(
+                    n_d, n_c, n_P = model_symbolic.lifted_sizes(t, self._rank)
+                    d, c, P = ca.SX.sym(f"d{t}", n_d), ca.SX.sym(f"c{t}", n_c), ca.SX.sym(f"P{t}", n_P)
+                    scaled = () if not grav else (grav[0] * (self._w_scale / self.k_bar), grav[1] / self._w_scale)
+                    cons.append(model_symbolic.lifted_pivot_function(t, self.gravity)(
                         args[0], args[1] * (self._s / self.k_bar), self._k_tilde[3 * (n - t):], B_base / self._s,
-                        stability_margin, d, c, P))
+                        stability_margin, d, c, P, *scaled))
                     lifted += [d, c, P]
             x = ca.vertcat(p, b, *lifted)
             assert x.numel() == self.n_x
@@ -102,8 +115,9 @@ class ResidualNLP:
             return ca.nlpsol("residual", "ipopt", {"x": x, "f": J, "g": g}, options)
 
         # built once per problem shape on this machine, then loaded (mcr_opt/design/nlp_cache.py)
+        key_gravity = {"weight_base_N_per_m": w_base} if self.gravity else {}
         self.solver = nlp_cache.cached_function(
-            {"kind": "residual_nlp", "source": _source_digest(), "robot": robot, "profile": problem.profile,
+            {**key_gravity, "kind": "residual_nlp", "source": _source_digest(), "robot": robot, "profile": problem.profile,
              "profile_class": type(self.profile).__name__, "fixed_directions": problem.fixed_directions,
              "max_field_T": problem.max_field_T, "fixed_field_T": problem.fixed_field_T,
              "fields_class": type(self.fields).__name__,
@@ -115,6 +129,13 @@ class ResidualNLP:
         self.lbx[:self.n_design], self.ubx[:self.n_design] = -1.0, 1.0
         for t, offset in self._lifted:  # the pivots d > 0: lambda_min > margin k_bar
             self.lbx[offset:offset + 3 * t] = PIVOT_FLOOR
+
+    def _gravity_terms(self, t: int) -> tuple:
+        """() without gravity, else (n (3t), w (3)) of the t distal links (base frame)."""
+        if not self.gravity:
+            return ()
+        n_body = model.gravity_moments(np.full(t, self.problem.robot.link_length_m)).reshape(-1)
+        return n_body, self._w_base
 
     @property
     def sample_dim(self) -> int:
@@ -141,7 +162,10 @@ class ResidualNLP:
         out = []
         for t in self.steps:
             B_tilde = pr.base_rotation.T @ fields[t * S - 1] / self._s
-            a, b, k = model.hessian_generators(pr.path_joint_angles_rad[:t], k_tilde[n - t:], m_tilde[n - t:], B_tilde)
+            grav = self._gravity_terms(t)
+            scaled = (grav[0] * (self._w_scale / self.k_bar), grav[1] / self._w_scale) if grav else None
+            a, b, k = model.hessian_generators(pr.path_joint_angles_rad[:t], k_tilde[n - t:], m_tilde[n - t:], B_tilde,
+                                               gravity=scaled)
             out.append(model.ldl_recursion(a, b, k, self.margin))
         return out
 
@@ -158,10 +182,11 @@ class ResidualNLP:
             if min(D.min() for D, _, _ in recursions) >= START_PIVOT:
                 break
             x[n_p:self.n_design] *= 0.5
+        indices = model_symbolic.packed_indices(self._rank)
         for (t, offset), (D, C, P) in zip(self._lifted, recursions):
-            ne = 3 * t
-            packed = np.array([[Pe[i, j] for i, j in model_symbolic.PACKED] for Pe in P[1:]]).reshape(-1)
-            x[offset:offset + 15 * ne - 10] = np.concatenate([np.maximum(D, PIVOT_FLOOR), C.reshape(-1), packed])
+            size = sum(model_symbolic.lifted_sizes(t, self._rank))
+            packed = np.array([[Pe[i, j] for i, j in indices] for Pe in P[1:]]).reshape(-1)
+            x[offset:offset + size] = np.concatenate([np.maximum(D, PIVOT_FLOOR), C.reshape(-1), packed])
         return x
 
     def solve(self, x0: np.ndarray):
@@ -203,11 +228,13 @@ def step_diagnostics(problem, directions, step_fields_T):
     n = robot.n_links
     m_all = robot.link_moment_Am2 * np.asarray(directions).reshape(-1, 3)
     k_all = robot.joint_stiffness_table
+    w_base = problem.base_rotation.T @ problem.environment.weight_N_per_m(robot.diameter_m)
     out = []
     for t, B in zip(problem.design_step_list, step_fields_T):
         q = problem.path_joint_angles_rad[:t]
         B_base = problem.base_rotation.T @ np.asarray(B)
-        _, grad, H = model.energy_derivatives(q, k_all[n - t:], m_all[n - t:], B_base)
+        grav = (model.gravity_moments(np.full(t, robot.link_length_m)), w_base) if np.any(w_base) else None
+        _, grad, H = model.energy_derivatives(q, k_all[n - t:], m_all[n - t:], B_base, gravity=grav)
         lam = -grad.reshape(-1, 3)
         out.append({"inserted_links": t, "field_T": np.asarray(B),
                     "joint_angles_desired_rad": q,

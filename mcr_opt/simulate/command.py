@@ -11,6 +11,10 @@ the model puts it (``--base-offset-mm``, ``--base-rotation-deg``: the robot's ba
 moved and turned, in the nominal base frame; points and errors stay in the world frame
 of the path). Frames keep the commanded field.
 
+``--environment FILE.toml`` replays in the gravity and buoyancy of that file's
+``[environment]`` table (a problem file will do; its other tables are not read) instead
+of the solution's own ``environment`` (docs/replay.md, "Gravity").
+
 This module imports numpy and the package's own light modules only (never CasADi or
 scipy.optimize), so that the whole command takes a fraction of a second.
 """
@@ -39,6 +43,9 @@ def add_arguments(p):
     p.add_argument("--perturb-deg", type=float, default=0.0, metavar="D",
                    help="small deterministic asymmetric starting angle of every emerging segment [deg] "
                         "(default 0)")
+    p.add_argument("--environment", metavar="FILE.toml", default=None,
+                   help="replay with the [environment] table (gravity, densities) of this TOML file, e.g. a "
+                        "problem file, instead of the solution's own environment")
     g = p.add_argument_group("rig errors (what-if replays on a rig that is not the model)")
     g.add_argument("--field-scale", type=float, default=1.0, metavar="G",
                    help="the coils make G x every commanded field (a calibration error; default 1)")
@@ -146,6 +153,15 @@ def check_replayable(path, sol, segments_per_link: int, condition) -> None:
                          f"(--segments-per-link) = {n_seg} segments; the replay takes at most {MAX_SEGMENTS}")
 
 
+def environment_file(path):
+    """The :class:`~mcr_opt.environment.Environment` of a TOML file's required
+    ``[environment]`` table (InputError names the file and key)."""
+    from ..environment import environment_from_section
+    from ..fileio import Section, read_toml
+
+    return environment_from_section(Section(path, read_toml(path)).sub("environment", required=True))
+
+
 def run(args) -> int:
     from ..solution import load_solution
     from .replay import design_from_solution, replay
@@ -157,6 +173,9 @@ def run(args) -> int:
     condition = rig_condition(args)
     refuse_overwrite(args.out, args.solution, option="-o")
     sol = load_solution(args.solution)
+    environment = getattr(args, "environment", None)
+    if environment is not None:
+        sol = sol.with_environment(environment_file(environment))
     check_replayable(args.solution, sol, args.segments_per_link, condition)
     design, schedule, path_points = design_from_solution(sol)
     placed, rest = condition.placed(design)
@@ -167,9 +186,13 @@ def run(args) -> int:
         doc["rig_condition"] = condition.to_json()  # what the frames were replayed under
     if args.perturb_deg:
         doc["perturbation_deg"] = args.perturb_deg
+    if sol.environment.active:
+        doc["environment"] = sol.environment.to_json()  # what the frames were replayed in
     atomic_write_json(args.out, doc)
     m = result.metrics()
     where = "" if condition.is_nominal else f" ({condition.label})"
+    if sol.environment.active:
+        where += f" (gravity {list(sol.environment.gravity_m_per_s2)} m/s^2)"
     print(f"{len(result.frames)} frames at {args.segments_per_link} segments/link{where}: mean error "
           f"{m['mean_spatial_error_mm']:.3f} mm, steps {np.round(m['step_mean_error_mm'], 2).tolist()}, "
           f"stable throughout: {m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")

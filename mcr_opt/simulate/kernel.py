@@ -45,6 +45,14 @@ _SIGNATURES = {  # name: (restype, argtypes)
     "ldl_solve": (None, (_I, _P, _P, _P, _P, _P)),
     "hessian_product": (None, (_I, _P, _P, _P, _P, _P)),
     "min_eigenvalue": (_D, (_I, _P, _P, _P, _P, _P, _I, _D, _P, ctypes.POINTER(_I))),
+    # the same for a generator rank R (4, or 5 with gravity), and the gravity term (n, W)
+    "buffer_length_r": (_I, (_I, _I)),
+    "chain_energy_r": (_D, (_I, _P, _P, _P, _P, _P, _P)),
+    "chain_eval_r": (_I, (_I, _P, _P, _P, _P, _P, _P, _P)),
+    "ldl_factor_r": (_I, (_I, _I, _P, _P, _P, _D, _D, _P, _P)),
+    "ldl_solve_r": (None, (_I, _I, _P, _P, _P, _P, _P)),
+    "hessian_product_r": (None, (_I, _I, _P, _P, _P, _P, _P)),
+    "min_eigenvalue_r": (_D, (_I, _I, _P, _P, _P, _P, _P, _I, _D, _P, ctypes.POINTER(_I))),
 }
 
 _loaded: dict = {}

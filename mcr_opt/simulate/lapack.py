@@ -145,16 +145,16 @@ class DenseChain:
     def __init__(self):
         self._frames_of = _FrameCache()
 
-    def derivatives(self, q, k, m, B):
-        U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=self._frames_of(q))
+    def derivatives(self, q, k, m, B, gravity=None):
+        U, g, H = model.energy_derivatives(q, k, m, B, symmetric=False, frames=self._frames_of(q), gravity=gravity)
         return U, g, DenseHessian(H)
 
-    def gradient(self, q, k, m, B):
+    def gradient(self, q, k, m, B, gravity=None):
         """(U, gradient), without the Hessian."""
-        return model.energy_gradient(q, k, m, B, frames=self._frames_of(q))
+        return model.energy_gradient(q, k, m, B, frames=self._frames_of(q), gravity=gravity)
 
-    def energy(self, q, k, m, B) -> float:
-        return model.energy(q, k, m, B, frames=self._frames_of(q))
+    def energy(self, q, k, m, B, gravity=None) -> float:
+        return model.energy(q, k, m, B, frames=self._frames_of(q), gravity=gravity)
 
     def points(self, q, lengths) -> np.ndarray:
         return model.points_from_rotations(self._frames_of(q)[1], lengths)

@@ -17,6 +17,11 @@ and an O(n) LDL^T factorisation, solve and smallest eigenvalue, computed by a sm
 kernel built on first use, so a Newton step costs O(n) and a replay about rows x joints;
 where no C compiler is at hand, the dense numpy/LAPACK path (:mod:`mcr_opt.simulate.lapack`,
 O(n^3) per step) gives the same equilibria (docs/replay.md).
+
+Gravity and buoyancy (docs/conventions.md, "Gravity"): a design with a nonzero
+``weight_N_per_m`` (the robot's weight minus buoyancy per unit length, world frame) adds
+the potential of that load on every rigid segment (at its midpoint, exact for a rigid
+segment) to the energy; the kernel's generators then have rank 5, still O(n).
 """
 
 from __future__ import annotations
@@ -53,6 +58,8 @@ class ChainDesign:
     moments_body_Am2: np.ndarray  # (N, 3) per link, body frame
     base_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # world <- base
     base_origin_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    # weight minus buoyancy per unit length, world frame [N/m] (mcr_opt.environment); zero: left out
+    weight_N_per_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @property
     def n_links(self) -> int:
@@ -69,7 +76,7 @@ def design_from_solution(sol):
     (:class:`mcr_opt.solution.LoadedSolution`): what every replay of a solution needs
     (the path is None when the file has none)."""
     design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2,
-                         sol.base_rotation, sol.base_origin_m)
+                         sol.base_rotation, sol.base_origin_m, sol.weight_N_per_m)
     return design, sol.schedule, sol.path_points_m
 
 
@@ -170,6 +177,15 @@ class _Chain:
             self._arrays, self._arrays_key = (k, m, lengths), key
         return self._arrays
 
+    def gravity_moments(self) -> np.ndarray:
+        """The free segments' gravity "moments" (model.gravity_moments of their lengths),
+        built once per chain state like :meth:`arrays`."""
+        key = (self.n_free, self.f)
+        if key != getattr(self, "_gravity_key", None):
+            self._gravity_n = model.gravity_moments(self.arrays()[2])
+            self._gravity_key = key
+        return self._gravity_n
+
     def pieces_to(self, target: float):
         """Yield after each emergence/retraction piece on the way to ``target`` [m]."""
         eps = 1e-9 * self.seg_len
@@ -207,15 +223,16 @@ def new_evaluator():
 _NO_HESSIAN = DenseHessian(np.zeros((0, 0)))  # the empty chain's
 
 
-def equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON):
+def equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, gravity=None):
     """Nearest *stable* energy minimum from q0 (see :func:`_descend`): (q, H, converged).
 
     A descent that ends on a saddle (it can, where symmetry zeroes the gradient along
     the unstable direction, e.g. out of plane for a planar design) is pushed off it along
     the unstable eigenvector and continued, as the real robot would fall off it. The push
     goes to the side the shape already leans to, so the result stays deterministic.
+    ``gravity``: (n_body, w_base) of :mod:`mcr_opt.model`, or None.
     """
-    q, hess, ok = _equilibrium(q0, k, m, B, k_bar, max_iter)
+    q, hess, ok = _equilibrium(q0, k, m, B, k_bar, max_iter, gravity=gravity)
     return q, _mirror(hess.dense_lower()), ok
 
 
@@ -224,11 +241,11 @@ def _mirror(H_lower):
     return np.where(model._lower_mask(len(H_lower)), H_lower, H_lower.T)
 
 
-def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
+def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None, gravity=None):
     """:func:`equilibrium` returning (q, Hessian object at q, ok); ``ev`` the evaluator
     (:func:`new_evaluator`)."""
     ev = ev or new_evaluator()
-    q, hess, ok = _descend(q0, k, m, B, k_bar, max_iter, ev, predictor)
+    q, hess, ok = _descend(q0, k, m, B, k_bar, max_iter, ev, predictor, gravity)
     for _ in range(SADDLE_ESCAPES):
         if hess.ne == 0 or hess.positive_definite:
             break
@@ -237,11 +254,12 @@ def _equilibrium(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=Non
             break
         v = V[:, 0]
         sign = 1.0 if float(v @ q.reshape(-1)) >= 0 else -1.0
-        q, hess, ok = _descend(q + sign * SADDLE_PUSH_RAD * v.reshape(-1, 3), k, m, B, k_bar, max_iter, ev)
+        q, hess, ok = _descend(q + sign * SADDLE_PUSH_RAD * v.reshape(-1, 3), k, m, B, k_bar, max_iter, ev,
+                               gravity=gravity)
     return q, hess, ok
 
 
-def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
+def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None, gravity=None):
     """Nearest energy minimum from q0: damped Newton with an eigenvalue-shifted Hessian.
 
     Returns (q, H, converged): H the Hessian at q (a :class:`StructuredHessian` or
@@ -260,23 +278,25 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
     kept only where it is safe to: it lowers the energy (the same Armijo test as the line
     search) and lands where the Hessian is positive definite; otherwise the descent starts
     from q0 as without it, and either way it goes on to the same minimum.
+    ``gravity``: (n_body, w_base) of :mod:`mcr_opt.model` (passed to ``ev``), or None.
     """
     q = np.asarray(q0, dtype=float).reshape(-1, 3).copy()
     if q.size == 0:
         return q, _NO_HESSIAN, True
     ev = ev or new_evaluator()
+    grav = () if gravity is None else (gravity,)
     floor = 1e-6 * k_bar
     started = False
     if predictor is not None and predictor.ne == q.size and predictor.positive_definite:
-        U0, g0 = ev.gradient(q, k, m, B)
+        U0, g0 = ev.gradient(q, k, m, B, *grav)
         if np.max(np.abs(g0)) / k_bar >= GRAD_TOL:
             step = -predictor.solve(g0)
             q_p = (q.reshape(-1) + step).reshape(-1, 3)
-            U, g, H = ev.derivatives(q_p, k, m, B)
+            U, g, H = ev.derivatives(q_p, k, m, B, *grav)
             if H.positive_definite and U <= U0 + 1e-4 * float(g0 @ step):
                 q, started = q_p, True
     if not started:
-        U, g, H = ev.derivatives(q, k, m, B)
+        U, g, H = ev.derivatives(q, k, m, B, *grav)
     for _ in range(max_iter):
         if np.max(np.abs(g)) / k_bar < GRAD_TOL:
             return q, H, True
@@ -295,13 +315,13 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
             t = 1.0
             for _ls in range(40):
                 q_try = (qf + t * step).reshape(-1, 3)
-                if ev.energy(q_try, k, m, B) <= U + 1e-4 * t * slope:
+                if ev.energy(q_try, k, m, B, *grav) <= U + 1e-4 * t * slope:
                     break
                 t *= 0.5
             else:
                 break  # no decrease possible: at the numerical floor
         q = q_try
-        U, g, H = ev.derivatives(q, k, m, B)
+        U, g, H = ev.derivatives(q, k, m, B, *grav)
     return q, H, bool(np.max(np.abs(g)) / k_bar < GRAD_TOL)
 
 
@@ -324,6 +344,9 @@ class Replayer:
         self.chain = _Chain(design, segments_per_link)
         self.R0 = np.asarray(design.base_rotation, dtype=float)
         self.origin = np.asarray(design.base_origin_m, dtype=float)
+        # the load in the (placed) base frame; None where gravity is left out
+        w_base = self.R0.T @ np.asarray(design.weight_N_per_m, dtype=float)
+        self.weight_base = w_base if np.any(w_base) else None
         # condition.applied_field(B) = A @ B + offset, with A and offset taken once
         self._field_matrix = self.condition.field_matrix
         self._field_offset = np.asarray(self.condition.field_offset_T, dtype=float)
@@ -347,8 +370,15 @@ class Replayer:
         Hessian's factor serves as the continuation predictor."""
         k, m, _ = self.chain.arrays()
         self.chain.q, self._hess, ok = _equilibrium(
-            self.chain.q, k, m, B_base, self.k_bar, ev=self._ev, predictor=self._hess if field_step else None)
+            self.chain.q, k, m, B_base, self.k_bar, ev=self._ev, predictor=self._hess if field_step else None,
+            gravity=self.gravity())
         return ok
+
+    def gravity(self):
+        """(n_body, w_base) of the free chain's gravity term, or None without gravity."""
+        if self.weight_base is None:
+            return None
+        return self.chain.gravity_moments(), self.weight_base
 
     def _min_eigenvalue(self) -> float:
         """The current Hessian's smallest eigenvalue, its search started from the last

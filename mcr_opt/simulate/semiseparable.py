@@ -11,6 +11,8 @@ below mu) each cost O(n), and the dense Hessian is never formed.
 
 :class:`KernelChain` evaluates the chain (energy, gradient, generators and the factor at
 zero shift, in one call); :class:`StructuredHessian` holds one evaluation's Hessian.
+With gravity (``gravity = (n, w)`` of :mod:`mcr_opt.model`) the generators have rank 5
+instead of 4, and everything else is the same O(n) recursion over 5 components.
 """
 
 from __future__ import annotations
@@ -27,34 +29,40 @@ def _ptr(a: np.ndarray) -> int:
 
 
 class StructuredHessian:
-    """One Hessian: generators a, b (ne, 4), diagonal d (ne), and the LDL^T factor of H
-    (c (ne, 4), pivots D (ne)), all views of one buffer the kernel wrote."""
+    """One Hessian: generators a, b (ne, R), diagonal d (ne), and the LDL^T factor of H
+    (c (ne, R), pivots D (ne)), all views of one buffer the kernel wrote; R = 4, or 5 with
+    gravity."""
 
-    __slots__ = ("_lib", "ne", "buf", "non_positive_pivots", "_addr")
+    __slots__ = ("_lib", "ne", "buf", "non_positive_pivots", "_addr", "rank")
 
-    def __init__(self, lib, ne: int, buf: np.ndarray, non_positive_pivots: int, address: int | None = None):
+    def __init__(self, lib, ne: int, buf: np.ndarray, non_positive_pivots: int, address: int | None = None,
+                 rank: int = 4):
         self._lib, self.ne, self.buf, self.non_positive_pivots = lib, ne, buf, non_positive_pivots
+        self.rank = R = rank
         base = _ptr(buf) if address is None else address
         # addresses of a, b, d, c, D in the buffer (layout of _chain_kernel.c)
-        self._addr = (base + 8 * (1 + ne), base + 8 * (1 + 5 * ne), base + 8 * (1 + 9 * ne),
-                      base + 8 * (1 + 10 * ne), base + 8 * (1 + 14 * ne))
+        self._addr = (base + 8 * (1 + ne), base + 8 * (1 + (1 + R) * ne), base + 8 * (1 + (1 + 2 * R) * ne),
+                      base + 8 * (1 + (2 + 2 * R) * ne), base + 8 * (1 + (2 + 3 * R) * ne))
 
     # views into the buffer (layout of _chain_kernel.c)
     @property
     def a(self) -> np.ndarray:
-        return self.buf[1 + self.ne:1 + 5 * self.ne].reshape(-1, 4)
+        return self.buf[1 + self.ne:1 + (1 + self.rank) * self.ne].reshape(-1, self.rank)
 
     @property
     def b(self) -> np.ndarray:
-        return self.buf[1 + 5 * self.ne:1 + 9 * self.ne].reshape(-1, 4)
+        R = self.rank
+        return self.buf[1 + (1 + R) * self.ne:1 + (1 + 2 * R) * self.ne].reshape(-1, R)
 
     @property
     def d(self) -> np.ndarray:
-        return self.buf[1 + 9 * self.ne:1 + 10 * self.ne]
+        R = self.rank
+        return self.buf[1 + (1 + 2 * R) * self.ne:1 + (2 + 2 * R) * self.ne]
 
     @property
     def pivots(self) -> np.ndarray:
-        return self.buf[1 + 14 * self.ne:1 + 15 * self.ne]
+        R = self.rank
+        return self.buf[1 + (2 + 3 * R) * self.ne:1 + (3 + 3 * R) * self.ne]
 
     @property
     def positive_definite(self) -> bool:
@@ -73,7 +81,7 @@ class StructuredHessian:
         g = self._vector(g)
         x = np.empty(ne)
         a, _, _, c, D = self._addr
-        self._lib.ldl_solve(ne, a, c, D, _ptr(g), _ptr(x))
+        self._lib.ldl_solve_r(ne, self.rank, a, c, D, _ptr(g), _ptr(x))
         return x
 
     def product(self, x: np.ndarray) -> np.ndarray:
@@ -81,15 +89,15 @@ class StructuredHessian:
         x = self._vector(x)
         y = np.empty(self.ne)
         a, b, d, _, _ = self._addr
-        self._lib.hessian_product(self.ne, a, b, d, _ptr(x), _ptr(y))
+        self._lib.hessian_product_r(self.ne, self.rank, a, b, d, _ptr(x), _ptr(y))
         return y
 
     def inertia(self, mu: float) -> tuple[int, np.ndarray]:
         """(number of eigenvalues of H at or below mu, the pivots of H - mu I)."""
         ne = self.ne
-        c, D = np.empty(4 * ne), np.empty(ne)
+        c, D = np.empty(self.rank * ne), np.empty(ne)
         a, b, d, _, _ = self._addr
-        neg = self._lib.ldl_factor(ne, a, b, d, float(mu), np.finfo(float).tiny, _ptr(c), _ptr(D))
+        neg = self._lib.ldl_factor_r(ne, self.rank, a, b, d, float(mu), np.finfo(float).tiny, _ptr(c), _ptr(D))
         return int(neg), D
 
     def min_eigenvalue(self, rtol: float = EIG_RTOL, start: np.ndarray | None = None) -> float:
@@ -103,10 +111,10 @@ class StructuredHessian:
         """(:meth:`min_eigenvalue`, the last iterate (its eigenvector, roughly), the number
         of O(n) factorisations it took)."""
         ne = self.ne
-        work = np.empty(12 * ne)
+        work = np.empty((4 + 2 * self.rank) * ne)
         work[:ne] = 1.0 if start is None else self._vector(start)
         counts = ctypes.c_int(0)
-        lam = self._lib.min_eigenvalue(ne, *self._addr, int(self.positive_definite), float(rtol),
+        lam = self._lib.min_eigenvalue_r(ne, self.rank, *self._addr, int(self.positive_definite), float(rtol),
                                        _ptr(work), ctypes.byref(counts))
         return float(lam), work[:ne], counts.value
 
@@ -150,26 +158,47 @@ class KernelChain:
             raise ValueError(f"chain sizes: q {q.shape}, k {k.shape}, m {m.shape}, B {B.shape}")
         return (q, k, m, B), (_ptr(q), kp, mp, Bp)
 
-    def derivatives(self, q, k, m, B):
-        """(U, gradient, :class:`StructuredHessian`) at joint angles q (n, 3)."""
+    def _gravity(self, gravity, size: int):
+        """(held arrays, (n, w) addresses) of the gravity term, or (None, None)."""
+        if gravity is None:
+            return None, None
+        (n_body, nb), (w, wp) = self._address("n", gravity[0]), self._address("w", gravity[1])
+        if not (n_body.size == size and w.size == 3):  # the kernel trusts sizes
+            raise ValueError(f"gravity sizes: n {n_body.shape}, w {w.shape} for {size} joints")
+        return (n_body, w), (nb, wp)
+
+    def derivatives(self, q, k, m, B, gravity=None):
+        """(U, gradient, :class:`StructuredHessian`) at joint angles q (n, 3); ``gravity``
+        (n_body, w) as in :mod:`mcr_opt.model` (rank-5 generators) or None."""
         arrays, pointers = self._inputs(q, k, m, B)
         n = arrays[0].size // 3
         ne = 3 * n
-        buf = np.empty(1 + 15 * ne)
-        address = _ptr(buf)
-        neg = self._lib.chain_eval(n, *pointers, address)
+        if gravity is None:
+            buf = np.empty(1 + 15 * ne)
+            address = _ptr(buf)
+            neg = self._lib.chain_eval(n, *pointers, address)
+            rank = 4
+        else:
+            held, (nb, wp) = self._gravity(gravity, ne)
+            buf = np.empty(1 + 18 * ne)
+            address = _ptr(buf)
+            neg = self._lib.chain_eval_r(n, *pointers, nb, wp, address)
+            rank = 5
         if neg < 0:
             raise MemoryError("chain kernel: out of memory")
-        return float(buf[0]), buf[1:1 + ne], StructuredHessian(self._lib, ne, buf, neg, address)
+        return float(buf[0]), buf[1:1 + ne], StructuredHessian(self._lib, ne, buf, neg, address, rank)
 
-    def gradient(self, q, k, m, B):
+    def gradient(self, q, k, m, B, gravity=None):
         """(U, gradient): one evaluation (the Hessian and its factor cost O(n) more)."""
-        U, g, _ = self.derivatives(q, k, m, B)
+        U, g, _ = self.derivatives(q, k, m, B, gravity)
         return U, g
 
-    def energy(self, q, k, m, B) -> float:
+    def energy(self, q, k, m, B, gravity=None) -> float:
         arrays, pointers = self._inputs(q, k, m, B)
-        return float(self._lib.chain_energy(arrays[0].size // 3, *pointers))
+        if gravity is None:
+            return float(self._lib.chain_energy(arrays[0].size // 3, *pointers))
+        held, (nb, wp) = self._gravity(gravity, arrays[0].size)
+        return float(self._lib.chain_energy_r(arrays[0].size // 3, *pointers, nb, wp))
 
     def points(self, q, lengths) -> np.ndarray:
         """Origin and link ends (n + 1, 3), base frame."""

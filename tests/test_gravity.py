@@ -1,0 +1,230 @@
+"""Gravity and buoyancy: the model's load term against its definition, finite differences,
+the symbolic model, the compiled kernel, and the cantilever's closed forms (small
+deflection, and the elastica under self-weight solved independently with solve_bvp)."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_bvp
+
+from mcr_opt import model, model_symbolic
+from mcr_opt.environment import ROBOT_DENSITY, Environment, mix_density
+from mcr_opt.simulate.kernel import load as load_kernel
+from mcr_opt.simulate.lapack import DenseChain
+from mcr_opt.simulate.replay import equilibrium
+from mcr_opt.simulate.semiseparable import KernelChain
+
+
+def _chain(n, seed):
+    rng = np.random.default_rng(seed)
+    q = rng.normal(0, 0.5, (n, 3))
+    k = rng.uniform(1, 2, (n, 3))
+    m = rng.normal(0, 1, (n, 3))
+    B = rng.normal(0, 1, 3)
+    lengths = rng.uniform(0.5, 1.5, n)
+    gravity = (model.gravity_moments(lengths), rng.normal(0, 1, 3))
+    return q, k, m, B, lengths, gravity
+
+
+def test_robot_density_is_the_one_to_one_mix():
+    """1:1 by mass of NdFeB (7500) and Ecoflex (1070): 1873 kg/m^3, the default 1870."""
+    rho = mix_density(7500.0, 1070.0)
+    assert rho == pytest.approx(1872.8, abs=0.1)
+    assert abs(ROBOT_DENSITY - rho) < 5
+    env = Environment((0.0, 0.0, -9.81), 1870.0, 1000.0)
+    w = env.weight_N_per_m(2e-3)
+    assert w == pytest.approx([0, 0, -870 * math.pi * 1e-6 * 9.81])
+    assert not Environment().active and not Environment((0, 0, -9.81), 1000.0, 1000.0).active
+
+
+@pytest.mark.parametrize("n", [1, 2, 7])
+def test_gravity_energy_is_the_weight_at_each_link_midpoint(n):
+    """- sum_i (R_i n_i) . w equals - sum_i w l_i . (centre of link i)."""
+    q, k, m, B, lengths, gravity = _chain(n, n)
+    rots = model.chain_rotations(q)
+    pts = model.points_from_rotations(rots, lengths)
+    centres = pts[:-1] + 0.5 * rots[:, :, 2] * lengths[:, None]
+    expected = -sum(lengths[i] * gravity[1] @ centres[i] for i in range(n))
+    U = model.energy(q, k, m, B, gravity=gravity)
+    assert U - model.energy(q, k, m, B) == pytest.approx(expected, rel=1e-12, abs=1e-14)
+
+
+@pytest.mark.parametrize("n", [1, 3, 6])
+def test_gravity_gradient_and_hessian_match_finite_differences(n):
+    q, k, m, B, _, gravity = _chain(n, 10 + n)
+    U, g, H = model.energy_derivatives(q, k, m, B, gravity=gravity)
+    assert U == pytest.approx(model.energy(q, k, m, B, gravity=gravity), rel=1e-13)
+    U2, g2 = model.energy_gradient(q, k, m, B, gravity=gravity)
+    assert U2 == pytest.approx(U, rel=1e-13) and np.allclose(g2, g, rtol=0, atol=1e-13)
+    qf, h = q.reshape(-1), 1e-6
+    g_fd = np.empty(3 * n)
+    H_fd = np.empty((3 * n, 3 * n))
+    for j in range(3 * n):
+        d = np.zeros(3 * n)
+        d[j] = h
+        plus, minus = (qf + d).reshape(-1, 3), (qf - d).reshape(-1, 3)
+        g_fd[j] = (model.energy(plus, k, m, B, gravity=gravity) - model.energy(minus, k, m, B, gravity=gravity)) / (2 * h)
+        H_fd[:, j] = (model.energy_gradient(plus, k, m, B, gravity=gravity)[1]
+                      - model.energy_gradient(minus, k, m, B, gravity=gravity)[1]) / (2 * h)
+    assert np.max(np.abs(g - g_fd)) < 1e-8 * max(1.0, np.max(np.abs(g)))
+    assert np.max(np.abs(H - H_fd)) < 1e-7 * max(1.0, np.max(np.abs(H)))
+    assert np.array_equal(H, H.T)
+
+
+@pytest.mark.parametrize("n", [2, 8])
+def test_rank_five_generators_and_pivots(n):
+    """The rank-5 generators rebuild the Hessian, and the O(n) pivots count its eigenvalues
+    below any shift (Sylvester)."""
+    q, k, m, B, _, gravity = _chain(n, 20 + n)
+    _, _, H = model.energy_derivatives(q, k, m, B, gravity=gravity)
+    a, b, kk = model.hessian_generators(q, k, m, B, gravity=gravity)
+    assert a.shape == b.shape == (3 * n, 5)
+    L = np.tril(a @ b.T)
+    L.flat[::3 * n + 1] += kk
+    assert np.allclose(np.where(np.tril(np.ones_like(H, dtype=bool)), L, L.T), H, rtol=0, atol=1e-12)
+    w = np.linalg.eigvalsh(H)
+    for mu in (w[0] - 0.1, 0.5 * (w[0] + w[1]), w[-1] + 0.1):
+        assert int(np.sum(model.ldl_pivots(a, b, kk, mu) < 0)) == int(np.sum(w < mu))
+
+
+def test_no_gravity_is_the_plain_model_bit_for_bit():
+    q, k, m, B, lengths, gravity = _chain(5, 3)
+    U0, g0, H0 = model.energy_derivatives(q, k, m, B)
+    U1, g1, H1 = model.energy_derivatives(q, k, m, B, gravity=(gravity[0], np.zeros(3)))
+    assert U0 == U1 and np.array_equal(g0, g1)
+    assert np.allclose(H0, H1, rtol=0, atol=0)
+
+
+def test_symbolic_gravity_matches_numeric():
+    casadi = pytest.importorskip("casadi")
+    n = 4
+    q, k, m, B, _, gravity = _chain(n, 31)
+    fns = model_symbolic.chain_functions(n, True)
+    args = (q.reshape(-1), m.reshape(-1), k.reshape(-1), B, gravity[0].reshape(-1), gravity[1])
+    U, g, H = model.energy_derivatives(q, k, m, B, gravity=gravity)
+    assert float(fns["energy"](*args)) == pytest.approx(U, rel=1e-12)
+    assert np.allclose(np.array(fns["gradient"](*args)).reshape(-1), g, rtol=0, atol=1e-12)
+    assert np.allclose(np.array(fns["hessian"](*args)), H, rtol=0, atol=1e-12)
+    # the generators, the pivots and the lifted recursion (rank 5)
+    qs = casadi.SX.sym("q", 3 * n)
+    a_s, b_s = model_symbolic.symbolic_generators(qs, casadi.DM(m.reshape(-1)), casadi.DM(B),
+                                                  (casadi.DM(gravity[0].reshape(-1)), casadi.DM(gravity[1])))
+    f = casadi.Function("gen", [qs], [a_s, b_s])
+    a_num, b_num, kk = model.hessian_generators(q, k, m, B, gravity=gravity)
+    a_sym, b_sym = (np.array(x) for x in f(q.reshape(-1)))
+    assert np.allclose(a_sym, a_num, atol=1e-12) and np.allclose(b_sym, b_num, atol=1e-12)
+    mu = float(np.linalg.eigvalsh(H)[0]) - 0.5
+    piv = np.array(model_symbolic.pivot_function(n, True)(*args[:4], mu, *args[4:])).reshape(-1)
+    D, C, Ps = model.ldl_recursion(a_num, b_num, kk, mu)
+    assert np.allclose(piv, D, rtol=1e-10, atol=1e-10)
+    packed = np.array([[P[i, j] for i, j in model_symbolic.packed_indices(5)] for P in Ps[1:]]).reshape(-1)
+    sizes = model_symbolic.lifted_sizes(n, 5)
+    assert (len(D), C.size, packed.size) == sizes
+    res = model_symbolic.lifted_pivot_function(n, True)(*args[:4], mu, D, C.reshape(-1), packed, *args[4:])
+    assert np.max(np.abs(np.array(res))) < 1e-10
+
+
+def test_eigen_directional_with_gravity():
+    """v^T H v of the design's eigenvalue Function equals the numeric Hessian's, gravity in."""
+    pytest.importorskip("casadi")
+    from mcr_opt.design.eigen import eigen_directional
+
+    n = 5
+    q, k, m, B, _, gravity = _chain(n, 41)
+    _, _, H = model.energy_derivatives(q, k, m, B, gravity=gravity)
+    w, V = np.linalg.eigh(H)
+    c, dc_dq, _, _ = eigen_directional(n, True)(q.reshape(-1), m.reshape(-1), k.reshape(-1), B, V[:, 0],
+                                                gravity[0].reshape(-1), gravity[1])
+    assert float(c) == pytest.approx(w[0], rel=1e-10)
+    # d lambda / d q against central differences of eigvalsh
+    h, qf = 1e-6, q.reshape(-1)
+    fd = np.empty(3 * n)
+    for j in range(3 * n):
+        d = np.zeros(3 * n)
+        d[j] = h
+        lo = np.linalg.eigvalsh(model.energy_derivatives((qf - d).reshape(-1, 3), k, m, B, gravity=gravity)[2])[0]
+        hi = np.linalg.eigvalsh(model.energy_derivatives((qf + d).reshape(-1, 3), k, m, B, gravity=gravity)[2])[0]
+        fd[j] = (hi - lo) / (2 * h)
+    assert np.allclose(np.array(dc_dq).reshape(-1), fd, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.skipif(load_kernel() is None, reason="no C compiler: the structured path is not available")
+@pytest.mark.parametrize("n", [1, 4, 30])
+def test_kernel_rank_five_matches_the_dense_model(n):
+    q, k, m, B, _, gravity = _chain(n, 50 + n)
+    k = k + 15.0 * (n > 1)  # positive definite for the solve
+    ev, dense = KernelChain(load_kernel()), DenseChain()
+    U, g, Hs = ev.derivatives(q, k, m, B, gravity)
+    U_d, g_d, Hd = dense.derivatives(q, k, m, B, gravity)
+    H = model.energy_derivatives(q, k, m, B, gravity=gravity)[2]
+    assert Hs.rank == 5
+    assert U == pytest.approx(U_d, rel=1e-13, abs=1e-13) and np.allclose(g, g_d, rtol=0, atol=1e-12)
+    assert ev.energy(q, k, m, B, gravity) == pytest.approx(U, rel=1e-13, abs=1e-13)
+    lower = np.tril(np.ones_like(H, dtype=bool))
+    assert np.allclose(Hs.dense_lower()[lower], H[lower], rtol=0, atol=1e-11)
+    x = np.random.default_rng(n).normal(size=3 * n)
+    assert np.allclose(Hs.product(x), H @ x, rtol=0, atol=1e-10)
+    w = np.linalg.eigvalsh(H)
+    assert Hs.min_eigenvalue() == pytest.approx(w[0], rel=1e-8, abs=1e-10)
+    mu = 0.5 * (w[0] + w[1])
+    assert Hs.inertia(mu)[0] == int(np.sum(w <= mu))
+    if Hs.positive_definite:
+        assert np.allclose(Hs.solve(x), np.linalg.solve(H, x), rtol=1e-10, atol=1e-12)
+
+
+# ------------------------------------------------------------------ closed forms
+L_BEAM, EI = 0.05, 3.93e-7  # the bile-duct robot: 50 mm, Ex Ix of 500 kPa at 2 mm
+
+
+def _cantilever_tip(n_seg, w0):
+    """Tip of a horizontal cantilever (base frame: along +z, the load along -x) of n_seg
+    rigid segments under its own weight w0 [N/m], from the replay's equilibrium search."""
+    l = L_BEAM / n_seg
+    k = np.tile([EI / l, EI / l, EI / l], (n_seg, 1))
+    gravity = (model.gravity_moments(np.full(n_seg, l)), np.array([-w0, 0.0, 0.0]))
+    q, _, ok = equilibrium(np.zeros((n_seg, 3)), k, np.zeros((n_seg, 3)), np.zeros(3), EI / l, gravity=gravity)
+    assert ok
+    return model.chain_points(q, l)[-1]
+
+
+def test_small_deflection_cantilever_under_its_own_weight():
+    """Tip deflection w L^4 / (8 E I) within 1 %. The rigid-link chain (springs at each
+    segment's proximal end) over-deflects by about 2 / n_seg (first order in the segment
+    length), so 400 segments; 200 have twice the error of 400."""
+    w0 = 0.01 * EI / L_BEAM**3  # w L^3 / EI = 0.01: linear
+    exact = w0 * L_BEAM**4 / (8 * EI)
+    err400 = -_cantilever_tip(400, w0)[0] / exact - 1
+    err200 = -_cantilever_tip(200, w0)[0] / exact - 1
+    assert abs(err400) < 0.01
+    assert err200 / err400 == pytest.approx(2.0, rel=0.05)  # first order: the discretisation, not a bug
+
+
+def _elastica_tip(w0):
+    """The exact nonlinear cantilever under a uniform load, solved with solve_bvp:
+    EI psi'' = -w (L - s) cos psi, psi(0) = 0, psi'(L) = 0 (psi the droop angle), and the
+    tip (along, down) = (int cos psi, int sin psi)."""
+    lam = w0 / EI
+
+    def f(s, y):
+        return np.vstack([y[1], -lam * (L_BEAM - s) * np.cos(y[0]), np.cos(y[0]), np.sin(y[0])])
+
+    def bc(ya, yb):
+        return np.array([ya[0], yb[1], ya[2], ya[3]])
+
+    s = np.linspace(0, L_BEAM, 200)
+    y0 = np.zeros((4, s.size))
+    y0[2] = s
+    sol = solve_bvp(f, bc, s, y0, tol=1e-10, max_nodes=100000)
+    assert sol.status == 0
+    return sol.y[2, -1], sol.y[3, -1]
+
+
+def test_large_deflection_elastica_under_self_weight():
+    """w L^3 / EI = 10 (the tip drops by 70 % of L): the chain's tip within 1 % of L of the
+    elastica's at 200 segments (0.5 % there; 1.3 % at 50)."""
+    w0 = 10.0 * EI / L_BEAM**3
+    along, down = _elastica_tip(w0)
+    assert down > 0.6 * L_BEAM  # truly large
+    tip = _cantilever_tip(200, w0)
+    assert math.hypot(tip[2] - along, -tip[0] - down) < 0.01 * L_BEAM
