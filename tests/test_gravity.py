@@ -228,3 +228,167 @@ def test_large_deflection_elastica_under_self_weight():
     assert down > 0.6 * L_BEAM  # truly large
     tip = _cantilever_tip(200, w0)
     assert math.hypot(tip[2] - along, -tip[0] - down) < 0.01 * L_BEAM
+
+
+# ------------------------------------------------------------------ replay and files
+def _two_link_design(weight=(0.0, 0.0, 0.0)):
+    from mcr_opt.simulate.replay import ChainDesign
+
+    i_bend = math.pi * (2e-3) ** 4 / 64
+    k = np.array([500e3 * i_bend, 500e3 * i_bend, 10000e3 * 2 * i_bend]) / 10e-3
+    m_link = 100e3 * math.pi * ((2e-3) ** 2 - (1e-3) ** 2) / 4 * 10e-3
+    moments = np.array([[0.0, 0.0, m_link], [m_link * 0.6, 0.0, m_link * 0.8]])
+    return ChainDesign(10e-3, np.tile(k, (2, 1)), moments, weight_N_per_m=np.asarray(weight, dtype=float))
+
+
+ROWS = [(1e-3 * i, np.array([4e-3 * i / 20, 0.0, 1e-3])) for i in range(1, 21)]
+WEIGHT = Environment((-9.81, 0.0, 0.0), 1870.0, 1000.0).weight_N_per_m(2e-3)
+
+
+@pytest.mark.skipif(load_kernel() is None, reason="no C compiler: the structured path is not available")
+def test_replay_with_gravity_same_on_both_paths(monkeypatch):
+    """The structured (rank-5 kernel) and the dense replay reach the same loaded equilibria,
+    and the load visibly changes them."""
+    import importlib
+
+    replay_module = importlib.import_module("mcr_opt.simulate.replay")
+    design = _two_link_design(WEIGHT)
+    structured = replay_module.replay(design, ROWS, 10)
+    monkeypatch.setattr(replay_module, "load_kernel", lambda: None)
+    dense = replay_module.replay(design, ROWS, 10)
+    plain = replay_module.replay(_two_link_design(), ROWS, 10)
+    for a, b in zip(structured.frames, dense.frames):
+        assert np.max(np.abs(a.joint_angles_rad - b.joint_angles_rad)) < 1e-12
+        assert a.min_hessian_eig == pytest.approx(b.min_hessian_eig, rel=1e-8, abs=1e-12)
+        assert a.stable == b.stable and a.converged == b.converged
+    assert structured.all_converged
+    sag = np.max(np.abs(structured.frames[-1].points_m - plain.frames[-1].points_m))
+    assert sag > 1e-4  # 0.1 mm and more: the load is not negligible
+
+
+def test_replayed_equilibrium_has_zero_loaded_gradient():
+    """Every frame's shape is an equilibrium of the loaded energy (not of the plain one)."""
+    from mcr_opt.simulate.replay import replay
+
+    design = _two_link_design(WEIGHT)
+    result = replay(design, ROWS, 10)
+    f = result.frames[-1]
+    n = len(f.joint_angles_rad)
+    l = 1e-3
+    k = np.repeat(design.joint_stiffness, 10, axis=0)[-n:] * 10
+    m = np.repeat(design.moments_body_Am2, 10, axis=0)[-n:] / 10
+    B = f.field_T
+    gravity = (model.gravity_moments(np.full(n, l)), WEIGHT)
+    _, g, _ = model.energy_derivatives(f.joint_angles_rad, k, m, B, gravity=gravity)
+    _, g0, _ = model.energy_derivatives(f.joint_angles_rad, k, m, B)
+    assert np.max(np.abs(g)) < 1e-9 * design.k_bar and np.max(np.abs(g0)) > 1e-3 * design.k_bar
+
+
+def _problem_text(env: str) -> str:
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from problem_text import braided_problem
+
+    return braided_problem("g", [(0, 0, 0), (0, 30, 0)], increment_mm=5,
+                           tail='[solver]\nformulation = "residual"\nstarts = 1\n' + env)
+
+
+ENV_CASES = [
+    ("gravity_shape", "environment.gravity_m_per_s2", "gravity_m_per_s2 = [0, -9.81]"),
+    ("gravity_text", "environment.gravity_m_per_s2", 'gravity_m_per_s2 = [0, "down", 0]'),
+    ("gravity_huge", "environment.gravity_m_per_s2", "gravity_m_per_s2 = [0, 0, -9810]"),
+    ("robot_density", "environment.robot_density_kg_per_m3", "robot_density_kg_per_m3 = 0"),
+    ("fluid_density", "environment.fluid_density_kg_per_m3", "fluid_density_kg_per_m3 = -1"),
+    ("unknown", "environment.density", "density = 1000"),
+]
+
+
+@pytest.mark.parametrize("label,key,line", ENV_CASES, ids=[c[0] for c in ENV_CASES])
+def test_bad_environment_exits_2_naming_key(capsys, tmp_path, label, key, line):
+    from mcr_opt.cli import main
+
+    prob = tmp_path / "p.toml"
+    prob.write_text(_problem_text(f"[environment]\n{line}\n"))
+    out = tmp_path / "out"
+    code = main(["solve", str(prob), "-o", str(out), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "p.toml" in err[0] and key in err[0] and "Traceback" not in err[0]
+    assert not out.exists()
+
+
+def test_environment_defaults_and_reading(tmp_path):
+    from mcr_opt.problem_files import load_problem
+
+    (tmp_path / "none.toml").write_text(_problem_text(""))
+    (tmp_path / "air.toml").write_text(_problem_text("[environment]\ngravity_m_per_s2 = [0, 0, 9.81]\n"))
+    assert not load_problem(tmp_path / "none.toml").environment.active
+    air = load_problem(tmp_path / "air.toml").environment
+    assert air == Environment((0.0, 0.0, 9.81), ROBOT_DENSITY, 0.0)
+
+
+def test_solution_carries_environment_and_simulate_replays_with_it(capsys, tmp_path):
+    """solve writes the problem's environment into the solution; simulate replays with it
+    (and --environment FILE.toml replaces it); a solution without one replays as before."""
+    import json
+
+    from mcr_opt.cli import main
+    from mcr_opt.simulate.replay import replay
+
+    design = _two_link_design()
+    doc = {"format": "mcr-opt/solution", "version": 1, "problem": "two-link",
+           "robot": {"n_links": 2, "link_length_m": 10e-3, "diameter_m": 2e-3,
+                     "joint_stiffness_Nm_per_rad": design.joint_stiffness.tolist(),
+                     "magnetization_Am2": design.moments_body_Am2.tolist()},
+           "path": {"link_points_m": [[0, 0, 0], [0, 0, 0.01], [0, 0, 0.02]]},
+           "schedule": [{"insertion_m": s, "field_T": B.tolist()} for s, B in ROWS]}
+    plain_path = tmp_path / "plain.json"
+    plain_path.write_text(json.dumps(doc))
+    env = Environment((-9.81, 0.0, 0.0), 1870.0, 1000.0)
+    loaded_path = tmp_path / "loaded.json"
+    loaded_path.write_text(json.dumps({**doc, "environment": env.to_json()}))
+    env_file = tmp_path / "env.toml"
+    env_file.write_text("[environment]\ngravity_m_per_s2 = [-9.81, 0, 0]\nfluid_density_kg_per_m3 = 1000\n")
+    path_pts = doc["path"]["link_points_m"]
+    expected_plain = replay(design, ROWS, 10, path_pts)
+    expected_loaded = replay(_two_link_design(WEIGHT), ROWS, 10, path_pts)
+    for sol, extra, expected in ((plain_path, [], expected_plain), (loaded_path, [], expected_loaded),
+                                 (plain_path, ["--environment", env_file], expected_loaded)):
+        out = tmp_path / f"sim{len(list(tmp_path.iterdir()))}.json"
+        code = main(["simulate", str(sol), "-o", str(out), *map(str, extra)])
+        capsys.readouterr()
+        assert code == 0
+        frames = json.loads(out.read_text())["frames"]
+        for f, e in zip(frames, expected.frames):
+            assert np.array_equal(np.array(f["joint_angles_rad"]).reshape(-1, 3), e.joint_angles_rad)
+    # a bad --environment file: exit 2, one line naming it and the key
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[environment]\nrobot_density_kg_per_m3 = -3\n")
+    code = main(["simulate", str(plain_path), "-o", str(tmp_path / "x.json"), "--environment", str(bad)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "bad.toml" in err[0] and "robot_density_kg_per_m3" in err[0]
+    # a solution whose environment is malformed
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps({**doc, "environment": {"gravity_m_per_s2": [0, 0, 1]}}))
+    code = main(["simulate", str(broken), "-o", str(tmp_path / "y.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "environment.robot_density_kg_per_m3" in err[0]
+
+
+def test_solve_writes_the_environment(capsys, tmp_path):
+    import json
+
+    from mcr_opt.cli import main
+
+    prob = tmp_path / "p.toml"
+    prob.write_text(_problem_text("[environment]\ngravity_m_per_s2 = [-9.81, 0, 0]\nfluid_density_kg_per_m3 = 1000\n"))
+    out = tmp_path / "out"
+    code = main(["solve", str(prob), "-o", str(out), "--no-progress", "--workers", "1"])
+    capsys.readouterr()
+    assert code == 0
+    doc = json.loads((out / "solution.json").read_text())
+    assert doc["environment"] == {"gravity_m_per_s2": [-9.81, 0.0, 0.0], "robot_density_kg_per_m3": 1870.0,
+                                  "fluid_density_kg_per_m3": 1000.0}
+    assert doc["robot"]["diameter_m"] == pytest.approx(2e-3)

@@ -48,3 +48,49 @@ def test_insertion_model_jacobians_match_finite_differences(tmp_path, profile, f
                 J_fd[:, j] = (plus - minus) / (2 * h)
             scale = max(np.max(np.abs(J_fd)), 1e-12)
             assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale, (name, CONDITIONS[s].label)
+
+
+@pytest.mark.parametrize("gravity", [[-9.81, 0.0, 0.0], [2.0, -3.0, 9.0]])
+def test_insertion_model_jacobians_with_gravity(tmp_path, gravity):
+    """With gravity and buoyancy (in and out of the bending plane), the same check: the
+    load depends on no design variable but changes every equilibrium and its Hessian."""
+    from design_problems import small_text
+    from mcr_opt.design.formulations import settle
+    from mcr_opt.problem_files import load_problem
+
+    path = tmp_path / "gravity.toml"
+    path.write_text(small_text("free", "insertion", 2) + "[environment]\n"
+                    f"gravity_m_per_s2 = {gravity}\nfluid_density_kg_per_m3 = 1000\n")
+    problem = settle(load_problem(path))
+    assert problem.environment.active
+    prof, fields = profile_for(problem), Steps(problem)
+    conditions = CONDITIONS[:1] + CONDITIONS[3:]  # nominal, and a base pose (the load turns with the base)
+    model = InsertionModel(problem, prof, fields, conditions, margin=10.0)
+    assert model.gravity
+    rng = np.random.default_rng(5)
+    rows = np.tile([6e-3, 1e-3, 3e-3], (fields.rows, 1)) + 1e-3 * rng.normal(size=(fields.rows, 3))
+    theta = np.concatenate([prof.from_directions(rng.normal(size=(2, 3))), fields.from_row_fields(rows)])
+    h = 1e-6
+    for s, cond in enumerate(conditions):
+        ev = model.evaluate(theta, s, jacobian=True)
+        assert ev.replay.stable_throughout
+        for name in ("residuals", "eig", "jump"):
+            J = getattr(ev, "J_" + name)
+            J_fd = np.zeros_like(J)
+            for j in range(len(theta)):
+                d = np.zeros_like(theta)
+                d[j] = h
+                J_fd[:, j] = (getattr(model._evaluate(theta + d, cond, False), name)
+                              - getattr(model._evaluate(theta - d, cond, False), name)) / (2 * h)
+            scale = max(np.max(np.abs(J_fd)), 1e-12)
+            assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale, (name, cond.label)
+    # and gravity does change the replay (the test is not of a load that does nothing)
+    plain = InsertionModel(settle(load_problem(tmp_path / _write_plain(tmp_path))), prof, fields, conditions[:1])
+    assert np.max(np.abs(plain.evaluate(theta).residuals - model.evaluate(theta).residuals)) > 0.1  # mm
+
+
+def _write_plain(tmp_path):
+    from design_problems import small_text
+
+    (tmp_path / "plain.toml").write_text(small_text("free", "insertion", 2))
+    return "plain.toml"
