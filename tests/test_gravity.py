@@ -392,3 +392,30 @@ def test_solve_writes_the_environment(capsys, tmp_path):
     assert doc["environment"] == {"gravity_m_per_s2": [-9.81, 0.0, 0.0], "robot_density_kg_per_m3": 1870.0,
                                   "fluid_density_kg_per_m3": 1000.0}
     assert doc["robot"]["diameter_m"] == pytest.approx(2e-3)
+
+
+def test_environment_none_replays_without_gravity(capsys, tmp_path):
+    import json
+
+    from mcr_opt.cli import main
+
+    design = _two_link_design()
+    doc = {"format": "mcr-opt/solution", "version": 1, "problem": "two-link",
+           "robot": {"n_links": 2, "link_length_m": 10e-3, "diameter_m": 2e-3,
+                     "joint_stiffness_Nm_per_rad": design.joint_stiffness.tolist(),
+                     "magnetization_Am2": design.moments_body_Am2.tolist()},
+           "environment": Environment((-9.81, 0.0, 0.0), 1870.0, 1000.0).to_json(),
+           "path": {"link_points_m": [[0, 0, 0], [0, 0, 0.01], [0, 0, 0.02]]},
+           "schedule": [{"insertion_m": s, "field_T": B.tolist()} for s, B in ROWS]}
+    sol = tmp_path / "loaded.json"
+    sol.write_text(json.dumps(doc))
+    out = tmp_path / "sim.json"
+    assert main(["simulate", str(sol), "-o", str(out), "--environment", "none"]) == 0
+    capsys.readouterr()
+    from mcr_opt.simulate.replay import replay
+
+    expected = replay(design, ROWS, 10, doc["path"]["link_points_m"])
+    sim = json.loads(out.read_text())
+    assert "environment" not in sim
+    for f, e in zip(sim["frames"], expected.frames):
+        assert np.array_equal(np.array(f["joint_angles_rad"]).reshape(-1, 3), e.joint_angles_rad)

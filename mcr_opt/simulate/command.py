@@ -13,7 +13,8 @@ of the path). Frames keep the commanded field.
 
 ``--environment FILE.toml`` replays in the gravity and buoyancy of that file's
 ``[environment]`` table (a problem file will do; its other tables are not read) instead
-of the solution's own ``environment`` (docs/replay.md, "Gravity").
+of the solution's own ``environment`` (docs/replay.md, "Gravity"); ``--environment none``
+replays without gravity.
 
 This module imports numpy and the package's own light modules only (never CasADi or
 scipy.optimize), so that the whole command takes a fraction of a second.
@@ -45,7 +46,7 @@ def add_arguments(p):
                         "(default 0)")
     p.add_argument("--environment", metavar="FILE.toml", default=None,
                    help="replay with the [environment] table (gravity, densities) of this TOML file, e.g. a "
-                        "problem file, instead of the solution's own environment")
+                        "problem file, instead of the solution's own environment ('none': without gravity)")
     g = p.add_argument_group("rig errors (what-if replays on a rig that is not the model)")
     g.add_argument("--field-scale", type=float, default=1.0, metavar="G",
                    help="the coils make G x every commanded field (a calibration error; default 1)")
@@ -155,10 +156,12 @@ def check_replayable(path, sol, segments_per_link: int, condition) -> None:
 
 def environment_file(path):
     """The :class:`~mcr_opt.environment.Environment` of a TOML file's required
-    ``[environment]`` table (InputError names the file and key)."""
-    from ..environment import environment_from_section
+    ``[environment]`` table (InputError names the file and key); ``"none"``: no gravity."""
+    from ..environment import NONE, environment_from_section
     from ..fileio import Section, read_toml
 
+    if str(path) == "none":
+        return NONE
     return environment_from_section(Section(path, read_toml(path)).sub("environment", required=True))
 
 
