@@ -91,10 +91,10 @@ def main() -> None:
     args = ap.parse_args()
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        work = args.out_dir or Path(tmp)
+        work = (args.out_dir or Path(tmp)).resolve()
         work.mkdir(parents=True, exist_ok=True)
-        plain = args.plain or solve(PLAIN, work / "plain", args.robust)
-        vertical = args.vertical or solve(VERTICAL, work / "vertical", args.robust)
+        plain = args.plain.resolve() if args.plain else solve(PLAIN, work / "plain", args.robust)
+        vertical = args.vertical.resolve() if args.vertical else solve(VERTICAL, work / "vertical", args.robust)
         rows = {
             "designed without gravity, replayed without": simulate(plain, work / "plain_sim.json", None),
             "designed without gravity, replayed with": simulate(plain, work / "plain_vertical_sim.json", VERTICAL),
