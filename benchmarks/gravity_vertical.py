@@ -3,7 +3,8 @@ without it, each replayed with gravity (docs/replay.md, "Gravity").
 
 Solves (unless given) ``problems/bile_duct.toml`` and ``problems/bile_duct_vertical.toml``
 (the same duct with an ``[environment]``: gravity in the bending plane, water), each with
-``--no-robust`` by default (``--robust`` keeps the problems' [robust] tables), then runs
+``--no-robust`` by default (``--robust`` keeps the problems' [robust] tables, or says that
+the given solutions were solved so, and names the results ``gravity_vertical_robust``), then runs
 ``mcr-opt simulate SOL -o SIM --environment problems/bile_duct_vertical.toml`` of each, and
 of each without gravity (its own environment, or ``--environment none``), and
 records every replay's mean and largest step error. It also times the replay call of the
@@ -85,7 +86,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plain", type=Path, help="solution of problems/bile_duct.toml (else solved here)")
     ap.add_argument("--vertical", type=Path, help="solution of problems/bile_duct_vertical.toml (else solved here)")
-    ap.add_argument("--robust", action="store_true", help="solve with the problems' [robust] tables")
+    ap.add_argument("--robust", action="store_true",
+                    help="solve with the problems' [robust] tables (with given solutions: they were)")
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--out-dir", type=Path, help="keep the solutions and simulations here")
     args = ap.parse_args()
@@ -109,7 +111,7 @@ def main() -> None:
                   "dense_gravity_s": time_replay(vertical, True, True, args.repeat),
                   "dense_no_gravity_s": time_replay(vertical, False, True, args.repeat)}
         print({k: round(v, 4) for k, v in timing.items()})
-        write_result("gravity_vertical", {"robust": args.robust, "plain": recorded_path(plain),
+        write_result("gravity_vertical" + ("_robust" if args.robust else ""), {"robust": args.robust, "plain": recorded_path(plain),
                                           "vertical": recorded_path(vertical), "replays": rows,
                                           "replay_call_median": timing, "repeat": args.repeat}, load_before)
 

@@ -14,6 +14,7 @@ from mcr_opt.simulate.kernel import load as load_kernel
 from mcr_opt.simulate.lapack import DenseChain
 from mcr_opt.simulate.replay import equilibrium
 from mcr_opt.simulate.semiseparable import KernelChain
+from problem_text import braided_problem
 
 
 def _chain(n, seed):
@@ -285,12 +286,6 @@ def test_replayed_equilibrium_has_zero_loaded_gradient():
 
 
 def _problem_text(env: str) -> str:
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).parent))
-    from problem_text import braided_problem
-
     return braided_problem("g", [(0, 0, 0), (0, 30, 0)], increment_mm=5,
                            tail='[solver]\nformulation = "residual"\nstarts = 1\n' + env)
 
@@ -419,3 +414,34 @@ def test_environment_none_replays_without_gravity(capsys, tmp_path):
     assert "environment" not in sim
     for f, e in zip(sim["frames"], expected.frames):
         assert np.array_equal(np.array(f["joint_angles_rad"]).reshape(-1, 3), e.joint_angles_rad)
+
+
+def test_zero_load_through_the_gravity_path_is_the_plain_replay(tmp_path):
+    """A problem without [environment] has no load at all (the plain code path, bit for bit
+    the replay before gravity existed); and the rank-5 path with a zero load reaches the
+    plain equilibria to 1e-12, so the added term is exactly the plain model at zero."""
+    import importlib
+
+    from mcr_opt.design.chain import chain_design
+    from mcr_opt.problem_files import load_problem
+
+    replay_module = importlib.import_module("mcr_opt.simulate.replay")
+    path = tmp_path / "p.toml"
+    path.write_text(_problem_text(""))
+    problem = load_problem(path)
+    chain = chain_design(problem, np.array([[0.0, 0.0, 1.0], [0.6, 0.0, 0.8]]))
+    assert np.array_equal(chain.weight_N_per_m, np.zeros(3))
+    robot = replay_module.Replayer(chain, 10)
+    assert robot.weight_base is None and robot.gravity() is None
+    design = _two_link_design()
+    plain = replay_module.replay(design, ROWS, 10)
+    q, k_bar = plain.frames[-1].joint_angles_rad, design.k_bar
+    n = len(q)
+    k = np.repeat(design.joint_stiffness, 10, axis=0)[-n:] * 10
+    m = np.repeat(design.moments_body_Am2, 10, axis=0)[-n:] / 10
+    B = plain.frames[-1].field_T
+    zero_load = (model.gravity_moments(np.full(n, 1e-3)), np.zeros(3))
+    q_plain, _, _ = equilibrium(q + 0.01, k, m, B, k_bar)
+    q_zero, _, _ = equilibrium(q + 0.01, k, m, B, k_bar, gravity=zero_load)
+    assert np.max(np.abs(q_plain - q_zero)) < 1e-12
+    assert np.max(np.abs(q_plain - q)) < 1e-9

@@ -139,6 +139,7 @@ class _Chain:
         self.random_imperfection_rad = 0.0
         self.rng = None
         self._arrays_key = None  # (n_free, f) that self._arrays was built for
+        self._gravity_key = None  # (n_free, f) that self._gravity_n was built for
 
     def imperfection(self, j) -> np.ndarray:
         """The starting angles of the j-th segment to emerge: zero, a small pattern that
@@ -181,7 +182,7 @@ class _Chain:
         """The free segments' gravity "moments" (model.gravity_moments of their lengths),
         built once per chain state like :meth:`arrays`."""
         key = (self.n_free, self.f)
-        if key != getattr(self, "_gravity_key", None):
+        if key != self._gravity_key:
             self._gravity_n = model.gravity_moments(self.arrays()[2])
             self._gravity_key = key
         return self._gravity_n

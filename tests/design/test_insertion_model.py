@@ -33,8 +33,13 @@ def test_insertion_model_jacobians_match_finite_differences(tmp_path, profile, f
         dirs[:, 1] = 0
     rows = np.tile([6e-3, 1e-3, 3e-3], (fields.rows, 1)) + 1e-3 * rng.normal(size=(fields.rows, 3))
     theta = np.concatenate([prof.from_directions(dirs), fields.from_row_fields(rows)])
+    _check_jacobians(model, theta, CONDITIONS)
+
+
+def _check_jacobians(model, theta, conditions):
+    """Every Jacobian of ``model`` at theta against central differences of the replay."""
     h = 1e-6
-    for s in range(len(CONDITIONS)):
+    for s in range(len(conditions)):
         ev = model.evaluate(theta, s, jacobian=True)
         assert ev.replay.stable_throughout
         for name in ("residuals", "eig", "jump"):
@@ -43,11 +48,11 @@ def test_insertion_model_jacobians_match_finite_differences(tmp_path, profile, f
             for j in range(len(theta)):
                 d = np.zeros_like(theta)
                 d[j] = h
-                plus = getattr(model._evaluate(theta + d, CONDITIONS[s], False), name)
-                minus = getattr(model._evaluate(theta - d, CONDITIONS[s], False), name)
+                plus = getattr(model._evaluate(theta + d, conditions[s], False), name)
+                minus = getattr(model._evaluate(theta - d, conditions[s], False), name)
                 J_fd[:, j] = (plus - minus) / (2 * h)
             scale = max(np.max(np.abs(J_fd)), 1e-12)
-            assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale, (name, CONDITIONS[s].label)
+            assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale, (name, conditions[s].label)
 
 
 @pytest.mark.parametrize("gravity", [[-9.81, 0.0, 0.0], [2.0, -3.0, 9.0]])
@@ -70,20 +75,7 @@ def test_insertion_model_jacobians_with_gravity(tmp_path, gravity):
     rng = np.random.default_rng(5)
     rows = np.tile([6e-3, 1e-3, 3e-3], (fields.rows, 1)) + 1e-3 * rng.normal(size=(fields.rows, 3))
     theta = np.concatenate([prof.from_directions(rng.normal(size=(2, 3))), fields.from_row_fields(rows)])
-    h = 1e-6
-    for s, cond in enumerate(conditions):
-        ev = model.evaluate(theta, s, jacobian=True)
-        assert ev.replay.stable_throughout
-        for name in ("residuals", "eig", "jump"):
-            J = getattr(ev, "J_" + name)
-            J_fd = np.zeros_like(J)
-            for j in range(len(theta)):
-                d = np.zeros_like(theta)
-                d[j] = h
-                J_fd[:, j] = (getattr(model._evaluate(theta + d, cond, False), name)
-                              - getattr(model._evaluate(theta - d, cond, False), name)) / (2 * h)
-            scale = max(np.max(np.abs(J_fd)), 1e-12)
-            assert np.max(np.abs(J - J_fd)) < JACOBIAN_RTOL * scale, (name, cond.label)
+    _check_jacobians(model, theta, conditions)
     # and gravity does change the replay (the test is not of a load that does nothing)
     plain = InsertionModel(settle(load_problem(tmp_path / _write_plain(tmp_path))), prof, fields, conditions[:1])
     assert np.max(np.abs(plain.evaluate(theta).residuals - model.evaluate(theta).residuals)) > 0.1  # mm
