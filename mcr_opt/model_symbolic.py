@@ -206,9 +206,10 @@ def lifted_pivot_residuals(a, b, k, mu, d, c, P_packed):
     stability constraint: an ill-conditioned single shooting of the recursion. Lifted
     like a multiple shooting, joint e contributes the local polynomial residuals
     d_e - (k_e - mu + a_e . b_e - a_e^T P_e a_e), d_e c_e - (b_e - P_e a_e) and
-    P_(e+1) - (P_e + d_e c_e c_e^T), P_0 = 0: no division, 15 unknowns per joint (O(n);
-    a Cholesky factor has O(n^2)), banded Jacobians. Where they vanish, d are the exact
-    pivots of H - mu I, so d >= 0 (a bound) is lambda_min(H) >= mu.
+    P_(e+1) - (P_e + d_e c_e c_e^T), P_0 = 0: no division, 15 unknowns per joint (21 at
+    rank 5, with gravity; O(n); a Cholesky factor has O(n^2)), banded Jacobians. Where
+    they vanish, d are the exact pivots of H - mu I, so d >= 0 (a bound) is
+    lambda_min(H) >= mu.
     """
     ne, r = a.shape
     packed = packed_indices(r)
