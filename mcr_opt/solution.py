@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .environment import NONE as NO_ENVIRONMENT
+from .environment import Environment, environment_from_json
 from .errors import InputError
 from .fileio import check_array, check_number, read_json
 
@@ -37,6 +39,7 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
         "steps": steps,
         "schedule": [{"insertion_m": s, "field_T": B} for s, B in best.schedule],
         "insertion": {"increment_m": problem.increment_m, "rate_hz": problem.rate_hz},
+        "environment": problem.environment.to_json(),
         "metrics": {
             "mean_spatial_error_mm": replay.mean_spatial_error_mm,
             "step_mean_error_mm": replay.step_mean_error_mm,
@@ -76,6 +79,17 @@ class LoadedSolution:
     path_points_m: np.ndarray | None
     schedule: list
     retraction_schedule: list | None = None  # the designed way out (``retraction``), if any
+    environment: Environment = NO_ENVIRONMENT  # gravity and buoyancy (mcr_opt.environment)
+    diameter_m: float = 0.0  # the robot's outer diameter (read where the environment needs it)
+
+    @property
+    def weight_N_per_m(self) -> np.ndarray:
+        """The robot's weight minus buoyancy per unit length, world frame [N/m]."""
+        return self.environment.weight_N_per_m(self.diameter_m)
+
+    def with_environment(self, environment: Environment) -> "LoadedSolution":
+        """The same solution replayed in another environment (``simulate --environment``)."""
+        return replace(self, environment=environment)
 
 
 @dataclass(frozen=True)
@@ -185,7 +199,12 @@ def load_solution(path) -> LoadedSolution:
     pts = None
     if isinstance(doc.get("path"), dict) and "link_points_m" in doc["path"]:
         pts = check_array(doc["path"]["link_points_m"], path, "path.link_points_m", (n + 1, 3))
-    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, sched.rows, sched.retraction)
+    environment = environment_from_json(doc, path)
+    diameter = 0.0
+    if "diameter_m" in robot or environment.active:
+        diameter = check_number(robot.get("diameter_m"), path, "robot.diameter_m", min=0, min_exclusive=True)
+    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, sched.rows, sched.retraction,
+                          environment, float(diameter))
 
 
 def retraction_document(schedule, **more) -> dict:
