@@ -103,7 +103,7 @@ def run(args) -> int:
 def closed_loop_controller(solution_path, rig, rows):
     """The estimator/controller of ``--closed-loop`` for this solution and rig, built
     before any port opens (it replays the schedule once for its reference shapes)."""
-    from ..simulate.replay import ChainDesign
+    from ..simulate.replay import design_from_solution
     from ..solution import load_solution
     from .closed_loop import ClosedLoopController
     from .config import check_currents, check_field
@@ -111,8 +111,7 @@ def closed_loop_controller(solution_path, rig, rows):
     if rig.tracker is None:
         raise InputError(rig.file, "tracker", "--closed-loop needs a [tracker] table (docs/rig.md)")
     sol = load_solution(solution_path)
-    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation,
-                         sol.base_origin_m)
+    design = design_from_solution(sol)[0]  # with the solution's weight, as simulate replays it
 
     def allowed(field_T) -> bool:  # the same checks the runner applies before the wire
         field_mT = np.asarray(field_T, dtype=float) * 1e3

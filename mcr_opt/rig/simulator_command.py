@@ -198,7 +198,7 @@ def make_plant(args):
     import numpy as np
 
     from ..rig_errors import RigCondition
-    from ..simulate.replay import ChainDesign
+    from ..simulate.replay import design_from_solution
     from ..solution import load_solution
 
     for name, low, high in (("plant_gain", 0.5, 1.5), ("plant_stiffness_scale", 0.5, 2.0),
@@ -216,8 +216,7 @@ def make_plant(args):
     if not np.all(np.isfinite(base_rotation)) or np.any(np.abs(base_rotation) > 20):
         raise InputError("command line", "--plant-base-rotation-deg", "must be three angles within +-20 deg")
     sol = load_solution(args.plant)
-    design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation,
-                         sol.base_origin_m)
+    design = design_from_solution(sol)[0]  # with the solution's weight, as simulate replays it
     condition = RigCondition(label="rig-sim plant", field_offset_T=tuple(offset * 1e-3), gain=args.plant_gain,
                              misalignment_rad=(float(np.radians(args.plant_misalignment_deg)), 0.0),
                              stiffness_scale=args.plant_stiffness_scale,
