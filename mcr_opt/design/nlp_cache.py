@@ -16,6 +16,17 @@ package's and CasADi's versions) and keeps it, serialized, in one file per key:
   deserialize is ignored: the Function is built and the file rewritten. A folder that
   cannot be written only means nothing is kept. The cache never raises.
 
+Solvers (:func:`cached_solver`) go one step further where a C compiler is at hand and
+the NLP is small: the build also writes the NLP's functions as C (CasADi's
+``generate_dependencies``), compiles them into a shared library kept beside the serialized
+solver (its SHA-256 in a ``.sha256`` file next to it), and from then on the solver is made
+from that library: a millisecond instead of deserializing the expression graphs, and
+compiled evaluations. Only generated C up to :data:`MAX_COMPILED_SOURCE_BYTES` is compiled:
+beyond it gcc takes tens of seconds per shape and IPOPT's own linear algebra, not the
+evaluations, dominates the solve (docs/design.md, "Compiled solvers").
+``MCR_OPT_COMPILE=off`` (or no compiler on ``$CC``/PATH) keeps the serialized path; a
+library that fails to compile, load or match its checksum is a cache miss like any other.
+
 What goes into the key is the caller's responsibility: every input of ``build`` that can
 change the Function (problem data, options, and a digest of the code that builds it,
 :func:`source_digest`), and nothing that does not (seeds, starts, workers).
@@ -27,6 +38,8 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
+import subprocess
 import tempfile
 from pathlib import Path
 from typing import Callable
@@ -37,9 +50,19 @@ import numpy as np
 FORMAT = "mcr-opt-function-cache 1"
 ENV = "MCR_OPT_CACHE"
 
+COMPILE_ENV = "MCR_OPT_COMPILE"
+# -O1: the generated code is straight-line arithmetic; -O2/-O3 compile several times
+# longer for little gain on it.
+COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
+COMPILE_TIMEOUT_S = 120.0
+# The residual NLP of the bile duct is 0.33 MB of C (compiled in about 4 s); stage 1 with
+# its lifted pivots 3.4 MB (14-33 s, for 10 % of its solve time): left serialized.
+MAX_COMPILED_SOURCE_BYTES = 1_000_000
+
 # what the calls of this process did, for tests and benchmarks: "built" (the cache was
-# empty, stale or corrupt, or is off) and "loaded"
-STATS = {"built": 0, "loaded": 0}
+# empty, stale or corrupt, or is off), "loaded" (from the cache, serialized or compiled)
+# and "compiled" (a solver's library compiled)
+STATS = {"built": 0, "loaded": 0, "compiled": 0}
 
 
 def cache_dir() -> Path | None:
@@ -162,3 +185,90 @@ def _store(path: Path, fn: ca.Function) -> None:
                 os.unlink(tmp)
             except OSError:
                 pass
+
+
+def compiler() -> str | None:
+    """The C compiler solvers are compiled with (``$CC``, else gcc or cc on PATH), or None
+    when there is none or ``MCR_OPT_COMPILE=off``."""
+    if os.environ.get(COMPILE_ENV, "").strip().lower() == "off":
+        return None
+    for name in (os.environ.get("CC", "").strip(), "gcc", "cc"):
+        found = shutil.which(name) if name else None
+        if found:
+            return found
+    return None
+
+
+def cached_solver(key_parts: dict, name: str, build_nlp: Callable[[], dict], options: dict,
+                  plugin: str = "ipopt") -> ca.Function:
+    """``nlpsol(name, plugin, build_nlp(), options)`` for ``key_parts``: made from the compiled
+    library an earlier call left where there is one, else loaded or built like
+    :func:`cached_function`; a build is compiled for the calls after it (and used from
+    its library at once) where a compiler is at hand and the NLP is small enough."""
+    cc = compiler()
+    library = None
+    if cc is not None:
+        library = library_path({**key_parts, "compiler": cc, "flags": COMPILE_FLAGS, "plugin": plugin})
+        solver = _solver_from_library(library, name, plugin, options)
+        if solver is not None:
+            STATS["loaded"] += 1
+            return solver
+    built = STATS["built"]
+    solver = cached_function({**key_parts, "plugin": plugin},
+                             lambda: ca.nlpsol(name, plugin, build_nlp(), options))
+    # compiled right after a build only: a loaded solver was either too large or failed
+    if library is not None and STATS["built"] > built and _compile(solver, cc, library):
+        STATS["compiled"] += 1
+        compiled = _solver_from_library(library, name, plugin, options)
+        if compiled is not None:
+            return compiled
+    return solver
+
+
+def library_path(key_parts: dict) -> Path | None:
+    """Where the compiled library for ``key_parts`` is kept (None: the cache is off)."""
+    path = cache_path(key_parts)
+    return None if path is None else path.with_suffix(".so")
+
+
+def _sha256_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _solver_from_library(library: Path | None, name: str, plugin: str, options: dict) -> ca.Function | None:
+    if library is None:
+        return None
+    try:
+        if _sha256_file(library) != library.with_suffix(".sha256").read_text(encoding="ascii").strip():
+            return None
+        return ca.nlpsol(name, plugin, str(library), options)
+    except Exception:  # noqa: BLE001 - missing, unreadable or refused: a cache miss
+        return None
+
+
+def _compile(solver: ca.Function, cc: str, library: Path) -> bool:
+    """Write the solver's NLP functions as C, compile them, and put the library and then
+    its checksum in place (built in a private temporary folder, then renamed). False on
+    any failure or a source beyond the size limit: the caller keeps the uncompiled solver."""
+    try:
+        library.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=library.parent, prefix=".compile-") as work:
+            here = os.getcwd()
+            os.chdir(work)  # generate_dependencies writes into the working directory
+            try:
+                solver.generate_dependencies("nlp.c")
+            finally:
+                os.chdir(here)
+            source, built = Path(work) / "nlp.c", Path(work) / "nlp.so"
+            if source.stat().st_size > MAX_COMPILED_SOURCE_BYTES:
+                return False
+            subprocess.run([cc, *COMPILE_FLAGS, str(source), "-o", str(built), "-lm"], check=True,
+                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           timeout=COMPILE_TIMEOUT_S)
+            checksum = Path(work) / "nlp.sha256"
+            checksum.write_text(_sha256_file(built) + "\n", encoding="ascii")
+            os.replace(built, library)  # the library first: a reader that sees the checksum sees it
+            os.replace(checksum, library.with_suffix(".sha256"))
+        return True
+    except Exception:  # noqa: BLE001 - compiling is an optimisation; the solver works without it
+        return False

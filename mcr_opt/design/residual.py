@@ -86,7 +86,7 @@ class ResidualNLP:
                 offset += size
         self.n_x = offset
 
-        def build() -> ca.Function:
+        def build() -> dict:
             p = ca.SX.sym("p", self.profile.n_vars)
             b = ca.SX.sym("b", self.fields.n_vars)
             m_all = robot.link_moment_Am2 * self.profile.directions(p)
@@ -112,18 +112,19 @@ class ResidualNLP:
             x = ca.vertcat(p, b, *lifted)
             assert x.numel() == self.n_x
             g = ca.vertcat(*cons) if cons else ca.SX(0, 1)
-            return ca.nlpsol("residual", "ipopt", {"x": x, "f": J, "g": g}, options)
+            return {"x": x, "f": J, "g": g}
 
-        # built once per problem shape on this machine, then loaded (mcr_opt/design/nlp_cache.py)
+        # built once per problem shape on this machine (compiled where that pays), then
+        # loaded (mcr_opt/design/nlp_cache.py)
         key_gravity = {"weight_base_N_per_m": w_base} if self.gravity else {}
-        self.solver = nlp_cache.cached_function(
+        self.solver = nlp_cache.cached_solver(
             {**key_gravity, "kind": "residual_nlp", "source": _source_digest(), "robot": robot, "profile": problem.profile,
              "profile_class": type(self.profile).__name__, "fixed_directions": problem.fixed_directions,
              "max_field_T": problem.max_field_T, "fixed_field_T": problem.fixed_field_T,
              "fields_class": type(self.fields).__name__,
              "path_joint_angles_rad": problem.path_joint_angles_rad, "design_steps": problem.design_steps,
              "increment_m": problem.increment_m, "base_rotation": problem.base_rotation,
-             "stability_margin": stability_margin, "options": options}, build)
+             "stability_margin": stability_margin, "options": options}, "residual", build, options)
         self.lbx = np.full(self.n_x, -np.inf)
         self.ubx = np.full(self.n_x, np.inf)
         self.lbx[:self.n_design], self.ubx[:self.n_design] = -1.0, 1.0

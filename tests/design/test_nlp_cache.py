@@ -43,6 +43,63 @@ def _files(folder):
     return sorted(p for p in folder.glob("*.casadi")) if folder.exists() else []
 
 
+def _rosenbrock():
+    x = ca.SX.sym("x", 2)
+    return {"x": x, "f": (1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2, "g": x[0] + x[1]}
+
+
+QUIET = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
+needs_cc = pytest.mark.skipif(nlp_cache.compiler() is None, reason="no C compiler")
+
+
+@needs_cc
+def test_small_solver_is_compiled_once_then_loaded_from_its_library(cache):
+    key = {"kind": "test_solver"}
+    before = dict(nlp_cache.STATS)
+    first = nlp_cache.cached_solver(key, "rosen", _rosenbrock, QUIET)
+    assert nlp_cache.STATS["compiled"] == before["compiled"] + 1
+    libraries = sorted(cache.glob("*.so"))
+    assert len(libraries) == 1 and libraries[0].with_suffix(".sha256").exists()
+    second = nlp_cache.cached_solver(key, "rosen", _rosenbrock, QUIET)
+    assert nlp_cache.STATS["loaded"] == before["loaded"] + 1
+    assert nlp_cache.STATS["built"] == before["built"] + 1  # the second built nothing
+    plain = ca.nlpsol("plain", "ipopt", _rosenbrock(), QUIET)
+    args = dict(x0=[-1.2, 1.0], lbg=-np.inf, ubg=3.0)
+    a, b, c = (float(s(**args)["f"]) for s in (first, second, plain))
+    assert a == b  # the same library
+    assert a == pytest.approx(c, abs=1e-12)  # compiled and interpreted agree
+    assert second.stats()["return_status"] == "Solve_Succeeded"
+
+
+@needs_cc
+@pytest.mark.parametrize("damage", ["library", "checksum"])
+def test_damaged_library_is_not_loaded(cache, damage):
+    key = {"kind": "test_solver", "damage": damage}
+    nlp_cache.cached_solver(key, "rosen", _rosenbrock, QUIET)
+    library = next(cache.glob("*.so"))
+    if damage == "library":
+        library.write_bytes(library.read_bytes()[:100])
+    else:
+        library.with_suffix(".sha256").write_text("0" * 64 + "\n")
+    loaded = nlp_cache.STATS["loaded"]
+    solver = nlp_cache.cached_solver(key, "rosen", _rosenbrock, QUIET)  # the serialized one instead
+    assert nlp_cache.STATS["loaded"] == loaded + 1
+    assert float(solver(x0=[-1.2, 1.0], lbg=-np.inf, ubg=3.0)["f"]) == pytest.approx(0.0, abs=1e-10)
+
+
+def test_no_library_when_compiling_is_off_or_the_nlp_is_large(cache, monkeypatch):
+    monkeypatch.setenv("MCR_OPT_COMPILE", "off")
+    assert nlp_cache.compiler() is None
+    nlp_cache.cached_solver({"kind": "test_solver", "case": "off"}, "rosen", _rosenbrock, QUIET)
+    monkeypatch.delenv("MCR_OPT_COMPILE")
+    monkeypatch.setattr(nlp_cache, "MAX_COMPILED_SOURCE_BYTES", 10)
+    compiled = nlp_cache.STATS["compiled"]
+    solver = nlp_cache.cached_solver({"kind": "test_solver", "case": "large"}, "rosen", _rosenbrock, QUIET)
+    assert nlp_cache.STATS["compiled"] == compiled
+    assert not list(cache.glob("*.so"))
+    assert float(solver(x0=[-1.2, 1.0], lbg=-np.inf, ubg=3.0)["f"]) == pytest.approx(0.0, abs=1e-10)
+
+
 def test_second_build_loads_and_gives_identical_outputs(cache):
     build, calls = _counting_builder()
     key = {"kind": "test", "a": 1.5, "v": np.arange(3.0)}
@@ -136,7 +193,7 @@ def _residual_key(problem, monkeypatch, margin=None):
     """The key ResidualNLP would use, captured without building anything."""
     seen = []
     with monkeypatch.context() as m:
-        m.setattr(nlp_cache, "cached_function", lambda key, build: seen.append(key) or ca.Function())
+        m.setattr(nlp_cache, "cached_solver", lambda key, *rest: seen.append(key) or ca.Function())
         ResidualNLP(problem, margin)
     return nlp_cache.key_digest(seen[0])
 
