@@ -25,7 +25,10 @@ evaluations for ``least_squares``, 60; iterations for ``residual``, 500);
 ``[report] compare_moduli_kPa, compare_core_diameter_mm, ramp_rows, perturbation_deg``
 (the free-space ramp comparison: one [Ex, Ey, Ez] or a list of them, with one core
 diameter or a list); ``[robust]`` (field-error scenarios to design against; its keys are
-read by :func:`mcr_opt.rig_errors.robust_spec_from_section`).
+read by :func:`mcr_opt.rig_errors.robust_spec_from_section`); ``[lumen]`` (the duct around
+the path, :class:`mcr_opt.lumen.Lumen`: ``radius_mm`` a number, one per path link point,
+or, absent, the ``radius_mm`` column of the ``[path] centerline`` CSV; ``margin_mm``,
+``wall``, ``wall_modulus_kPa``, ``wall_poisson_ratio``, ``designed``; docs/file-formats.md).
 
 Every number has a range a real robot, coil and rig can have; outside it the file is
 refused by key (exit 2). The ranges (lab units, as in the file):
@@ -51,6 +54,10 @@ solver.workers                 0 .. 256
 solver.max_evaluations         1 .. 100000
 report.ramp_rows               1 .. 10000
 report.perturbation_deg        0 .. 10
+lumen.radius_mm                > robot radius .. 500
+lumen.margin_mm                0 .. 50
+lumen.wall_modulus_kPa         0.01 .. 1e8
+lumen.wall_poisson_ratio       0 .. 0.499
 =============================  ==========================================
 """
 
@@ -89,6 +96,8 @@ MAX_EVALUATIONS = (1, 100000)
 MaterialResolver = Callable[[Path, str, Path, str], tuple]
 # (centerline CSV, robot) -> (joint angles (N, 3) rad, planning report dict)
 CenterlinePlanner = Callable[[Path, Robot], tuple]
+# (centerline CSV, link points (N+1, 3) base frame [m], problem file, key) -> radius (N+1,) [m]
+RadiusReader = Callable[[Path, np.ndarray, Path, str], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -128,6 +137,7 @@ class Problem:
     field_parametrization: str | None = None  # None: the design's default (docs/file-formats.md, design)
     max_field_change_T: float = DEFAULT_MAX_CHANGE_MT_PER_ROW * 1e-3  # per component, per row
     robust: Any = None  # rig_errors.RobustSpec, or None without a [robust] table
+    lumen: Any = None  # lumen.Lumen, or None without a [lumen] table
 
     @property
     def segments_per_link(self) -> int:
@@ -145,7 +155,8 @@ class Problem:
 
 def parse_problem(path, overrides: dict | None = None, *,
                   resolve_material: MaterialResolver | None = None,
-                  plan_centerline: CenterlinePlanner | None = None) -> Problem:
+                  plan_centerline: CenterlinePlanner | None = None,
+                  read_radius: RadiusReader | None = None) -> Problem:
     """Read and validate a problem file; ``overrides`` replace ``[solver]``/``[field]`` values.
 
     ``overrides`` keys (None values are ignored): ``formulation``, ``starts``, ``seed``,
@@ -170,6 +181,7 @@ def parse_problem(path, overrides: dict | None = None, *,
     parts.update(_solver(top, overrides))
     parts.update(_report(top, path, robot, parts["fixed_field_T"]))
     parts.update(_robust(top))
+    parts.update(_lumen(top, path, robot, parts["path_joint_angles_rad"], read_radius))
     top.finish()
     return Problem(name=name, description=description, file=str(path), robot=robot, **parts)
 
@@ -382,3 +394,42 @@ def _robust(top: Section) -> dict:
     from .rig_errors import robust_spec_from_section
 
     return {"robust": robust_spec_from_section(sec, present=True)}  # an empty table is an error
+
+
+def _lumen(top: Section, path: Path, robot: Robot, q_path, read_radius: RadiusReader | None) -> dict:
+    """[lumen]: the duct's radius at the path's link points, the margin and the wall law."""
+    if not top.has("lumen"):
+        return {"lumen": None}
+    from . import model
+    from .lumen import WALLS, Lumen
+
+    sec = top.sub("lumen")
+    n_points = robot.n_links + 1
+    r_robot_mm = robot.diameter_m / 2 * 1e3
+    if sec.has("radius_mm"):
+        raw = sec.raw("radius_mm")
+        shape = (n_points,) if isinstance(raw, list) else ()
+        radius_mm = np.broadcast_to(sec.array("radius_mm", shape, min=0, max=500.0), (n_points,)).copy()
+        key = sec.key("radius_mm")
+    else:
+        if not top.sub("path").has("centerline"):
+            raise sec.error("radius_mm", "is required (a number, one per path link point, or a radius_mm "
+                            "column in the [path] centerline CSV)")
+        if read_radius is None:
+            raise sec.error("radius_mm", "this reader cannot read centerline files "
+                            "(use mcr_opt.problem_files.load_problem)")
+        csv = path.parent / top.sub("path").string("centerline")
+        points = model.chain_points(q_path, robot.link_length_m)
+        radius_mm = np.asarray(read_radius(csv, points, path, sec.key("radius_mm")), dtype=float) * 1e3
+        key = f"{sec.key('radius_mm')} (from {csv.name})"
+    if np.any(radius_mm <= r_robot_mm):
+        i = int(np.argmax(radius_mm <= r_robot_mm))
+        raise InputError(path, key, f"must exceed the robot's radius ({r_robot_mm:g} mm) at every path point; "
+                         f"point {i} has {radius_mm[i]:g} mm")
+    margin = sec.number("margin_mm", 0.5, min=0, max=50.0)
+    wall = sec.string("wall", "soft", choices=tuple(WALLS))
+    modulus = sec.number("wall_modulus_kPa", 5.0, min=0.01, max=1e8)
+    poisson = sec.number("wall_poisson_ratio", 0.45, min=0, max=0.499)
+    designed = sec.boolean("designed", True)
+    sec.finish()
+    return {"lumen": Lumen(radius_mm * 1e-3, margin * 1e-3, wall, modulus * 1e3, poisson, designed)}

@@ -34,7 +34,7 @@ def load_problem(path, overrides: dict | None = None, *, check_solver_options: b
     With ``check_solver_options`` (default) ``[solver] options`` are tried on IPOPT.
     """
     problem = parse_problem(path, overrides, resolve_material=material_moduli_kPa,
-                            plan_centerline=planned_joint_angles)
+                            plan_centerline=planned_joint_angles, read_radius=centerline_radius)
     if check_solver_options and problem.ipopt_options:
         check_ipopt_options(problem.ipopt_options, problem.file, "solver.options")
     return problem
@@ -53,6 +53,17 @@ def planned_joint_angles(csv_path: Path, robot: Robot) -> tuple[np.ndarray, dict
 
     result = plan_from_csv(csv_path, robot.n_links, robot.link_length_m, robot.joint_stiffness)
     return result.joint_angles_rad, result.report()
+
+
+def centerline_radius(csv_path: Path, link_points_m: np.ndarray, problem_path: Path, key: str) -> np.ndarray:
+    """The ``radius_mm`` column of a centerline CSV at each link point (base frame) [m]:
+    the radius of the CSV point nearest to it (the CSV need not be in order)."""
+    from .planning.cloud import read_centerline_columns
+
+    table = read_centerline_columns(csv_path, ("radius_mm",))
+    pts = table[:, :3] * 1e-3
+    d2 = np.sum((np.asarray(link_points_m)[:, None, :] - pts[None]) ** 2, axis=2)
+    return table[np.argmin(d2, axis=1), 3] * 1e-3
 
 
 # ----------------------------------------------------------------------------- IPOPT

@@ -19,6 +19,9 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
     ``path_points_world`` (N+1, 3) are the desired path's link points, world frame."""
     robot = problem.robot
     replay = best.replay
+    lumen = getattr(problem, "lumen", None)
+    if lumen is not None:  # the metrics of the replay in the lumen, as `simulate` replays it
+        replay = lumen_replay(problem, best.directions, best.schedule, path_points_world)
     sol = {
         "format": FORMAT, "version": VERSION,
         "problem": problem.name,
@@ -34,6 +37,7 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
             "magnetization_Am2": robot.link_moment_Am2 * np.asarray(best.directions),
         },
         "path": {"link_points_m": path_points_world},
+        "lumen": None if lumen is None else lumen.to_json(),
         "steps": steps,
         "schedule": [{"insertion_m": s, "field_T": B} for s, B in best.schedule],
         "insertion": {"increment_m": problem.increment_m, "rate_hz": problem.rate_hz},
@@ -44,6 +48,7 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
             "stable_throughout": replay.stable_throughout,
             "min_hessian_eig": float(min((f.min_hessian_eig for f in replay.frames), default=0.0)),
             "replay_segments_per_link": replay.segments_per_link,
+            **replay.contact_metrics(),
             "solve_time_s": solve_time_s,
             "starts": len(results),
             "starts_converged": int(sum(r.converged for r in results)),
@@ -62,6 +67,18 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
     return sol
 
 
+def lumen_replay(problem, directions, schedule, path_points_world, condition=None, segments_per_link: int = 10):
+    """The replay of a design in its problem's lumen, with the wall (docs/replay.md)."""
+    from .design.chain import chain_design
+    from .simulate.contact import lumen_contact
+    from .simulate.replay import replay
+
+    chain = chain_design(problem, directions)
+    contact = lumen_contact(problem.lumen, path_points_world, problem.robot.diameter_m,
+                            chain.k_bar * chain.link_length_m)
+    return replay(chain, schedule, segments_per_link, path_points_world, condition=condition, contact=contact)
+
+
 @dataclass(frozen=True)
 class LoadedSolution:
     """What a replay needs from a solution file, checked."""
@@ -75,6 +92,8 @@ class LoadedSolution:
     base_rotation: np.ndarray
     path_points_m: np.ndarray | None
     schedule: list
+    lumen: object = None  # mcr_opt.lumen.Lumen, or None
+    diameter_m: float | None = None  # the robot's, when the file has it (a lumen needs it)
 
 
 def load_solution(path) -> LoadedSolution:
@@ -109,4 +128,15 @@ def load_solution(path) -> LoadedSolution:
         s = check_number(row.get("insertion_m"), path, f"schedule[{i}].insertion_m", min=0, max=n * l * (1 + 1e-9))
         B = check_array(row.get("field_T"), path, f"schedule[{i}].field_T", (3,))
         schedule.append((s, B))
-    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule)
+    from .lumen import lumen_from_json
+
+    lumen = lumen_from_json(doc.get("lumen"), n + 1, path)
+    diameter = None
+    if "diameter_m" in robot or lumen is not None:
+        diameter = check_number(robot.get("diameter_m"), path, "robot.diameter_m", min=0, min_exclusive=True)
+    if lumen is not None:
+        if pts is None:
+            raise InputError(path, "lumen", "needs path.link_points_m (the lumen is around the path)")
+        if np.any(lumen.radius_m <= diameter / 2):
+            raise InputError(path, "lumen.radius_mm", f"must exceed the robot's radius ({diameter / 2e-3:g} mm)")
+    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, schedule, lumen, diameter)

@@ -29,6 +29,12 @@ def read_centerline_csv(path) -> np.ndarray:
     Returns the points in mm, shape (m, 3), in file order. Every problem raises
     :class:`InputError` naming the file and the line (and column) at fault.
     """
+    return read_centerline_columns(path)
+
+
+def read_centerline_columns(path, extra: tuple = ()) -> np.ndarray:
+    """:func:`read_centerline_csv` with more columns after the coordinates (m, 3 + len(extra));
+    an extra column must hold positive numbers (a radius)."""
     path = Path(path)
     text = read_text(path)
 
@@ -37,20 +43,21 @@ def read_centerline_csv(path) -> np.ndarray:
         raise InputError(path, "line 1", f"empty file: need a header with columns {','.join(COLUMNS)}")
     header_line, header_text = rows[0]
     header = [h.strip() for h in next(csv.reader([header_text]))]
-    missing = [c for c in COLUMNS if c not in header]
+    columns = COLUMNS + tuple(extra)
+    missing = [c for c in columns if c not in header]
     if missing:
         raise InputError(path, f"line {header_line}",
-                         f"header lacks column {', '.join(missing)} (need {','.join(COLUMNS)}, got {','.join(header)})")
-    index = [header.index(c) for c in COLUMNS]
+                         f"header lacks column {', '.join(missing)} (need {','.join(columns)}, got {','.join(header)})")
+    index = [header.index(c) for c in columns]
 
     if len(rows) - 1 > MAX_POINTS:
         raise InputError(path, "rows", f"{len(rows) - 1} data rows; at most {MAX_POINTS} (resample the centerline)")
-    points = np.empty((len(rows) - 1, 3))
+    points = np.empty((len(rows) - 1, len(columns)))
     for r, (line_no, line) in enumerate(rows[1:]):
         fields = next(csv.reader([line]))
         if len(fields) != len(header):
             raise InputError(path, f"line {line_no}", f"expected {len(header)} fields, got {len(fields)}")
-        for a, (col, j) in enumerate(zip(COLUMNS, index)):
+        for a, (col, j) in enumerate(zip(columns, index)):
             cell = fields[j].strip()
             try:
                 value = float(cell)
@@ -59,6 +66,8 @@ def read_centerline_csv(path) -> np.ndarray:
                                  f"not a number: {cell!r}" if cell else "empty") from None
             if not math.isfinite(value):
                 raise InputError(path, f"line {line_no}, column {col}", f"not a finite number: {cell!r}")
+            if a >= 3 and value <= 0:
+                raise InputError(path, f"line {line_no}, column {col}", f"must be positive, got {cell!r}")
             if abs(value) > MAX_COORDINATE_MM:
                 raise InputError(path, f"line {line_no}, column {col}",
                                  f"{value:g} mm is beyond +-{MAX_COORDINATE_MM:g} mm (10 m) of the insertion point")

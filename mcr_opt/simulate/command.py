@@ -36,6 +36,12 @@ def add_arguments(p):
     p.add_argument("-o", "--out", metavar="SIM.json", required=True, help="simulation output")
     p.add_argument("--segments-per-link", type=int, default=10, metavar="S",
                    help="segments each link is split into (default 10: 1 mm on 10 mm links)")
+    p.add_argument("--wall", choices=("soft", "rigid", "none"), default=None,
+                   help="the lumen wall's law (default: the solution's; none: clearance measured, no wall force)")
+    p.add_argument("--lumen", metavar="PROBLEM.toml", default=None,
+                   help="replay in this problem's [lumen] instead of the solution's (same path points)")
+    p.add_argument("--figure", metavar="PNG", default=None,
+                   help="draw the replay at every link insertion in its lumen, wall contacts marked")
     p.add_argument("--perturb-deg", type=float, default=0.0, metavar="D",
                    help="small deterministic asymmetric starting angle of every emerging segment [deg] "
                         "(default 0)")
@@ -160,18 +166,63 @@ def run(args) -> int:
     check_replayable(args.solution, sol, args.segments_per_link, condition)
     design, schedule, path_points = design_from_solution(sol)
     placed, rest = condition.placed(design)
+    contact = _contact(args, sol, design)
     result = replay(placed, schedule, args.segments_per_link, path_points,
-                    perturbation_rad=math.radians(args.perturb_deg), condition=rest)
+                    perturbation_rad=math.radians(args.perturb_deg), condition=rest, contact=contact)
     doc = result.to_json()
     if not condition.is_nominal:
         doc["rig_condition"] = condition.to_json()  # what the frames were replayed under
     if args.perturb_deg:
         doc["perturbation_deg"] = args.perturb_deg
     atomic_write_json(args.out, doc)
+    if args.figure:
+        from .figure import replay_figure
+
+        replay_figure(result, path_points, contact, design.link_length_m, design.n_links, args.figure,
+                      f"{sol.name}: replay{'' if contact is None else ' in its lumen'}")
     m = result.metrics()
     where = "" if condition.is_nominal else f" ({condition.label})"
     print(f"{len(result.frames)} frames at {args.segments_per_link} segments/link{where}: mean error "
           f"{m['mean_spatial_error_mm']:.3f} mm, steps {np.round(m['step_mean_error_mm'], 2).tolist()}, "
           f"stable throughout: {m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")
+    if contact is not None:
+        at = m["min_clearance_at"]
+        print(f"lumen: smallest clearance {m['min_clearance_mm']:.3f} mm ({at['robot_arc_mm']:.0f} mm along the robot "
+              f"at {at['insertion_mm']:.0f} mm inserted), contact free: {m['contact_free']}, "
+              f"largest wall force {m['max_contact_force_mN']:.3f} mN")
     print(f"wrote {args.out}")
     return 0
+
+
+def _contact(args, sol, design):
+    """The lumen to replay in (the solution's, or ``--lumen``'s), with its wall law
+    (``--wall`` over the lumen's own); None without a lumen."""
+    from dataclasses import replace
+
+    from .contact import lumen_contact
+
+    lumen = sol.lumen
+    if args.lumen:
+        from ..problem_files import load_problem
+
+        problem = load_problem(args.lumen, check_solver_options=False)
+        if problem.lumen is None:
+            raise InputError(args.lumen, "lumen", "is required for --lumen")
+        if len(problem.lumen.radius_m) != sol.n_links + 1:
+            raise InputError(args.lumen, "lumen.radius_mm", f"has {len(problem.lumen.radius_m)} points; "
+                             f"the solution's path has {sol.n_links + 1}")
+        lumen = problem.lumen
+    if lumen is None:
+        if args.wall is not None:
+            raise InputError("--wall", None, f"{args.solution} has no lumen (use --lumen PROBLEM.toml)")
+        return None
+    if sol.diameter_m is None or sol.path_points_m is None:
+        raise InputError(args.solution, "robot.diameter_m", "is required to replay in a lumen")
+    if np.any(lumen.radius_m <= sol.diameter_m / 2):
+        raise InputError(args.lumen or args.solution, "lumen.radius_mm",
+                         f"must exceed the robot's radius ({sol.diameter_m / 2e-3:g} mm)")
+    wall = args.wall or lumen.wall
+    if wall != "none":
+        lumen = replace(lumen, wall=wall)
+    return lumen_contact(lumen, sol.path_points_m, sol.diameter_m, design.k_bar * design.link_length_m,
+                         wall=wall != "none")

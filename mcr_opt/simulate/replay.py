@@ -28,6 +28,7 @@ import numpy as np
 
 from .. import model
 from ..rig_errors import NOMINAL, RigCondition
+from .contact import ContactChain, LumenContact, frame_contact
 from .kernel import load as load_kernel
 from .lapack import DenseChain, DenseHessian
 from .semiseparable import KernelChain
@@ -82,6 +83,11 @@ class Frame:
     min_hessian_eig: float
     stable: bool
     converged: bool
+    # with a lumen (docs/replay.md, "Lumen and contact"); None / 0 without one
+    clearance_mm: float | None = None  # smallest over the robot's points
+    clearance_at_mm: float | None = None  # where: arc length along the robot from the insertion point
+    contact_force_mN: float = 0.0  # the wall's total force on the robot
+    contact_points: list = field(default_factory=list)  # indices into points_m beyond the wall
 
 
 @dataclass
@@ -93,6 +99,7 @@ class ReplayResult:
     max_twist_deg: float
     stable_throughout: bool
     all_converged: bool
+    has_lumen: bool = False
 
     def to_json(self) -> dict:
         # arrays as lists here: the JSON writer's per-object fallback costs more than tolist
@@ -103,7 +110,9 @@ class ReplayResult:
                 "insertion_m": f.insertion_m, "field_T": f.field_T.tolist(),
                 "joint_angles_rad": f.joint_angles_rad.tolist(), "points_m": f.points_m.tolist(),
                 "min_hessian_eig": f.min_hessian_eig, "stable": f.stable,
-                "converged": f.converged,
+                "converged": f.converged, "clearance_mm": f.clearance_mm,
+                "clearance_at_mm": f.clearance_at_mm, "contact_force_mN": f.contact_force_mN,
+                "contact_points": f.contact_points,
             } for f in self.frames],
             "metrics": self.metrics(),
         }
@@ -113,7 +122,19 @@ class ReplayResult:
                 "step_mean_error_mm": self.step_mean_error_mm,
                 "max_twist_deg": self.max_twist_deg,
                 "stable_throughout": self.stable_throughout,
-                "all_converged": self.all_converged}
+                "all_converged": self.all_converged, **self.contact_metrics()}
+
+    def contact_metrics(self) -> dict:
+        """``min_clearance_mm`` (None without a lumen), where it is, ``contact_free`` and
+        ``max_contact_force_mN`` over all frames (docs/file-formats.md)."""
+        if not self.has_lumen:
+            return {"min_clearance_mm": None, "contact_free": True, "max_contact_force_mN": 0.0}
+        frames = [f for f in self.frames if f.clearance_mm is not None]
+        worst = min(frames, key=lambda f: f.clearance_mm)
+        return {"min_clearance_mm": worst.clearance_mm,
+                "min_clearance_at": {"insertion_mm": 1e3 * worst.insertion_m, "robot_arc_mm": worst.clearance_at_mm},
+                "contact_free": bool(worst.clearance_mm >= 0.0),
+                "max_contact_force_mN": max(f.contact_force_mN for f in frames)}
 
 
 class _Chain:
@@ -314,7 +335,8 @@ class Replayer:
     """
 
     def __init__(self, design: ChainDesign, segments_per_link: int = 10, start_inserted_m: float = 0.0,
-                 perturbation_rad: float = 0.0, condition: RigCondition | None = None):
+                 perturbation_rad: float = 0.0, condition: RigCondition | None = None,
+                 contact: LumenContact | None = None):
         # a base pose moves the robot (the path and the tracker stay): applied here, once
         design, self.condition = (condition or NOMINAL).placed(design)
         self.k_bar = design.k_bar  # eigenvalues stay in units of the design's own k_bar
@@ -337,6 +359,11 @@ class Replayer:
         self._hess = _NO_HESSIAN  # the Hessian at the current state, with its factor
         self._eigvec = None  # the last frame's lowest eigenvector (a start for the next one)
         self._ev = new_evaluator()
+        self.contact = contact
+        if contact is not None and contact.wall_N_per_m2 is not None:
+            # the lumen is fixed in the world: in the (placed) robot's base frame here
+            self._ev = ContactChain(self._ev, contact.tube.in_frame(self.origin, self.R0), contact.robot_radius_m,
+                                    contact.wall_N_per_m2, lambda: self.chain.arrays()[2])
 
     def _applied_field(self, B_commanded) -> np.ndarray:
         return self._field_matrix @ B_commanded + self._field_offset
@@ -385,14 +412,29 @@ class Replayer:
         _, _, lengths = chain.arrays()
         pts = (self.origin + self._ev.points(chain.q, lengths) @ R0.T
                if chain.n_free else self.origin[None, :].copy())
-        return Frame(chain.insertion, B_commanded.copy(), chain.q.copy(), pts,
-                     float(min_eig) if np.isfinite(min_eig) else 0.0,
-                     bool(min_eig > STABLE_TOL), bool(converged))
+        frame = Frame(chain.insertion, B_commanded.copy(), chain.q.copy(), pts,
+                      float(min_eig) if np.isfinite(min_eig) else 0.0,
+                      bool(min_eig > STABLE_TOL), bool(converged))
+        if self.contact is not None:
+            self._measure_contact(frame, lengths if chain.n_free else np.zeros(0))
+        return frame
+
+    def _measure_contact(self, frame: Frame, lengths) -> None:
+        """The frame's clearance, where it is smallest, and the wall's force."""
+        c = self.contact
+        clearance, _, force = frame_contact(frame.points_m, lengths, c.tube, c.robot_radius_m, c.wall_N_per_m2)
+        i = int(np.argmin(clearance))
+        arc = np.concatenate(([0.0], np.cumsum(lengths)))
+        frame.clearance_mm = 1e3 * float(clearance[i])
+        frame.clearance_at_mm = 1e3 * float(arc[i])
+        frame.contact_force_mN = 1e3 * float(np.sum(force))
+        frame.contact_points = [int(j) for j in np.flatnonzero(clearance < 0.0)]
 
 
 def replay(design: ChainDesign, schedule, segments_per_link: int = 10,
            path_points_m=None, start_inserted_m: float = 0.0,
-           perturbation_rad: float = 0.0, condition: RigCondition | None = None) -> ReplayResult:
+           perturbation_rad: float = 0.0, condition: RigCondition | None = None,
+           contact: LumenContact | None = None) -> ReplayResult:
     """Replay ``schedule`` (rows of (insertion_m, field_T world)) by continuation.
 
     ``path_points_m`` (N+1, 3 world) enables the Fig. 8 error metrics. A robot that starts
@@ -403,14 +445,16 @@ def replay(design: ChainDesign, schedule, segments_per_link: int = 10,
     coils make ``condition.applied_field`` of each row's field, the moduli are scaled,
     the row's two operations may come in the other order, and emerging segments may start
     at random angles. Frames keep the *commanded* field; eigenvalues stay in units of the
-    design's own k_bar.
+    design's own k_bar. ``contact`` (:func:`mcr_opt.simulate.contact.lumen_contact`): the
+    lumen the robot is in; every frame then reports its clearance, and with a wall law the
+    wall pushes back where the robot would cross it (docs/replay.md).
     """
-    robot = Replayer(design, segments_per_link, start_inserted_m, perturbation_rad, condition)
+    robot = Replayer(design, segments_per_link, start_inserted_m, perturbation_rad, condition, contact)
     frames = [robot.row(row[0], row[1]) for row in schedule]
     step_err, mean_err = path_errors(frames, design, segments_per_link, path_points_m)
     return ReplayResult(segments_per_link, frames, step_err, mean_err, max_twist_deg(frames),
                         all(f.stable for f in frames if len(f.joint_angles_rad)),
-                        all(f.converged for f in frames))
+                        all(f.converged for f in frames), contact is not None)
 
 
 def max_twist_deg(frames) -> float:

@@ -1,0 +1,210 @@
+"""The lumen the robot travels in: a tube of varying radius around the desired path.
+
+The lumen is the polyline of the path's link points (``path.link_points_m``, origin
+first) with one radius per point, interpolated linearly along each polyline piece; past
+the last point the duct goes on straight with the last radius (and before the origin
+with the first), so a robot that overshoots its path is not "in contact" with an end
+cap that the real duct does not have (docs/replay.md, "Lumen and contact").
+
+The distance of a point p from the path is its distance to the nearest point of that
+polyline; the lumen radius there is the radius interpolated at that nearest point. For a
+robot of radius r the clearance at p is ``R(p) - d(p) - r`` (negative: the robot's surface
+is beyond the wall by that much), and the penetration is its negative. This module is
+numpy only; it knows no robot, replay or design (they call it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+MM = 1e-3
+
+
+@dataclass(frozen=True)
+class Lumen:
+    """A problem's or a solution's lumen: one radius per path link point, the margin the
+    design keeps, and the wall law of the replay (:mod:`mcr_opt.simulate.contact`)."""
+
+    radius_m: np.ndarray  # (N+1,) at the path's link points, origin first
+    margin_m: float
+    wall: str = "soft"  # a name in mcr_opt.simulate.contact's registry
+    wall_modulus_Pa: float = 5e3  # the phantom's (paper Sec. III-B: E ~ 5 kPa)
+    wall_poisson: float = 0.45
+    designed: bool = True  # the design keeps the margin (else the lumen is measured only)
+
+    def tube(self, path_points_m) -> "Tube":
+        return Tube(path_points_m, self.radius_m)
+
+    def to_json(self) -> dict:
+        return {"radius_mm": [float(r) / MM for r in self.radius_m], "margin_mm": self.margin_m / MM,
+                "wall": self.wall, "wall_modulus_Pa": self.wall_modulus_Pa,
+                "wall_poisson_ratio": self.wall_poisson, "designed": self.designed}
+
+    def allowed_offset_m(self, robot_radius_m: float) -> np.ndarray:
+        """Per path point, how far the robot's centerline may stray from the path while
+        keeping the margin: ``R - r - margin``, but never less than half the centerline
+        clearance ``(R - r) / 2`` (a lumen narrower than ``r + 2 margin``, such as a 2.6 mm
+        papilla for a 2 mm robot, cannot give the full margin; there the design keeps half
+        of what it has)."""
+        free = self.radius_m - robot_radius_m
+        return np.maximum(free - self.margin_m, 0.5 * free)
+
+
+class Projection(NamedTuple):
+    """Nearest points on the path of n query points."""
+
+    distance: np.ndarray  # (n,) distance from the path [m]
+    radius: np.ndarray  # (n,) radius interpolated at the nearest point [m]
+    normal: np.ndarray  # (n, 3) unit vector from the nearest point to p (zero on the path)
+    radius_gradient: np.ndarray  # (n, 3) d radius / d p
+    arc: np.ndarray  # (n,) arc length of the nearest point along the path [m]
+    piece: np.ndarray  # (n,) polyline piece of the nearest point
+    on_vertex: np.ndarray  # (n,) bool: the nearest point is a polyline vertex
+
+
+class Tube:
+    """The polyline path with radii at its points (docs/replay.md, "Lumen and contact")."""
+
+    def __init__(self, points_m, radius_m):
+        self.points = np.asarray(points_m, dtype=float).reshape(-1, 3)
+        self.radius = np.broadcast_to(np.asarray(radius_m, dtype=float), (len(self.points),)).copy()
+        if len(self.points) < 2:
+            raise ValueError("a lumen needs a path of at least two points")
+        delta = np.diff(self.points, axis=0)
+        self.lengths = np.linalg.norm(delta, axis=1)
+        self.unit = delta / self.lengths[:, None]
+        self.arc0 = np.concatenate(([0.0], np.cumsum(self.lengths)[:-1]))
+        self.slope = np.diff(self.radius) / self.lengths  # dR/ds on each piece
+
+    def in_frame(self, origin, rotation) -> "Tube":
+        """The same tube in a frame with this origin and rotation (world <- frame)."""
+        return Tube((self.points - np.asarray(origin)) @ np.asarray(rotation), self.radius)
+
+    def project(self, p) -> Projection:
+        """Nearest points on the path (vectorised over the n points and the pieces)."""
+        p = np.asarray(p, dtype=float).reshape(-1, 3)
+        n_pieces = len(self.lengths)
+        rel = p[:, None, :] - self.points[None, :-1, :]  # (n, pieces, 3)
+        s = np.einsum("npj,pj->np", rel, self.unit)
+        lo = np.zeros(n_pieces)
+        hi = self.lengths.copy()
+        lo[0] = -np.inf  # the duct goes on straight before its first point ...
+        hi[-1] = np.inf  # ... and after its last
+        s_c = np.clip(s, lo, hi)
+        foot = self.points[None, :-1, :] + s_c[..., None] * self.unit[None]
+        d2 = np.sum((p[:, None, :] - foot) ** 2, axis=2)
+        k = np.argmin(d2, axis=1)
+        idx = np.arange(len(p))
+        sk, sck = s[idx, k], s_c[idx, k]
+        off = p - foot[idx, k]
+        dist = np.sqrt(d2[idx, k])
+        normal = np.where(dist[:, None] > 0, off / np.where(dist > 0, dist, 1.0)[:, None], 0.0)
+        # the radius is interpolated within the piece, and held beyond the ends
+        s_r = np.clip(sck, 0.0, self.lengths[k])
+        radius = self.radius[k] + self.slope[k] * s_r
+        interior = (sk > 0.0) & (sk < self.lengths[k])
+        radius_gradient = np.where(interior[:, None], self.slope[k][:, None] * self.unit[k], 0.0)
+        on_vertex = sck != sk
+        return Projection(dist, radius, normal, radius_gradient, self.arc0[k] + sck, k, on_vertex)
+
+    def clearance(self, p, robot_radius_m: float) -> np.ndarray:
+        """``R - d - r`` at each point [m] (negative: beyond the wall)."""
+        pr = self.project(p)
+        return pr.radius - pr.distance - robot_radius_m
+
+    def distance_hessian(self, p, pr: Projection) -> np.ndarray:
+        """d^2 distance / dp^2 (n, 3, 3) at points off the path: (I - u u^T - n n^T) / d on
+        a piece, (I - n n^T) / d where the nearest point is a vertex. The radius is linear
+        in p within a piece, so this is also the Hessian of the penetration."""
+        n = len(pr.distance)
+        H = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        u = self.unit[pr.piece]
+        H -= np.where(pr.on_vertex[:, None, None], 0.0, u[:, :, None] * u[:, None, :])
+        H -= pr.normal[:, :, None] * pr.normal[:, None, :]
+        d = np.where(pr.distance > 0, pr.distance, np.inf)
+        return H / d[:, None, None]
+
+
+def lumen_from_json(doc, n_points: int, file, key: str = "lumen") -> Lumen | None:
+    """The ``lumen`` of a solution file (docs/file-formats.md), checked; None for null."""
+    from .errors import InputError
+    from .fileio import check_array, check_number
+
+    if doc is None:
+        return None
+    if not isinstance(doc, dict):
+        raise InputError(file, key, "must be a table or null")
+    radius = check_array(doc.get("radius_mm"), file, f"{key}.radius_mm", (n_points,), min=0.0)
+    if np.any(radius <= 0):
+        raise InputError(file, f"{key}.radius_mm", "must be positive")
+    margin = check_number(doc.get("margin_mm", 0.0), file, f"{key}.margin_mm", min=0.0)
+    wall = doc.get("wall", "soft")
+    if wall not in WALLS:
+        raise InputError(file, f"{key}.wall", f"must be one of {', '.join(WALLS)}; got {wall!r}")
+    modulus = check_number(doc.get("wall_modulus_Pa", 5e3), file, f"{key}.wall_modulus_Pa", min=0,
+                           min_exclusive=True)
+    poisson = check_number(doc.get("wall_poisson_ratio", 0.45), file, f"{key}.wall_poisson_ratio", min=0,
+                           max=0.499)
+    designed = doc.get("designed", True)
+    if not isinstance(designed, bool):
+        raise InputError(file, f"{key}.designed", "must be true or false")
+    return Lumen(radius * MM, margin * MM, wall, modulus, poisson, designed)
+
+
+# ----------------------------------------------------------------------------- wall laws
+WALLS: dict = {}
+
+
+def register_wall(cls):
+    """Class decorator: a wall law by its ``name`` (``[lumen] wall`` names it)."""
+    WALLS[cls.name] = cls
+    return cls
+
+
+def wall_for(lumen: Lumen, robot_diameter_m: float, robot_bending_EI: float) -> "WallLaw":
+    return WALLS[lumen.wall](lumen, robot_diameter_m, robot_bending_EI)
+
+
+class WallLaw:
+    """A frictionless wall that pushes back on the robot's surface where it would cross:
+    force per unit length ``k_w * penetration``, normal to the path (docs/replay.md)."""
+
+    name = ""
+
+    def __init__(self, lumen: Lumen, robot_diameter_m: float, robot_bending_EI: float):
+        self.stiffness_N_per_m2 = self.foundation_modulus(lumen, robot_diameter_m, robot_bending_EI)
+
+    def foundation_modulus(self, lumen, robot_diameter_m, robot_bending_EI) -> float:
+        raise NotImplementedError
+
+
+@register_wall
+class SoftWall(WallLaw):
+    """The phantom's gel as a Winkler foundation with Vesic's modulus for a beam on an
+    elastic half-space: ``k_w = 0.65 (E_s b^4 / (E I))^(1/12) E_s / (1 - nu_s^2)``, b the
+    robot's diameter, E I its bending stiffness, E_s and nu_s the gel's modulus and
+    Poisson ratio (for the 2 mm robot in the 5 kPa phantom, k_w = 0.71 E_s = 3.6 kPa)."""
+
+    name = "soft"
+
+    def foundation_modulus(self, lumen, robot_diameter_m, robot_bending_EI) -> float:
+        E_s, nu = lumen.wall_modulus_Pa, lumen.wall_poisson
+        return 0.65 * (E_s * robot_diameter_m**4 / robot_bending_EI) ** (1.0 / 12.0) * E_s / (1.0 - nu**2)
+
+
+RIGID_WALL_N_PER_M2 = 1e6  # 10 N/m of load (10 mN per mm, above any magnetic load here) sinks 0.01 mm
+
+
+@register_wall
+class RigidWall(WallLaw):
+    """A rigid wall as a stiff penalty: ``k_w`` = 1e6 N/m^2, so the largest magnetic loads
+    of these robots (a few mN per mm) sink the robot by micrometres."""
+
+    name = "rigid"
+
+    def foundation_modulus(self, lumen, robot_diameter_m, robot_bending_EI) -> float:
+        return RIGID_WALL_N_PER_M2
+

@@ -1,0 +1,158 @@
+"""The lumen wall in the replay: a potential on the segment points (docs/replay.md).
+
+Each free segment end j (the origin is held by the sleeve) sits at distance d_j from the
+path, where the lumen radius is R_j (:class:`mcr_opt.lumen.Tube`); the robot's surface
+crosses the wall by ``delta_j = d_j + r - R_j`` when that is positive. The wall is a
+frictionless elastic foundation, force per unit length ``k_w delta`` along the wall's
+normal (the law's ``k_w``: :mod:`mcr_opt.lumen`), lumped on the points by the
+trapezoid rule over the segments (length ``ell_j``), so its energy is
+
+    W(q) = sum_j 1/2 k_w ell_j max(0, delta_j)^2,
+
+added to the chain's U. Its derivatives are exact: with J_j = d p_j / d q
+(column e: ``w_e x (p_j - o_e)`` for the joints proximal to j),
+``grad W = sum_j k_w ell_j delta_j J_j^T n_j`` (n_j = d delta_j / d p_j) and
+``hess W = sum_j k_w ell_j J_j^T (n_j n_j^T + delta_j d^2 delta_j / dp^2) J_j`` plus the
+curvature of the chain, ``sum_j c_j . d^2 p_j / dq_e dq_f`` with ``c_j = k_w ell_j delta_j n_j``,
+which for f <= e is ``w_f . (Q_e w_e - (C_e . w_e) o_e - s_e w_e)`` (Q_e, C_e, s_e: the
+sums over the points distal to joint e of ``p_j c_j^T``, ``c_j``, ``c_j . (p_j - o_e)``).
+
+Where no point touches, W and its derivatives are zero and the chain's own evaluator
+(structured O(n) Hessian) is used unchanged; where one does, the Hessian is the dense
+one plus the wall's (:class:`~mcr_opt.simulate.lapack.DenseHessian`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import model
+from ..lumen import Tube, wall_for
+from .lapack import DenseHessian
+
+
+def point_weights(lengths) -> np.ndarray:
+    """ell_j of the free segment ends j = 1..n: half of each adjacent segment (trapezoid)."""
+    lengths = np.asarray(lengths, dtype=float)
+    ell = 0.5 * lengths.copy()
+    ell[:-1] += 0.5 * lengths[1:]
+    return ell
+
+
+class ContactChain:
+    """An evaluator (:func:`mcr_opt.simulate.replay.new_evaluator`) with the wall added.
+
+    ``tube`` is the lumen in the chain's base frame, ``lengths_of()`` the free segments'
+    lengths of the chain being evaluated (the partial base segment included).
+    """
+
+    def __init__(self, base, tube: Tube, robot_radius_m: float, stiffness_N_per_m2: float, lengths_of):
+        self.base, self.tube, self.r, self.k_w = base, tube, float(robot_radius_m), float(stiffness_N_per_m2)
+        self.lengths_of = lengths_of
+        self.name = base.name
+
+    def _touching(self, q):
+        """(lengths, points (n+1, 3), projection of points 1..n, penetration (n,))."""
+        lengths = self.lengths_of()
+        pts = self.base.points(q, lengths)
+        pr = self.tube.project(pts[1:])
+        return lengths, pts, pr, pr.distance + self.r - pr.radius
+
+    def wall(self, q, hessian: bool):
+        """(W, dW/dq (3n,), d2W/dq2 (3n, 3n) or None), all zero/None without contact."""
+        q = np.asarray(q, dtype=float).reshape(-1, 3)
+        if q.size == 0:
+            return 0.0, None, None
+        lengths, pts, pr, delta = self._touching(q)
+        active = np.flatnonzero(delta > 0)
+        if active.size == 0:
+            return 0.0, None, None
+        kl = self.k_w * point_weights(lengths)[active]
+        da = delta[active]
+        W = 0.5 * float(np.sum(kl * da**2))
+        n_vec = pr.normal[active] - pr.radius_gradient[active]  # d delta / d p
+        axes, _ = model.elementary_frames(q)
+        ne = q.size
+        seg = np.repeat(np.arange(len(q)), 3)
+        origins = pts[seg]  # o_e: the proximal end of joint e's segment
+        j = active + 1  # point indices
+        # J_j[:, e] = w_e x (p_j - o_e) for seg(e) < j
+        lever = model._cross(axes[None, :, :], pts[j][:, None, :] - origins[None, :, :])  # (na, ne, 3)
+        lever *= (seg[None, :] < j[:, None])[:, :, None]
+        c = (kl * da)[:, None] * n_vec  # (na, 3): minus the wall's force on each point
+        grad = np.einsum("aej,aj->e", lever, c)
+        if not hessian:
+            return W, grad, None
+        sub = type(pr)(*(f[active] for f in pr))
+        K = kl[:, None, None] * (n_vec[:, :, None] * n_vec[:, None, :]
+                                 + da[:, None, None] * self.tube.distance_hessian(pts[j], sub))
+        KJ = np.einsum("aij,aej->aei", K, lever)
+        H = np.einsum("aei,afi->ef", lever, KJ)
+        # the chain's curvature: sums over the points distal to each segment
+        n_pts = len(pts)
+        C = np.zeros((n_pts, 3))
+        Q = np.zeros((n_pts, 3, 3))
+        C[j] = c
+        Q[j] = pts[j][:, :, None] * c[:, None, :]
+        C_d = np.cumsum(C[::-1], axis=0)[::-1]
+        Q_d = np.cumsum(Q[::-1], axis=0)[::-1]
+        cp_d = np.cumsum(np.einsum("ij,ij->i", C, pts)[::-1])[::-1]
+        Ce, Qe, cpe = C_d[seg + 1], Q_d[seg + 1], cp_d[seg + 1]  # points j >= seg(e) + 1
+        s_e = cpe - np.einsum("ej,ej->e", Ce, origins)
+        a_e = (np.einsum("eij,ej->ei", Qe, axes) - np.einsum("ej,ej->e", Ce, axes)[:, None] * origins
+               - s_e[:, None] * axes)
+        T = a_e @ axes.T  # T[e, f] = a_e . w_f, the curvature for f <= e
+        H += np.tril(T) + np.tril(T, -1).T
+        return W, grad, H
+
+    # the evaluator interface (mcr_opt.simulate.replay)
+    def derivatives(self, q, k, m, B):
+        U, g, H = self.base.derivatives(q, k, m, B)
+        W, gW, HW = self.wall(q, hessian=True)
+        if gW is None:
+            return U, g, H
+        return U + W, g + gW, DenseHessian(H.dense_lower() + HW)
+
+    def gradient(self, q, k, m, B):
+        U, g = self.base.gradient(q, k, m, B)
+        W, gW, _ = self.wall(q, hessian=False)
+        return (U, g) if gW is None else (U + W, g + gW)
+
+    def energy(self, q, k, m, B) -> float:
+        return self.base.energy(q, k, m, B) + self.wall(q, hessian=False)[0]
+
+    def points(self, q, lengths) -> np.ndarray:
+        return self.base.points(q, lengths)
+
+
+def frame_contact(points_m, lengths, tube: Tube, robot_radius_m: float, k_w: float | None):
+    """Per frame: (clearance per point (n+1,) [m], the arc length of the nearest path point
+    of each point [m], wall force per point (n+1,) [N], 0 without a wall) from the frame's
+    points (origin first) in the tube's frame."""
+    pr = tube.project(points_m)
+    clearance = pr.radius - pr.distance - robot_radius_m
+    force = np.zeros(len(points_m))
+    if k_w is not None and len(points_m) > 1:
+        n_vec = pr.normal[1:] - pr.radius_gradient[1:]
+        force[1:] = k_w * point_weights(lengths) * np.maximum(-clearance[1:], 0.0) * np.linalg.norm(n_vec, axis=1)
+    return clearance, pr.arc, force
+
+
+@dataclass(frozen=True)
+class LumenContact:
+    """What a replay needs of the lumen: the tube (world frame), the robot's radius and the
+    wall's foundation modulus k_w [N/m^2] (None: clearance measured, no wall force)."""
+
+    tube: Tube
+    robot_radius_m: float
+    wall_N_per_m2: float | None
+
+
+def lumen_contact(lumen, path_points_world, robot_diameter_m: float, bending_EI: float,
+                  wall: bool = True) -> LumenContact:
+    """The :class:`LumenContact` of a :class:`mcr_opt.lumen.Lumen` around this path;
+    ``bending_EI`` [N m^2] the robot's (mean bending joint stiffness times link length)."""
+    k_w = wall_for(lumen, robot_diameter_m, bending_EI).stiffness_N_per_m2 if wall else None
+    return LumenContact(lumen.tube(path_points_world), 0.5 * robot_diameter_m, k_w)
