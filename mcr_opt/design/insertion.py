@@ -13,8 +13,10 @@
                  the smallest Hessian eigenvalue >= ``margin`` (stable, away from the
                  folds where the robot snaps) and the mean squared joint-angle change
                  from the previous row <= ``jump_limit`` (branch continuity: a snap is a
-                 jump); the coil limit per axis (bounds); the field change per row
-                 <= ``[field] max_change_mT_per_row`` (linear).
+                 jump); with a ``[lumen]`` designed for, the room every row's segment
+                 ends have left in it (a soft minimum, :mod:`.insertion_model`) >= 0,
+                 which keeps the lumen's margin; the coil limit per axis (bounds); the
+                 field change per row <= ``[field] max_change_mT_per_row`` (linear).
 
 The model enters the NLP as one CasADi Function with an exact Jacobian (implicit-function
 sensitivities of each row's equilibrium). Its own second derivative is declared zero, so
@@ -160,7 +162,7 @@ class InsertionNLP:
         self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin)
         m = self.model
         K = len(self.conditions)
-        self.block = m.n_res + m.rows + m.n_jump  # outputs per condition
+        self.block = m.n_res + m.rows + m.n_jump + m.n_clear  # outputs per condition
         self.n_out = K * self.block
         self._fn = _ModelFunction("insertion_model", self)
 
@@ -179,8 +181,10 @@ class InsertionNLP:
         for s in range(K):
             o = s * self.block
             eig = y[o + m.n_res:o + m.n_res + m.rows]
-            jump = y[o + m.n_res + m.rows:o + self.block]
+            jump = y[o + m.n_res + m.rows:o + m.n_res + m.rows + m.n_jump]
             cons += [(eig, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
+            if m.n_clear:  # the lumen: every row's soft-min room >= 0 (insertion_model)
+                cons.append((y[o + self.block - m.n_clear:o + self.block], 0.0, np.inf))
         extra_vars = []
         if K == 1:
             f = costs[0]
@@ -230,14 +234,14 @@ class InsertionNLP:
         out = []
         for s in range(len(self.conditions)):
             ev = self.model.evaluate(theta, s)
-            out += [ev.residuals, ev.eig, ev.jump]
+            out += [ev.residuals, ev.eig, ev.jump] + ([ev.clear] if self.model.n_clear else [])
         return np.concatenate(out)
 
     def jacobian(self, theta) -> np.ndarray:
         out = []
         for s in range(len(self.conditions)):
             ev = self.model.evaluate(theta, s, jacobian=True)
-            out += [ev.J_residuals, ev.J_eig, ev.J_jump]
+            out += [ev.J_residuals, ev.J_eig, ev.J_jump] + ([ev.J_clear] if self.model.n_clear else [])
         return np.vstack(out)
 
     def solve(self, theta0: np.ndarray):

@@ -18,7 +18,13 @@ What it returns, per condition:
 - ``jump``: per row and per link that is out, the mean squared joint-angle change of
   that link's segments from the previous row, with a new segment emerging at zero
   [rad^2]: a snap onto another branch is a jump. Per link, so that one link's snap is
-  not averaged away over the whole chain.
+  not averaged away over the whole chain;
+- ``clear`` (with a designed ``[lumen]``): per row, a soft minimum over the free chain's
+  segment ends of the room each has left, ``A - d`` [mm]: d its distance from the path,
+  A the offset it may have there (:meth:`mcr_opt.lumen.Lumen.allowed_offset_m`: the
+  lumen radius less the robot's radius and the margin). The soft minimum
+  ``m - tau log sum exp(-(c_j - m) / tau)`` (m the minimum, tau = ``CLEAR_TAU_MM``) is
+  smooth and never above the minimum, so ``clear >= 0`` keeps every point in.
 
 Derivatives are exact, by the implicit-function theorem at each row's equilibrium
 g(q*, theta) = 0: dq*/dtheta = -H^-1 dg/dtheta, with H the (positive definite) Hessian.
@@ -35,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import model
+from ..lumen import Tube
 from ..rig_errors import NOMINAL, base_pose_matrix
 from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
@@ -42,6 +49,7 @@ from .eigen import eigen_directional
 from .paths import path_points_base, path_points_world, polyline_point
 
 MM = 1e-3
+CLEAR_TAU_MM = 0.02  # the clearance soft minimum's temperature: at most tau ln(n) (0.08 mm at 50) below the minimum
 
 
 @dataclass
@@ -55,6 +63,8 @@ class ConditionEval:
     J_residuals: np.ndarray | None = None  # (n_res, n_theta)
     J_eig: np.ndarray | None = None  # (rows, n_theta)
     J_jump: np.ndarray | None = None  # (n_jump, n_theta)
+    clear: np.ndarray | None = None  # (rows,) soft-min room left in the lumen [mm], with a designed lumen
+    J_clear: np.ndarray | None = None  # (rows, n_theta)
 
 
 class InsertionModel:
@@ -78,6 +88,11 @@ class InsertionModel:
         self.jump_slices = [(r, sl) for r in range(2, self.rows + 1) for sl in self._link_slices(r)]
         self.n_jump = len(self.jump_slices)
         self.n_res = sum(3 * len(t) for t in self.targets)
+        lumen = problem.lumen
+        # the tube of allowed centerline offsets (world frame), with a lumen designed for
+        self.allowed = (Tube(self.path_world, lumen.allowed_offset_m(robot.diameter_m / 2))
+                        if lumen is not None and lumen.designed else None)
+        self.n_clear = self.rows if self.allowed is not None else 0
         self._cache: dict = {}
 
     def _targets(self, w_between):
@@ -151,6 +166,8 @@ class InsertionModel:
                   for r in range(2, self.rows + 1)}
         jump = np.array([np.mean(deltas[r][sl] ** 2) for r, sl in self.jump_slices])
         ev = ConditionEval(res, eig, jump, result)
+        if self.allowed is not None:
+            ev.clear = np.array([_soft_min(self._room(f.points_m[1:])[0])[0] for f in frames])
         if jacobian:
             self._jacobians(ev, u, du_dp, cond)
         return ev
@@ -165,6 +182,7 @@ class InsertionModel:
         J_res = np.zeros((self.n_res, n_theta))
         J_eig = np.zeros((self.rows, n_theta))
         J_jump = np.zeros((self.n_jump, n_theta))
+        J_clear = np.zeros((self.n_clear, n_theta)) if self.allowed is not None else None
         i = 0
         dq_prev = None
         chain = new_evaluator()
@@ -193,6 +211,10 @@ class InsertionModel:
                 J_res[i:i + 3] = w * (R0 @ _point_sensitivity(axes, points, col, dq)) / MM
                 i += 3
             J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta)
+            if J_clear is not None:
+                room, grad_world = self._room(frame.points_m[1:])
+                weights = _soft_min(room)[1]
+                J_clear[r - 1] = _weighted_point_gradient(axes, points, (weights[:, None] * grad_world) @ R0, dq) / MM
             if dq_prev is not None:
                 delta = q - _emerged(ev.replay.frames[r - 2].joint_angles_rad, r)
                 shifted = np.vstack([np.zeros((3 * (r - len(dq_prev) // 3), n_theta)), dq_prev])
@@ -202,6 +224,7 @@ class InsertionModel:
                     J_jump[j] = 2.0 / part.size * np.einsum("sa,sat->t", part, d_delta[sl])
             dq_prev = dq
         ev.J_residuals, ev.J_eig, ev.J_jump = J_res, J_eig, J_jump
+        ev.J_clear = J_clear
 
     def _eigen_gradient(self, r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta):
         """Gradient of (lambda_min / k_bar) at row r's equilibrium w.r.t. theta."""
@@ -214,6 +237,37 @@ class InsertionModel:
             pad(q, 0.0), pad(m, 0.0), pad(k, 1.0), B_base, pad(v, 0.0)))
         grad = dc_dq[:3 * r] @ dq + dc_dm[:3 * r] @ dm_dtheta + dc_dB @ dB_dtheta
         return grad / self.k_bar
+
+
+    def _room(self, points_world):
+        """(room A - d per point [mm], its gradient in the point [per m], world frame)."""
+        pr = self.allowed.project(points_world)
+        return (pr.radius - pr.distance) / MM, pr.radius_gradient - pr.normal
+
+
+def _soft_min(c, tau: float = CLEAR_TAU_MM):
+    """(the soft minimum of c, its weights d/dc_j): ``m - tau log sum exp(-(c - m) / tau)``."""
+    m = float(np.min(c))
+    e = np.exp(-(c - m) / tau)
+    total = float(np.sum(e))
+    return m - tau * np.log(total), e / total
+
+
+def _weighted_point_gradient(axes, points, g, dq) -> np.ndarray:
+    """sum_j g_j . d p_j / d theta (n_theta,) over the points j = 1..n, g (n, 3), in O(n n_theta):
+    d p_j = sum_(e proximal to j) (w_e x (p_j - o_e)) dq_e, so the coefficient of dq_e is
+    w_e . (sum_(j > seg(e)) p_j x g_j) - (w_e x o_e) . (sum_(j > seg(e)) g_j)."""
+    n = len(points) - 1
+    pg = np.zeros((n + 1, 3))
+    gg = np.zeros((n + 1, 3))
+    pg[1:] = model._cross(points[1:], g)
+    gg[1:] = g
+    seg = np.repeat(np.arange(n), 3) + 1
+    pg_d = np.cumsum(pg[::-1], axis=0)[::-1][seg]
+    gg_d = np.cumsum(gg[::-1], axis=0)[::-1][seg]
+    origins = points[seg - 1]
+    coef = np.einsum("ej,ej->e", axes, pg_d) - np.einsum("ej,ej->e", model._cross(axes, origins), gg_d)
+    return coef @ dq
 
 
 def _gradient_sensitivity(axes, rots, M, B, dm_dtheta, dB_dtheta) -> np.ndarray:
