@@ -20,8 +20,15 @@ it the shapes stay alike), for the structured path (the compiled kernel) and, up
 ``--dense-max-links``, the dense LAPACK path; medians and minima over fresh interpreters.
 Its cost per row and free joint shows the growth ~ rows x joints.
 
+Contact (``--lumen PROBLEM.toml ...``): the replay call of the same solution plain and in
+each problem's lumen with its wall (docs/replay.md, "Lumen and contact"), alternating in
+one interpreter per repetition after a warm-up of each; a lumen the robot touches makes
+the rows in contact take the dense Hessian. ``--contact-only`` runs this part alone and
+writes ``results/replay_speed_contact.json``.
+
     python benchmarks/replay_speed.py [--repeat 9] [--solution SOL.json] [--compare-with DIR]
         [--scaling-links 5 10 20] [--scaling-repeat 3] [--dense-max-links 10]
+        [--lumen PROBLEM.toml ...] [--contact-only]
 """
 
 from __future__ import annotations
@@ -95,6 +102,56 @@ print(json.dumps({"wall": wall, "rows": rows_n, "joints": 30 * n_links,
                   "row_joints": sum(3 * len(f.joint_angles_rad) for f in result.frames),
                   "all_converged": result.all_converged, "stable_throughout": result.stable_throughout}))
 """
+
+
+CONTACT_SNIPPET = """
+import sys, time, json
+import numpy as np
+from mcr_opt.problem_files import load_problem
+from mcr_opt.simulate.contact import lumen_contact
+from mcr_opt.simulate.replay import ChainDesign, replay
+from mcr_opt.solution import load_solution
+sol = load_solution(sys.argv[1])
+design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation, sol.base_origin_m)
+lumen = load_problem(sys.argv[2], check_solver_options=False).lumen
+contact = lumen_contact(lumen, sol.path_points_m, sol.diameter_m, design.k_bar * design.link_length_m)
+cases = {"plain": None, "lumen": contact}
+for c in cases.values():
+    replay(design, sol.schedule, 10, sol.path_points_m, contact=c)  # warm-up
+out = {}
+for name, c in cases.items():
+    t0 = time.process_time()
+    r = replay(design, sol.schedule, 10, sol.path_points_m, contact=c)
+    out[name] = time.process_time() - t0
+m = r.metrics()
+out.update({"min_clearance_mm": m["min_clearance_mm"], "max_contact_force_mN": m["max_contact_force_mN"],
+            "rows_in_contact": sum(1 for f in r.frames if f.contact_points), "mean_error_mm": m["mean_spatial_error_mm"]})
+print(json.dumps(out))
+"""
+
+
+def contact_case(sol_path, problems, repeat: int) -> list[dict]:
+    """The replay call plain and in each problem's lumen (CPU time, medians of ``repeat``)."""
+    out = []
+    for prob in problems:
+        runs = []
+        for _ in range(repeat):
+            res = subprocess.run([sys.executable, "-c", CONTACT_SNIPPET, str(sol_path), str(Path(prob).resolve())],
+                                 env=env(None), capture_output=True, text=True, cwd=tempfile.gettempdir())
+            if res.returncode != 0:
+                raise SystemExit(f"contact run failed ({prob}): {res.stderr.strip()[-500:]}")
+            runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+        plain = statistics.median(r["plain"] for r in runs)
+        lumen = statistics.median(r["lumen"] for r in runs)
+        row = {"lumen_from": recorded_path(prob, "DIR"), "plain_cpu_s": [r["plain"] for r in runs],
+               "lumen_cpu_s": [r["lumen"] for r in runs], "plain_median_s": plain, "lumen_median_s": lumen,
+               "ratio": lumen / plain, **{k: runs[0][k] for k in ("min_clearance_mm", "max_contact_force_mN",
+                                                                 "rows_in_contact", "mean_error_mm")}}
+        out.append(row)
+        print(f"  {Path(prob).name}: plain {plain:.3f} s, in the lumen {lumen:.3f} s CPU ({row['ratio']:.2f}x); "
+              f"{row['rows_in_contact']} rows in contact, largest wall force {row['max_contact_force_mN']:.2f} mN, "
+              f"smallest clearance {row['min_clearance_mm']:.2f} mm")
+    return out
 
 
 def scaling(sol_path, links, repeat: int, dense_max: int) -> list[dict]:
@@ -194,7 +251,20 @@ def main() -> None:
                     help="robot lengths [links] of the scaling runs (none: skip them)")
     ap.add_argument("--scaling-repeat", type=int, default=3)
     ap.add_argument("--dense-max-links", type=int, default=10, help="longest robot also timed on the dense path")
+    ap.add_argument("--lumen", nargs="*", default=[], metavar="PROBLEM.toml",
+                    help="time the replay in each problem's lumen against the plain replay")
+    ap.add_argument("--contact-only", action="store_true", help="only the lumen timings (needs --solution)")
     args = ap.parse_args()
+    if args.contact_only:
+        if not (args.solution and args.lumen):
+            raise SystemExit("--contact-only needs --solution and --lumen")
+        load = os.getloadavg()
+        print("the replay call, plain and in the lumen (10 segments per link):")
+        rows = contact_case(args.solution.resolve(), args.lumen, args.repeat)
+        write_result("replay_speed_contact", {"solution": recorded_path(args.solution.resolve(), "DIR"),
+                                              "repeat": args.repeat, "cases": rows,
+                                              "loadavg_1min_after": os.getloadavg()[0]}, load)
+        return
     load = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -219,11 +289,16 @@ def main() -> None:
         if args.scaling_links:
             print("scaling of the replay call (10 segments per link):")
             scaled = scaling(sol_path, args.scaling_links, args.scaling_repeat, args.dense_max_links)
+        contact = []
+        if args.lumen:
+            print("the replay call, plain and in the lumen (10 segments per link):")
+            contact = contact_case(sol_path, args.lumen, args.repeat)
         loads = {"before_solve": load[0], "before_timing": load_start[0], "after": os.getloadavg()[0]}
 
     out = {"rows": rows, "segments_per_link": 10, "rig_seconds": RIG_SECONDS, "solve_s_not_timed": solve_s,
            "solution": str(args.solution) if args.solution else "bile_duct, --starts 2 (solved here)",
-           "goals_s": GOALS_S, **summary(this), "scaling": scaled, "loadavg_1min_during": loads}
+           "goals_s": GOALS_S, **summary(this), "scaling": scaled, "contact": contact,
+           "loadavg_1min_during": loads}
     print(f"schedule: {rows} rows at 10 segments/link (rig: {RIG_SECONDS:.0f} s)")
     report("this package", out)
     if other:

@@ -78,6 +78,10 @@ class Tube:
         self.unit = delta / self.lengths[:, None]
         self.arc0 = np.concatenate(([0.0], np.cumsum(self.lengths)[:-1]))
         self.slope = np.diff(self.radius) / self.lengths  # dR/ds on each piece
+        self._lo = np.zeros(len(self.lengths))
+        self._hi = self.lengths.copy()
+        self._lo[0] = -np.inf  # the duct goes on straight before its first point ...
+        self._hi[-1] = np.inf  # ... and after its last
 
     def in_frame(self, origin, rotation) -> "Tube":
         """The same tube in a frame with this origin and rotation (world <- frame)."""
@@ -86,14 +90,9 @@ class Tube:
     def project(self, p) -> Projection:
         """Nearest points on the path (vectorised over the n points and the pieces)."""
         p = np.asarray(p, dtype=float).reshape(-1, 3)
-        n_pieces = len(self.lengths)
         rel = p[:, None, :] - self.points[None, :-1, :]  # (n, pieces, 3)
         s = np.einsum("npj,pj->np", rel, self.unit)
-        lo = np.zeros(n_pieces)
-        hi = self.lengths.copy()
-        lo[0] = -np.inf  # the duct goes on straight before its first point ...
-        hi[-1] = np.inf  # ... and after its last
-        s_c = np.clip(s, lo, hi)
+        s_c = np.clip(s, self._lo, self._hi)
         foot = self.points[None, :-1, :] + s_c[..., None] * self.unit[None]
         d2 = np.sum((p[:, None, :] - foot) ** 2, axis=2)
         k = np.argmin(d2, axis=1)
@@ -109,6 +108,19 @@ class Tube:
         radius_gradient = np.where(interior[:, None], self.slope[k][:, None] * self.unit[k], 0.0)
         on_vertex = sck != sk
         return Projection(dist, radius, normal, radius_gradient, self.arc0[k] + sck, k, on_vertex)
+
+    def max_penetration(self, p, robot_radius_m: float) -> float:
+        """The largest ``d + r - R`` over the points: :meth:`project` reduced to the distance
+        and the radius (the replay asks this at every evaluation, most often of a robot
+        that touches nothing)."""
+        rel = p[:, None, :] - self.points[None, :-1, :]
+        s = np.einsum("npj,pj->np", rel, self.unit)
+        s_c = np.clip(s, self._lo, self._hi)
+        d2 = np.einsum("npj,npj->np", rel, rel) - s * s + (s - s_c) ** 2
+        k = np.argmin(d2, axis=1)
+        idx = np.arange(len(p))
+        radius = self.radius[k] + self.slope[k] * np.clip(s_c[idx, k], 0.0, self.lengths[k])
+        return float(np.max(np.sqrt(np.maximum(d2[idx, k], 0.0)) + robot_radius_m - radius))
 
     def clearance(self, p, robot_radius_m: float) -> np.ndarray:
         """``R - d - r`` at each point [m] (negative: beyond the wall)."""

@@ -71,7 +71,7 @@ def test_wall_energy_gradient_and_hessian_match_finite_differences():
     kinds = set()
     for lean in (0.08, -0.08):
         q = rng.normal(0, 0.05, (n, 3)) + [0.0, lean, 0.0]
-        W, g, H = ev.wall(q, True)
+        W, g, H = ev.wall(q, 2)
         assert W > 0
         pr = tube.project(DenseChain().points(q, lengths)[1:])
         touching = pr.distance + 1e-3 - pr.radius > 0
@@ -81,8 +81,8 @@ def test_wall_energy_gradient_and_hessian_match_finite_differences():
         for i in range(3 * n):
             d = np.zeros(3 * n)
             d[i] = eps
-            Wp, gp, _ = ev.wall((q.ravel() + d).reshape(-1, 3), False)
-            Wm, gm, _ = ev.wall((q.ravel() - d).reshape(-1, 3), False)
+            Wp, gp, _ = ev.wall((q.ravel() + d).reshape(-1, 3), 1)
+            Wm, gm, _ = ev.wall((q.ravel() - d).reshape(-1, 3), 1)
             g_fd[i] = (Wp - Wm) / (2 * eps)
             H_fd[:, i] = (gp - gm) / (2 * eps)
         assert np.max(np.abs(g - g_fd)) < 1e-6 * np.max(np.abs(g))

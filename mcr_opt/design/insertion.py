@@ -55,6 +55,7 @@ TIKHONOV = 1e-3
 # design's other directions.
 GAUGE_WEIGHT = 0.1
 ROBUST_PASSES = 3  # active-scenario passes of a robust design
+CLEARANCE_PENALTY = 10.0  # mm of error per mm out of the lumen's allowed room (choosing the active scenarios)
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first pass
 ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
 ROBUST_MAX_ITER = 15  # IPOPT iterations per pass (from a good nominal design)
@@ -287,11 +288,17 @@ class InsertionFormulation(TwoStageFormulation):
 
     def condition_errors(self, theta) -> np.ndarray:
         """Mean path error [mm] of the design under every declared condition (replay),
-        +inf where the replay is unstable somewhere (an unstable condition is worst)."""
+        +inf where the replay is unstable somewhere (an unstable condition is worst). With
+        a lumen designed for, a condition where the robot leaves its allowed room counts
+        ``CLEARANCE_PENALTY`` mm worse per mm it is out, so that it joins the NLP."""
         out = []
         for s in range(len(self.conditions)):
-            rep = self.checker.evaluate(theta, s).replay
-            out.append(rep.mean_spatial_error_mm if rep.stable_throughout else np.inf)
+            ev = self.checker.evaluate(theta, s)
+            rep = ev.replay
+            err = rep.mean_spatial_error_mm if rep.stable_throughout else np.inf
+            if ev.clear is not None:
+                err += CLEARANCE_PENALTY * max(0.0, -float(np.min(ev.clear)))
+            out.append(err)
         return np.array(out)
 
     def _robust_nlp(self, active: tuple) -> InsertionNLP:

@@ -127,9 +127,14 @@ def run(args) -> int:
     spec, declared, source = choose_spec(args)
     imperfection = DEFAULT_IMPERFECTION_DEG if args.imperfection_deg is None else float(args.imperfection_deg)
     t0 = time.perf_counter()
+    contact = None
+    if sol.lumen is not None:  # the clearance beside the error, in the solution's lumen (with its wall)
+        from ..simulate.contact import lumen_contact
+
+        contact = lumen_contact(sol.lumen, path, sol.diameter_m, design.k_bar * design.link_length_m)
     rb = evaluate(design, schedule, path, spec, draws=args.draws, seed=args.seed, imperfection_deg=imperfection,
                   declared=declared, spec_source=source, segments_per_link=args.segments_per_link,
-                  workers=args.workers, progress=not args.no_progress and sys.stderr.isatty())
+                  workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(), contact=contact)
     seconds = time.perf_counter() - t0
     name = sol.name or Path(args.solution).stem
     text = table(rb, f"robustness of {name} ({args.solution}), replay at {args.segments_per_link} segments/link")

@@ -44,6 +44,8 @@ class ConditionResult:
     max_twist_deg: float
     final_points_m: np.ndarray  # (n_segments + 1, 3) world: the shape at the last row
     step_points_m: dict = field(default_factory=dict)  # t -> link-end points (t + 1, 3) world
+    min_clearance_mm: float | None = None  # in the lumen, smallest over the robot and the insertion
+    max_contact_force_mN: float = 0.0  # the lumen wall's largest total force
 
     @property
     def worst_step(self) -> tuple[int, float]:
@@ -58,23 +60,27 @@ class ConditionResult:
         out = {"label": self.condition.label, "condition": self.condition.to_json(),
                "mean_spatial_error_mm": self.mean_error_mm, "step_mean_error_mm": list(self.step_errors_mm),
                "worst_step": t, "worst_step_error_mm": e, "stable_throughout": self.stable,
-               "all_converged": self.converged, "max_twist_deg": self.max_twist_deg}
+               "all_converged": self.converged, "max_twist_deg": self.max_twist_deg,
+               "min_clearance_mm": self.min_clearance_mm, "max_contact_force_mN": self.max_contact_force_mN}
         if points:
             out["final_points_m"] = self.final_points_m
         return out
 
 
 def replay_condition(design: ChainDesign, schedule, path_points_m, condition: RigCondition,
-                     segments_per_link: int = 10) -> ConditionResult:
-    """Replay ``schedule`` on a rig with ``condition`` and keep what the report needs."""
+                     segments_per_link: int = 10, contact=None) -> ConditionResult:
+    """Replay ``schedule`` on a rig with ``condition`` (in the lumen ``contact``, when given:
+    :func:`mcr_opt.simulate.contact.lumen_contact`) and keep what the report needs."""
     placed, rest = condition.placed(design)  # a base pose moves the robot, not the path
-    r = replay(placed, schedule, segments_per_link, path_points_m, condition=rest)
+    r = replay(placed, schedule, segments_per_link, path_points_m, condition=rest, contact=contact)
     S = segments_per_link
     steps = {t: f.points_m[::S][:t + 1] for t, f in whole_link_frames(r.frames, design.link_length_m,
                                                                        design.n_links).items()}
+    lumen = r.contact_metrics()
     return ConditionResult(condition, float(r.mean_spatial_error_mm), [float(e) for e in r.step_mean_error_mm],
                            bool(r.stable_throughout), bool(r.all_converged), float(r.max_twist_deg),
-                           np.asarray(r.frames[-1].points_m), steps)
+                           np.asarray(r.frames[-1].points_m), steps, lumen["min_clearance_mm"],
+                           float(lumen["max_contact_force_mN"]))
 
 
 # ----------------------------------------------------------------------------- conditions
@@ -109,7 +115,7 @@ def scenario_conditions(spec: RobustSpec, imperfection_deg: float, seed: int,
 
 
 # ----------------------------------------------------------------------------- parallel runs
-_JOB: tuple | None = None  # (design, schedule, path, S) in a worker, set by _worker_init
+_JOB: tuple | None = None  # (design, schedule, path, S, contact) in a worker, set by _worker_init
 
 
 def _worker_init(job):
@@ -120,8 +126,8 @@ def _worker_init(job):
 
 def _worker_run(index_condition):
     index, condition = index_condition
-    design, schedule, path, S = _JOB
-    return index, replay_condition(design, schedule, path, condition, S)
+    design, schedule, path, S, contact = _JOB
+    return index, replay_condition(design, schedule, path, condition, S, contact)
 
 
 def default_workers() -> int:
@@ -133,7 +139,7 @@ def default_workers() -> int:
 
 def run_conditions(design: ChainDesign, schedule, path_points_m, conditions: list[RigCondition],
                    segments_per_link: int = 10, workers: int | None = None,
-                   progress: bool = False, desc: str = "robustness") -> list[ConditionResult]:
+                   progress: bool = False, desc: str = "robustness", contact=None) -> list[ConditionResult]:
     """Replay under every condition (in order), over ``workers`` processes (default: every
     core). Any exception, Ctrl-C included, terminates the workers before it propagates."""
     workers = min(workers or default_workers(), len(conditions))
@@ -150,20 +156,20 @@ def run_conditions(design: ChainDesign, schedule, path_points_m, conditions: lis
                 or multiprocessing.current_process().daemon):
             results = []
             for c in conditions:
-                results.append(replay_condition(design, schedule, path_points_m, c, segments_per_link))
+                results.append(replay_condition(design, schedule, path_points_m, c, segments_per_link, contact))
                 if bar is not None:
                     bar.update(1)
             return results
-        return _run_pool(design, schedule, path_points_m, conditions, segments_per_link, workers, bar)
+        return _run_pool(design, schedule, path_points_m, conditions, segments_per_link, workers, bar, contact)
     finally:
         if bar is not None:
             bar.close()
 
 
-def _run_pool(design, schedule, path, conditions, S, workers, bar) -> list[ConditionResult]:
+def _run_pool(design, schedule, path, conditions, S, workers, bar, contact=None) -> list[ConditionResult]:
     ctx = multiprocessing.get_context("fork")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                               initargs=((design, schedule, path, S),))
+                               initargs=((design, schedule, path, S, contact),))
     results: list = [None] * len(conditions)
     try:
         futures = [pool.submit(_worker_run, (i, c)) for i, c in enumerate(conditions)]
@@ -186,10 +192,16 @@ def distribution(results: list[ConditionResult]) -> dict | None:
         return None
     e = np.array([r.mean_error_mm for r in results], dtype=float)
     worst = int(np.nanargmax(e)) if np.any(np.isfinite(e)) else 0
-    return {"median_mm": float(np.median(e)), "p95_mm": float(np.percentile(e, 95)),
-            "worst_mm": float(e[worst]), "worst_draw": worst, "mean_mm": float(np.mean(e)),
-            "fraction_stable": float(np.mean([r.stable for r in results])),
-            "fraction_converged": float(np.mean([r.converged for r in results]))}
+    out = {"median_mm": float(np.median(e)), "p95_mm": float(np.percentile(e, 95)),
+           "worst_mm": float(e[worst]), "worst_draw": worst, "mean_mm": float(np.mean(e)),
+           "fraction_stable": float(np.mean([r.stable for r in results])),
+           "fraction_converged": float(np.mean([r.converged for r in results]))}
+    if results[0].min_clearance_mm is not None:  # in a lumen: the clearance beside the error
+        c = np.array([r.min_clearance_mm for r in results], dtype=float)
+        out.update({"min_clearance_median_mm": float(np.median(c)), "min_clearance_p5_mm": float(np.percentile(c, 5)),
+                    "min_clearance_worst_mm": float(np.min(c)), "fraction_contact_free": float(np.mean(c >= 0.0)),
+                    "max_contact_force_mN": float(max(r.max_contact_force_mN for r in results))})
+    return out
 
 
 @dataclass
@@ -228,6 +240,8 @@ class Robustness:
                   "mean_spatial_error_mm": [r.mean_error_mm for r in self.draws],
                   "stable_throughout": [r.stable for r in self.draws],
                   "max_twist_deg": [r.max_twist_deg for r in self.draws],
+                  "min_clearance_mm": [r.min_clearance_mm for r in self.draws],
+                  "max_contact_force_mN": [r.max_contact_force_mN for r in self.draws],
                   "conditions": [r.condition.to_json() for r in self.draws]}
         scen = []
         for r, d in zip(self.scenarios, self.declared):
@@ -244,15 +258,16 @@ class Robustness:
 def evaluate(design: ChainDesign, schedule, path_points_m, spec: RobustSpec, *, draws: int | None = None,
              seed: int | None = None, imperfection_deg: float = DEFAULT_IMPERFECTION_DEG,
              declared: list[RigCondition] | None = None, spec_source: str = "", segments_per_link: int = 10,
-             workers: int | None = None, progress: bool = False) -> Robustness:
+             workers: int | None = None, progress: bool = False, contact=None) -> Robustness:
     """Replay the design under every scenario and ``draws`` Monte-Carlo draws (default
-    ``spec.monte_carlo``; seed default ``spec.seed``), all in one process pool."""
+    ``spec.monte_carlo``; seed default ``spec.seed``), all in one process pool; in the
+    lumen ``contact`` when given (each replay then reports its clearance and wall force)."""
     n = spec.monte_carlo if draws is None else int(draws)
     seed = spec.seed if seed is None else int(seed)
     scen = scenario_conditions(spec, imperfection_deg, seed, declared)
     mc = draw_conditions(spec, n, seed, imperfection_deg)
     results = run_conditions(design, schedule, path_points_m, [c for c, _ in scen] + mc, segments_per_link,
-                             workers, progress)
+                             workers, progress, contact=contact)
     k = len(scen)
     return Robustness(spec, spec_source, results[:k], [d for _, d in scen], results[k:], seed,
                       float(imperfection_deg), segments_per_link, np.asarray(path_points_m, dtype=float))

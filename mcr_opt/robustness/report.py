@@ -24,10 +24,15 @@ def distribution_line(rb: Robustness) -> str:
     mc = rb.monte_carlo
     if mc is None:
         return "Monte-Carlo: no draws"
-    return (f"Monte-Carlo, {len(rb.draws)} draws (seed {rb.seed}, every class at once, uniform within its size, "
+    line = (f"Monte-Carlo, {len(rb.draws)} draws (seed {rb.seed}, every class at once, uniform within its size, "
             f"imperfection {rb.imperfection_deg:g} deg): mean error median {mc['median_mm']:.2f} mm, "
             f"95th percentile {mc['p95_mm']:.2f} mm, worst {mc['worst_mm']:.2f} mm (draw {mc['worst_draw']}), "
             f"stable in {100 * mc['fraction_stable']:.0f} %")
+    if "min_clearance_worst_mm" in mc:
+        line += (f"; lumen clearance median {mc['min_clearance_median_mm']:.2f} mm, 5th percentile "
+                 f"{mc['min_clearance_p5_mm']:.2f} mm, worst {mc['min_clearance_worst_mm']:.2f} mm, contact free in "
+                 f"{100 * mc['fraction_contact_free']:.0f} %, largest wall force {mc['max_contact_force_mN']:.2f} mN")
+    return line
 
 
 def table(rb: Robustness, title: str = "") -> str:
@@ -38,20 +43,28 @@ def table(rb: Robustness, title: str = "") -> str:
     if title:
         lines.append(title)
     lines.append(spec_line(rb.spec) + (f" (from {rb.spec_source})" if rb.spec_source else ""))
-    lines.append(f"{'scenario':<{w}}  {'mean error':>10}  {'worst step':>15}  {'stable':>6}  {'max twist':>9}")
-    lines.append(f"{'':<{w}}  {'[mm]':>10}  {'[mm]':>15}  {'':>6}  {'[deg]':>9}")
+    lumen = rb.nominal.min_clearance_mm is not None
+    head = f"  {'clearance':>9}  {'wall force':>10}" if lumen else ""
+    units = f"  {'[mm]':>9}  {'[mN]':>10}" if lumen else ""
+    lines.append(f"{'scenario':<{w}}  {'mean error':>10}  {'worst step':>15}  {'stable':>6}  {'max twist':>9}{head}")
+    lines.append(f"{'':<{w}}  {'[mm]':>10}  {'[mm]':>15}  {'':>6}  {'[deg]':>9}{units}")
     for r, d in zip(rb.scenarios, rb.declared):
         t, e = r.worst_step
         label = r.condition.label + ("" if d else " *")
         conv = "" if r.converged else "  (not all equilibria converged)"
+        clear = f"  {r.min_clearance_mm:>9.2f}  {r.max_contact_force_mN:>10.2f}" if lumen else ""
         lines.append(f"{label:<{w}}  {r.mean_error_mm:>10.2f}  {f'{e:.2f} (step {t})':>15}  {_yes(r.stable):>6}  "
-                     f"{r.max_twist_deg:>9.2f}{conv}")
+                     f"{r.max_twist_deg:>9.2f}{clear}{conv}")
     if not all(rb.declared):
         lines.append("* not a declared scenario: the nominal rig with the robot's random imperfections alone")
     worst = rb.worst_scenario
     lines.append(f"worst scenario: {worst.condition.label}, {worst.mean_error_mm:.2f} mm "
                  f"(nominal {rb.nominal.mean_error_mm:.2f} mm); stable in all scenarios: "
                  f"{_yes(all(r.stable for r in rb.scenarios))}")
+    if lumen:
+        tight = min(rb.scenarios, key=lambda r: r.min_clearance_mm)
+        lines.append(f"smallest clearance: {tight.min_clearance_mm:.2f} mm ({tight.condition.label}); contact free in "
+                     f"all scenarios: {_yes(all(r.min_clearance_mm >= 0 for r in rb.scenarios))}")
     lines.append(distribution_line(rb))
     return "\n".join(lines) + "\n"
 

@@ -52,76 +52,88 @@ class ContactChain:
         self.base, self.tube, self.r, self.k_w = base, tube, float(robot_radius_m), float(stiffness_N_per_m2)
         self.lengths_of = lengths_of
         self.name = base.name
+        # a pose known to be clear of the wall by `slack` [m], with the chain's lengths then
+        self._clear_q, self._clear_lengths, self._slack = None, None, 0.0
+        self._lipschitz = 1.0 + float(np.max(np.abs(tube.slope)))  # of the penetration in p
 
-    def _touching(self, q):
-        """(lengths, points (n+1, 3), projection of points 1..n, penetration (n,))."""
-        lengths = self.lengths_of()
-        pts = self.base.points(q, lengths)
-        pr = self.tube.project(pts[1:])
-        return lengths, pts, pr, pr.distance + self.r - pr.radius
-
-    def wall(self, q, hessian: bool):
-        """(W, dW/dq (3n,), d2W/dq2 (3n, 3n) or None), all zero/None without contact."""
+    def wall(self, q, order: int = 2):
+        """(W, dW/dq (3n,) if order >= 1, d2W/dq2 (3n, 3n) if order 2); the derivatives are
+        None where nothing touches."""
         q = np.asarray(q, dtype=float).reshape(-1, 3)
         if q.size == 0:
             return 0.0, None, None
-        lengths, pts, pr, delta = self._touching(q)
-        active = np.flatnonzero(delta > 0)
-        if active.size == 0:
+        lengths = self.lengths_of()
+        if self._still_clear(q, lengths):
             return 0.0, None, None
+        pts = self.base.points(q, lengths)
+        worst = self.tube.max_penetration(pts[1:], self.r)
+        if worst <= 0.0:  # the common case: nothing touches
+            self._clear_q, self._clear_lengths, self._slack = q.copy(), lengths, -worst
+            return 0.0, None, None
+        pr = self.tube.project(pts[1:])
+        delta = pr.distance + self.r - pr.radius
+        active = np.flatnonzero(delta > 0)
         kl = self.k_w * point_weights(lengths)[active]
         da = delta[active]
         W = 0.5 * float(np.sum(kl * da**2))
+        if order == 0:
+            return W, None, None
         n_vec = pr.normal[active] - pr.radius_gradient[active]  # d delta / d p
         axes, _ = model.elementary_frames(q)
         ne = q.size
         seg = np.repeat(np.arange(len(q)), 3)
         origins = pts[seg]  # o_e: the proximal end of joint e's segment
         j = active + 1  # point indices
+        distal = seg[None, :] < j[:, None]  # (na, ne): joint e moves point j
+        pj = pts[j]
         # J_j[:, e] = w_e x (p_j - o_e) for seg(e) < j
-        lever = model._cross(axes[None, :, :], pts[j][:, None, :] - origins[None, :, :])  # (na, ne, 3)
-        lever *= (seg[None, :] < j[:, None])[:, :, None]
+        lever = model._cross(axes[None, :, :], pj[:, None, :] - origins[None, :, :]) * distal[:, :, None]
         c = (kl * da)[:, None] * n_vec  # (na, 3): minus the wall's force on each point
         grad = np.einsum("aej,aj->e", lever, c)
-        if not hessian:
+        if order == 1:
             return W, grad, None
         sub = type(pr)(*(f[active] for f in pr))
         K = kl[:, None, None] * (n_vec[:, :, None] * n_vec[:, None, :]
-                                 + da[:, None, None] * self.tube.distance_hessian(pts[j], sub))
-        KJ = np.einsum("aij,aej->aei", K, lever)
-        H = np.einsum("aei,afi->ef", lever, KJ)
-        # the chain's curvature: sums over the points distal to each segment
-        n_pts = len(pts)
-        C = np.zeros((n_pts, 3))
-        Q = np.zeros((n_pts, 3, 3))
-        C[j] = c
-        Q[j] = pts[j][:, :, None] * c[:, None, :]
-        C_d = np.cumsum(C[::-1], axis=0)[::-1]
-        Q_d = np.cumsum(Q[::-1], axis=0)[::-1]
-        cp_d = np.cumsum(np.einsum("ij,ij->i", C, pts)[::-1])[::-1]
-        Ce, Qe, cpe = C_d[seg + 1], Q_d[seg + 1], cp_d[seg + 1]  # points j >= seg(e) + 1
-        s_e = cpe - np.einsum("ej,ej->e", Ce, origins)
-        a_e = (np.einsum("eij,ej->ei", Qe, axes) - np.einsum("ej,ej->e", Ce, axes)[:, None] * origins
-               - s_e[:, None] * axes)
+                                 + da[:, None, None] * self.tube.distance_hessian(pj, sub))
+        Lt = lever.transpose(0, 2, 1)  # (na, 3, ne)
+        H = Lt.reshape(-1, ne).T @ (K @ Lt).reshape(-1, ne)  # sum_j J_j^T K_j J_j
+        # the chain's curvature: sums over the points distal to each joint
+        C_e = distal.T @ c  # (ne, 3)
+        cp_e = distal.T @ np.einsum("aj,aj->a", c, pj)
+        Qw_e = (distal * (c @ axes.T)).T @ pj  # Q_e w_e = sum_j p_j (c_j . w_e)
+        s_e = cp_e - np.einsum("ej,ej->e", C_e, origins)
+        a_e = Qw_e - np.einsum("ej,ej->e", C_e, axes)[:, None] * origins - s_e[:, None] * axes
         T = a_e @ axes.T  # T[e, f] = a_e . w_f, the curvature for f <= e
-        H += np.tril(T) + np.tril(T, -1).T
+        H += np.where(model._lower_mask(ne), T, T.T)
         return W, grad, H
+
+    def _still_clear(self, q, lengths) -> bool:
+        """Whether q is certainly clear of the wall without looking: no point of the chain
+        moves by more than ``sum |dq| * length`` from the last pose found clear (the lever
+        of every joint is at most the chain's length), and the penetration changes by at
+        most ``1 + max |dR/ds|`` times the point's move, so a move below the slack left
+        there cannot reach the wall. The same chain only (its lengths unchanged)."""
+        last = self._clear_q
+        if last is None or lengths is not self._clear_lengths or last.shape != q.shape:
+            return False
+        reach = float(np.sum(np.abs(q - last))) * float(np.sum(lengths)) * self._lipschitz
+        return reach < self._slack
 
     # the evaluator interface (mcr_opt.simulate.replay)
     def derivatives(self, q, k, m, B):
         U, g, H = self.base.derivatives(q, k, m, B)
-        W, gW, HW = self.wall(q, hessian=True)
+        W, gW, HW = self.wall(q, 2)
         if gW is None:
             return U, g, H
         return U + W, g + gW, DenseHessian(H.dense_lower() + HW)
 
     def gradient(self, q, k, m, B):
         U, g = self.base.gradient(q, k, m, B)
-        W, gW, _ = self.wall(q, hessian=False)
+        W, gW, _ = self.wall(q, 1)
         return (U, g) if gW is None else (U + W, g + gW)
 
     def energy(self, q, k, m, B) -> float:
-        return self.base.energy(q, k, m, B) + self.wall(q, hessian=False)[0]
+        return self.base.energy(q, k, m, B) + self.wall(q, 0)[0]
 
     def points(self, q, lengths) -> np.ndarray:
         return self.base.points(q, lengths)

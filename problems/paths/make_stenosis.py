@@ -19,21 +19,24 @@ HERE = Path(__file__).parent
 PATH_DEG = [[0, 0, 0], [0, 30, 0], [0, 50, 0], [0, 60, 0], [0, 40, 0]]  # problems/bile_duct.toml
 
 
-def radius_mm(arc_mm):
+STENOSIS_MM = 30.0  # arc length of the narrowest point
+
+
+def radius_mm(arc_mm, at_mm=STENOSIS_MM):
     base = np.interp(arc_mm, [0.0, 10.0], [1.3, 3.5])  # papilla, then the 7 mm duct
-    taper = np.clip(np.abs(arc_mm - 30.0) / 10.0, 0.0, 1.0)
+    taper = np.clip(np.abs(arc_mm - at_mm) / 10.0, 0.0, 1.0)
     narrow = 1.5 + (3.5 - 1.5) * 0.5 * (1 - np.cos(np.pi * taper))
     return np.minimum(base, narrow)
 
 
-def main():
+def main(at_mm=STENOSIS_MM, name="bile_duct_stenosis.csv"):
     pts = read_centerline_csv(HERE / "bile_duct.csv")
     link_points = model.chain_points(np.radians(PATH_DEG), 10.0)
     arc = Tube(link_points, 1.0).project(pts).arc
-    out = ["# bile duct centerline (bile_duct.csv) with a stenosis to 3 mm diameter at 30 mm "
+    out = [f"# bile duct centerline (bile_duct.csv) with a stenosis to 3 mm diameter at {at_mm:g} mm "
            "(make_stenosis.py); base frame, mm", "x_mm,y_mm,z_mm,radius_mm"]
-    out += [f"{x:.4f},{y:.4f},{z:.4f},{r:.4f}" for (x, y, z), r in zip(pts, radius_mm(arc))]
-    (HERE / "bile_duct_stenosis.csv").write_text("\n".join(out) + "\n")
+    out += [f"{x:.4f},{y:.4f},{z:.4f},{r:.4f}" for (x, y, z), r in zip(pts, radius_mm(arc, at_mm))]
+    (HERE / name).write_text("\n".join(out) + "\n")
 
 
 if __name__ == "__main__":
