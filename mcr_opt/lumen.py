@@ -1,16 +1,22 @@
 """The lumen the robot travels in: a tube of varying radius around the desired path.
 
-The lumen is the polyline of the path's link points (``path.link_points_m``, origin
-first) with one radius per point, interpolated linearly along each polyline piece; past
-the last point the duct goes on straight with the last radius (and before the origin
-with the first), so a robot that overshoots its path is not "in contact" with an end
-cap that the real duct does not have (docs/replay.md, "Lumen and contact").
+The lumen's centerline is the smooth curve through the path's link points
+(``path.link_points_m``, origin first): on each link, the cubic Hermite curve between its
+two ends with Catmull-Rom tangents (the chord of the two neighbours; at the two ends the
+end link's own direction), sampled at ``SAMPLES_PER_LINK`` points per link. The duct is
+smooth, the polyline of link points is not: a bending robot that follows the duct cuts
+the polyline's corners by up to ~1 mm on these paths, and would be counted in contact
+with walls that are not there. The radius is given per link point and interpolated
+linearly along the curve; past the last point the duct goes on straight with the last
+radius (and before the origin with the first), so a robot that overshoots its path is
+not "in contact" with an end cap that the real duct does not have (docs/replay.md,
+"Lumen and contact").
 
 The distance of a point p from the path is its distance to the nearest point of that
-polyline; the lumen radius there is the radius interpolated at that nearest point. For a
-robot of radius r the clearance at p is ``R(p) - d(p) - r`` (negative: the robot's surface
-is beyond the wall by that much), and the penetration is its negative. This module is
-numpy only; it knows no robot, replay or design (they call it).
+sampled centerline; the lumen radius there is the radius interpolated at that nearest
+point. For a robot of radius r the clearance at p is ``R(p) - d(p) - r`` (negative: the
+robot's surface is beyond the wall by that much), and the penetration is its negative.
+This module is numpy only; it knows no robot, replay or design (they call it).
 """
 
 from __future__ import annotations
@@ -21,6 +27,26 @@ from typing import NamedTuple
 import numpy as np
 
 MM = 1e-3
+SAMPLES_PER_LINK = 10  # pieces of the sampled centerline per link (1 mm on 10 mm links; chord error < 0.02 mm here)
+
+
+def smooth_centerline(link_points, radius, per_link: int = SAMPLES_PER_LINK):
+    """(points (N per_link + 1, 3), radius at each): the C1 curve through the link points
+    (cubic Hermite with Catmull-Rom tangents), the radius linear along each link."""
+    P = np.asarray(link_points, dtype=float).reshape(-1, 3)
+    R = np.broadcast_to(np.asarray(radius, dtype=float), (len(P),))
+    if len(P) < 3:
+        t = np.linspace(0.0, 1.0, per_link + 1)
+        return P[0] + t[:, None] * (P[-1] - P[0]), R[0] + t * (R[-1] - R[0])
+    m = np.empty_like(P)
+    m[1:-1] = 0.5 * (P[2:] - P[:-2])
+    m[0], m[-1] = P[1] - P[0], P[-1] - P[-2]
+    t = np.arange(per_link) / per_link
+    h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+    pieces = (h00[None, :, None] * P[:-1, None] + h10[None, :, None] * m[:-1, None]
+              + h01[None, :, None] * P[1:, None] + h11[None, :, None] * m[1:, None])
+    radii = R[:-1, None] + t[None, :] * (R[1:] - R[:-1])[:, None]
+    return np.vstack([pieces.reshape(-1, 3), P[-1:]]), np.concatenate([radii.ravel(), R[-1:]])
 
 
 @dataclass(frozen=True)
@@ -36,7 +62,12 @@ class Lumen:
     designed: bool = True  # the design keeps the margin (else the lumen is measured only)
 
     def tube(self, path_points_m) -> "Tube":
-        return Tube(path_points_m, self.radius_m)
+        """The lumen around this path (its link points, origin first)."""
+        return Tube(*smooth_centerline(path_points_m, self.radius_m))
+
+    def allowed_tube(self, path_points_m, robot_radius_m: float) -> "Tube":
+        """The tube of the offsets the design allows the robot's centerline (:meth:`allowed_offset_m`)."""
+        return Tube(*smooth_centerline(path_points_m, self.allowed_offset_m(robot_radius_m)))
 
     def to_json(self) -> dict:
         return {"radius_mm": [float(r) / MM for r in self.radius_m], "margin_mm": self.margin_m / MM,
@@ -109,10 +140,10 @@ class Tube:
         on_vertex = sck != sk
         return Projection(dist, radius, normal, radius_gradient, self.arc0[k] + sck, k, on_vertex)
 
-    def max_penetration(self, p, robot_radius_m: float) -> float:
-        """The largest ``d + r - R`` over the points: :meth:`project` reduced to the distance
-        and the radius (the replay asks this at every evaluation, most often of a robot
-        that touches nothing)."""
+    def penetration(self, p, robot_radius_m: float) -> np.ndarray:
+        """``d + r - R`` at each point: :meth:`project` reduced to the distance and the
+        radius (the replay asks this at every evaluation, most often of a robot that
+        touches nothing)."""
         rel = p[:, None, :] - self.points[None, :-1, :]
         s = np.einsum("npj,pj->np", rel, self.unit)
         s_c = np.clip(s, self._lo, self._hi)
@@ -120,7 +151,7 @@ class Tube:
         k = np.argmin(d2, axis=1)
         idx = np.arange(len(p))
         radius = self.radius[k] + self.slope[k] * np.clip(s_c[idx, k], 0.0, self.lengths[k])
-        return float(np.max(np.sqrt(np.maximum(d2[idx, k], 0.0)) + robot_radius_m - radius))
+        return np.sqrt(np.maximum(d2[idx, k], 0.0)) + robot_radius_m - radius
 
     def clearance(self, p, robot_radius_m: float) -> np.ndarray:
         """``R - d - r`` at each point [m] (negative: beyond the wall)."""

@@ -56,6 +56,25 @@ def test_bent_link_clearance_by_hand():
     assert taper.project([[0.0, 0.0, 0.005]]).radius[0] == pytest.approx(2.4e-3)
 
 
+def test_smooth_centerline_passes_through_the_link_points():
+    """The lumen's centerline goes through every link point with a continuous tangent, and
+    is the straight line on a straight path (so the clearance there is R - d - r by hand)."""
+    from mcr_opt import model
+    from mcr_opt.lumen import SAMPLES_PER_LINK, smooth_centerline
+
+    P = model.chain_points(np.radians([[0, 0, 0], [0, 30, 0], [0, 50, 0], [0, 60, 0]]), L)
+    C, R = smooth_centerline(P, [1.3e-3, 3.5e-3, 3.5e-3, 1.5e-3, 3.5e-3])
+    assert np.allclose(C[::SAMPLES_PER_LINK], P, atol=1e-15)
+    assert np.allclose(R[::SAMPLES_PER_LINK], [1.3e-3, 3.5e-3, 3.5e-3, 1.5e-3, 3.5e-3])
+    d = np.diff(C, axis=0)
+    u = d / np.linalg.norm(d, axis=1)[:, None]
+    # no corner left: the polyline turns by up to 60 deg at a link point, the curve by < 15 deg per 1 mm
+    assert np.min(np.einsum("ij,ij->i", u[:-1], u[1:])) > np.cos(np.radians(15))
+    lumen = Lumen(np.full(4, 2.5e-3), 5e-4)
+    straight = lumen.tube([[0, 0, 0], [0, 0, L], [0, 0, 2 * L], [0, 0, 3 * L]])
+    assert straight.clearance([[0.7e-3, 0, 0.015]], 1e-3)[0] == pytest.approx(0.8e-3, abs=1e-15)
+
+
 # ----------------------------------------------------------------------------- the wall's derivatives
 def test_wall_energy_gradient_and_hessian_match_finite_differences():
     """W(q) of a bent chain pressed into a tapering, kinked lumen, with the touching points

@@ -20,7 +20,8 @@ What it returns, per condition:
   [rad^2]: a snap onto another branch is a jump. Per link, so that one link's snap is
   not averaged away over the whole chain;
 - ``clear`` (with a designed ``[lumen]``): per row, a soft minimum over the free chain's
-  segment ends of the room each has left, ``A - d`` [mm]: d its distance from the path,
+  segment ends of the room each has left, ``A - d`` [mm]: d its distance from the
+  lumen's centerline (:mod:`mcr_opt.lumen`),
   A the offset it may have there (:meth:`mcr_opt.lumen.Lumen.allowed_offset_m`: the
   lumen radius less the robot's radius and the margin). The soft minimum
   ``m - tau log sum exp(-(c_j - m) / tau)`` (m the minimum, tau = ``CLEAR_TAU_MM``) is
@@ -41,7 +42,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import model
-from ..lumen import Tube
 from ..rig_errors import NOMINAL, base_pose_matrix
 from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
@@ -90,7 +90,7 @@ class InsertionModel:
         self.n_res = sum(3 * len(t) for t in self.targets)
         lumen = problem.lumen
         # the tube of allowed centerline offsets (world frame), with a lumen designed for
-        self.allowed = (Tube(self.path_world, lumen.allowed_offset_m(robot.diameter_m / 2))
+        self.allowed = (lumen.allowed_tube(self.path_world, robot.diameter_m / 2)
                         if lumen is not None and lumen.designed else None)
         self.n_clear = self.rows if self.allowed is not None else 0
         self._cache: dict = {}

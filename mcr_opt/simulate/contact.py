@@ -52,8 +52,8 @@ class ContactChain:
         self.base, self.tube, self.r, self.k_w = base, tube, float(robot_radius_m), float(stiffness_N_per_m2)
         self.lengths_of = lengths_of
         self.name = base.name
-        # a pose known to be clear of the wall by `slack` [m], with the chain's lengths then
-        self._clear_q, self._clear_lengths, self._slack = None, None, 0.0
+        # a pose known to be clear of the wall, by `slack` [m] at each point, with the chain's lengths then
+        self._clear_q, self._clear_lengths, self._slack = None, None, None
         self._lipschitz = 1.0 + float(np.max(np.abs(tube.slope)))  # of the penetration in p
 
     def wall(self, q, order: int = 2):
@@ -66,9 +66,10 @@ class ContactChain:
         if self._still_clear(q, lengths):
             return 0.0, None, None
         pts = self.base.points(q, lengths)
-        worst = self.tube.max_penetration(pts[1:], self.r)
-        if worst <= 0.0:  # the common case: nothing touches
-            self._clear_q, self._clear_lengths, self._slack = q.copy(), lengths, -worst
+        pen = self.tube.penetration(pts[1:], self.r)
+        if np.max(pen) <= 0.0:  # the common case: nothing touches
+            self._clear_q, self._clear_lengths, self._slack = q.copy(), lengths, -pen
+            self._reach = self._lipschitz * np.cumsum(lengths)
             return 0.0, None, None
         pr = self.tube.project(pts[1:])
         delta = pr.distance + self.r - pr.radius
@@ -108,16 +109,17 @@ class ContactChain:
         return W, grad, H
 
     def _still_clear(self, q, lengths) -> bool:
-        """Whether q is certainly clear of the wall without looking: no point of the chain
-        moves by more than ``sum |dq| * length`` from the last pose found clear (the lever
-        of every joint is at most the chain's length), and the penetration changes by at
-        most ``1 + max |dR/ds|`` times the point's move, so a move below the slack left
-        there cannot reach the wall. The same chain only (its lengths unchanged)."""
+        """Whether q is certainly clear of the wall without looking: point j moves by at
+        most ``s_j sum_(e proximal to j) |dq_e|`` from the last pose found clear (s_j its
+        arc length from the base: the lever of every joint proximal to it), and its
+        penetration changes by at most ``1 + max |dR/ds|`` times its move, so a move below
+        the slack it had there cannot reach the wall. The same chain only (its lengths
+        unchanged)."""
         last = self._clear_q
         if last is None or lengths is not self._clear_lengths or last.shape != q.shape:
             return False
-        reach = float(np.sum(np.abs(q - last))) * float(np.sum(lengths)) * self._lipschitz
-        return reach < self._slack
+        moved = np.cumsum(np.abs(q - last).sum(axis=1)) * self._reach
+        return bool((moved < self._slack).all())
 
     # the evaluator interface (mcr_opt.simulate.replay)
     def derivatives(self, q, k, m, B):
@@ -140,16 +142,15 @@ class ContactChain:
 
 
 def frame_contact(points_m, lengths, tube: Tube, robot_radius_m: float, k_w: float | None):
-    """Per frame: (clearance per point (n+1,) [m], the arc length of the nearest path point
-    of each point [m], wall force per point (n+1,) [N], 0 without a wall) from the frame's
-    points (origin first) in the tube's frame."""
-    pr = tube.project(points_m)
-    clearance = pr.radius - pr.distance - robot_radius_m
+    """Per frame: (clearance per point (n+1,) [m], wall force per point (n+1,) [N], 0
+    without a wall) from the frame's points (origin first) in the tube's frame."""
+    clearance = -tube.penetration(points_m, robot_radius_m)
     force = np.zeros(len(points_m))
-    if k_w is not None and len(points_m) > 1:
-        n_vec = pr.normal[1:] - pr.radius_gradient[1:]
+    if k_w is not None and len(points_m) > 1 and np.min(clearance[1:]) < 0.0:
+        pr = tube.project(points_m[1:])
+        n_vec = pr.normal - pr.radius_gradient
         force[1:] = k_w * point_weights(lengths) * np.maximum(-clearance[1:], 0.0) * np.linalg.norm(n_vec, axis=1)
-    return clearance, pr.arc, force
+    return clearance, force
 
 
 @dataclass(frozen=True)

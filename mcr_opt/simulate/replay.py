@@ -422,7 +422,7 @@ class Replayer:
     def _measure_contact(self, frame: Frame, lengths) -> None:
         """The frame's clearance, where it is smallest, and the wall's force."""
         c = self.contact
-        clearance, _, force = frame_contact(frame.points_m, lengths, c.tube, c.robot_radius_m, c.wall_N_per_m2)
+        clearance, force = frame_contact(frame.points_m, lengths, c.tube, c.robot_radius_m, c.wall_N_per_m2)
         i = int(np.argmin(clearance))
         arc = np.concatenate(([0.0], np.cumsum(lengths)))
         frame.clearance_mm = 1e3 * float(clearance[i])

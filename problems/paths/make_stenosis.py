@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from mcr_opt import model
-from mcr_opt.lumen import Tube
+from mcr_opt.lumen import Tube, smooth_centerline
 from mcr_opt.planning.cloud import read_centerline_csv
 
 HERE = Path(__file__).parent
@@ -32,7 +32,7 @@ def radius_mm(arc_mm, at_mm=STENOSIS_MM):
 def main(at_mm=STENOSIS_MM, name="bile_duct_stenosis.csv"):
     pts = read_centerline_csv(HERE / "bile_duct.csv")
     link_points = model.chain_points(np.radians(PATH_DEG), 10.0)
-    arc = Tube(link_points, 1.0).project(pts).arc
+    arc = Tube(*smooth_centerline(link_points, 1.0)).project(pts).arc
     out = [f"# bile duct centerline (bile_duct.csv) with a stenosis to 3 mm diameter at {at_mm:g} mm "
            "(make_stenosis.py); base frame, mm", "x_mm,y_mm,z_mm,radius_mm"]
     out += [f"{x:.4f},{y:.4f},{z:.4f},{r:.4f}" for (x, y, z), r in zip(pts, radius_mm(arc, at_mm))]
