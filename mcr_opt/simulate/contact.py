@@ -71,31 +71,29 @@ class ContactChain:
             self._clear_q, self._clear_lengths, self._slack = q.copy(), lengths, -pen
             self._reach = self._lipschitz * np.cumsum(lengths)
             return 0.0, None, None
-        pr = self.tube.project(pts[1:])
-        delta = pr.distance + self.r - pr.radius
-        active = np.flatnonzero(delta > 0)
+        active = np.flatnonzero(pen > 0)
         kl = self.k_w * point_weights(lengths)[active]
-        da = delta[active]
+        da = pen[active]
         W = 0.5 * float(np.sum(kl * da**2))
         if order == 0:
             return W, None, None
-        n_vec = pr.normal[active] - pr.radius_gradient[active]  # d delta / d p
+        j = active + 1  # point indices
+        pj = pts[j]
+        pr = self.tube.project(pj)  # the touching points' nearest points, normals, radius slopes
+        n_vec = pr.normal - pr.radius_gradient  # d delta / d p
         axes, _ = model.elementary_frames(q)
         ne = q.size
         seg = np.repeat(np.arange(len(q)), 3)
         origins = pts[seg]  # o_e: the proximal end of joint e's segment
-        j = active + 1  # point indices
         distal = seg[None, :] < j[:, None]  # (na, ne): joint e moves point j
-        pj = pts[j]
         # J_j[:, e] = w_e x (p_j - o_e) for seg(e) < j
         lever = model._cross(axes[None, :, :], pj[:, None, :] - origins[None, :, :]) * distal[:, :, None]
         c = (kl * da)[:, None] * n_vec  # (na, 3): minus the wall's force on each point
         grad = np.einsum("aej,aj->e", lever, c)
         if order == 1:
             return W, grad, None
-        sub = type(pr)(*(f[active] for f in pr))
         K = kl[:, None, None] * (n_vec[:, :, None] * n_vec[:, None, :]
-                                 + da[:, None, None] * self.tube.distance_hessian(pj, sub))
+                                 + da[:, None, None] * self.tube.distance_hessian(pj, pr))
         Lt = lever.transpose(0, 2, 1)  # (na, 3, ne)
         H = Lt.reshape(-1, ne).T @ (K @ Lt).reshape(-1, ne)  # sum_j J_j^T K_j J_j
         # the chain's curvature: sums over the points distal to each joint
