@@ -286,3 +286,22 @@ def test_clearance_rows_jacobian_matches_finite_differences(tmp_path):
         for f, c in zip(ev.replay.frames, ev.clear):
             room = model._room(f.points_m[1:])[0]
             assert c <= room.min() + 1e-12
+
+
+def test_solve_writes_the_lumen_and_its_metrics(tmp_path, capsys):
+    """`solve` carries the lumen into solution.json and takes the clearance metrics from
+    the replay in it; `simulate` then replays with it and agrees."""
+    prob = tmp_path / "p.toml"
+    prob.write_text(GOOD + "[lumen]\nradius_mm = [1.6, 3.0, 3.0]\nmargin_mm = 0.3\nwall = \"rigid\"\n")
+    out = tmp_path / "out"
+    assert main(["solve", str(prob), "-o", str(out), "--no-progress", "--no-figures", "--no-robust"]) == 0
+    doc = json.loads((out / "solution.json").read_text())
+    assert doc["lumen"]["radius_mm"] == pytest.approx([1.6, 3.0, 3.0]) and doc["lumen"]["wall"] == "rigid"
+    m = doc["metrics"]
+    assert set(m) >= {"min_clearance_mm", "contact_free", "max_contact_force_mN"}
+    assert m["min_clearance_mm"] <= 0.6 + 1e-9  # the insertion point sits on the centerline: R - r there
+    sim = tmp_path / "sim.json"
+    assert main(["simulate", str(out / "solution.json"), "-o", str(sim)]) == 0
+    sm = json.loads(sim.read_text())["metrics"]
+    assert sm["min_clearance_mm"] == pytest.approx(m["min_clearance_mm"], abs=1e-9)
+    assert sm["mean_spatial_error_mm"] == pytest.approx(m["mean_spatial_error_mm"], abs=1e-9)
