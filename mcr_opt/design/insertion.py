@@ -15,7 +15,8 @@
                  from the previous row <= ``jump_limit`` (branch continuity: a snap is a
                  jump); with a ``[lumen]`` designed for, the room every row's segment
                  ends have left in it (a soft minimum, :mod:`.insertion_model`) >= 0,
-                 which keeps the lumen's margin; the coil limit per axis (bounds); the
+                 which keeps the lumen's margin (elastic: a slack per row at an exact
+                 L1 penalty, ``CLEARANCE_WEIGHT``); the coil limit per axis (bounds); the
                  field change per row <= ``[field] max_change_mT_per_row`` (linear).
 
 The model enters the NLP as one CasADi Function with an exact Jacobian (implicit-function
@@ -56,6 +57,11 @@ TIKHONOV = 1e-3
 GAUGE_WEIGHT = 0.1
 ROBUST_PASSES = 3  # active-scenario passes of a robust design
 CLEARANCE_PENALTY = 10.0  # mm of error per mm out of the lumen's allowed room (choosing the active scenarios)
+# The lumen constraints' exact L1 penalty [mm^2 per mm a row is out of its room]: above
+# the constraints' multipliers wherever the lumen can be kept (then the slacks end at
+# zero), so the design is as it would be with hard constraints, from any start.
+CLEARANCE_WEIGHT = 30.0
+SLACK_START_MM = 0.01
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first pass
 ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
 ROBUST_MAX_ITER = 15  # IPOPT iterations per pass (from a good nominal design)
@@ -156,11 +162,11 @@ class InsertionNLP:
 
     def __init__(self, problem, fields, profile, conditions=(NOMINAL,), objective=None, *,
                  margin: float | None = None, jump_limit_rad: float = JUMP_LIMIT_RAD,
-                 max_iter: int | None = None):
+                 max_iter: int | None = None, lumen: bool = True):
         margin = row_margin(problem) if margin is None else margin
         self.problem, self.fields, self.profile = problem, fields, profile
         self.conditions = tuple(conditions)
-        self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin)
+        self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin, lumen=lumen)
         m = self.model
         K = len(self.conditions)
         self.block = m.n_res + m.rows + m.n_jump + m.n_clear  # outputs per condition
@@ -184,8 +190,13 @@ class InsertionNLP:
             eig = y[o + m.n_res:o + m.n_res + m.rows]
             jump = y[o + m.n_res + m.rows:o + m.n_res + m.rows + m.n_jump]
             cons += [(eig, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
-            if m.n_clear:  # the lumen: every row's soft-min room >= 0 (insertion_model)
-                cons.append((y[o + self.block - m.n_clear:o + self.block], 0.0, np.inf))
+        # the lumen: every row's soft-min room + its slack >= 0 (insertion_model), the slacks
+        # (how far a row is out, mm) at an exact L1 penalty in the objective: an elastic
+        # constraint, so that a start far out of the lumen is not a restoration problem
+        slacks = [ca.MX.sym(f"lumen_slack_{s}", m.n_clear) for s in range(K)] if m.n_clear else []
+        for s, slack in enumerate(slacks):
+            o = s * self.block
+            cons.append((y[o + self.block - m.n_clear:o + self.block] + slack, 0.0, np.inf))
         extra_vars = []
         if K == 1:
             f = costs[0]
@@ -198,6 +209,8 @@ class InsertionNLP:
             f += 0.5 * ca.sumsqr(w * ca.mtimes(ca.DM(fields.change_matrix()[3:]), b))
         # a tie-break toward weaker fields; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
         f += 0.5 * TIKHONOV * ca.sumsqr(b)
+        for slack in slacks:
+            f += CLEARANCE_WEIGHT * ca.sum1(slack)
         # |p_i| is a gauge (the model normalises each link's direction). Fixed by a penalty,
         # not by unit equalities: their multipliers would add an indefinite curvature
         # (-2 lambda I) on p during the iterations, and cancel any tie-break on p.
@@ -219,12 +232,14 @@ class InsertionNLP:
             dB = problem.max_field_change_T
             C, c0 = fields.distinct_changes()  # each limit once (LICQ)
             cons.append((ca.mtimes(ca.DM(C), b) + ca.DM(c0), -dB, dB))
-        x = ca.vertcat(theta, *[v for v, *_ in extra_vars])
+        x = ca.vertcat(theta, *[v for v, *_ in extra_vars], *slacks)
         g = ca.vertcat(*[c for c, _, _ in cons])
         self.lbg = np.concatenate([np.broadcast_to(lo, (c.numel(),)) for c, lo, _ in cons])
         self.ubg = np.concatenate([np.broadcast_to(hi, (c.numel(),)) for c, _, hi in cons])
-        self.lbx = np.concatenate([np.full(m.n_theta, -1.0)] + [np.full(v.numel(), lo) for v, lo, _, _ in extra_vars])
-        self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars])
+        self.lbx = np.concatenate([np.full(m.n_theta, -1.0)] + [np.full(v.numel(), lo) for v, lo, _, _ in extra_vars]
+                                  + [np.zeros(v.numel()) for v in slacks])
+        self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars]
+                                  + [np.full(v.numel(), np.inf) for v in slacks])
         self._extra_start = [(v.numel(), x0) for v, _, _, x0 in extra_vars]
         ours = {**INSERTION_IPOPT, "max_iter": max_iter or problem.max_evaluations or INSERTION_IPOPT["max_iter"]}
         self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g, "p": gauge_start},
@@ -255,6 +270,9 @@ class InsertionNLP:
             costs = [0.5 * float(np.sum(self.model.evaluate(theta0, s).residuals ** 2))
                      for s in range(len(self.conditions))]
             x0[1:] = [np.full(n, max(costs) if n == 1 else 0.0) for n, _ in self._extra_start]
+        if self.model.n_clear:  # the lumen's slacks: start where every row is in
+            x0 += [np.maximum(0.0, -self.model.evaluate(theta0, s).clear) + SLACK_START_MM
+                   for s in range(len(self.conditions))]
         sol = self.solver(x0=np.concatenate(x0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
                           p=theta0[[self.gauge]] if self.gauge is not None else [])
         stats = self.solver.stats()
@@ -282,7 +300,9 @@ class InsertionFormulation(TwoStageFormulation):
     def __init__(self, problem, conditions=None):
         super().__init__(problem, conditions)
         self.objective = problem.robust.robust_objective if problem.robust is not None else None
-        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1])
+        # stage 2 leaves the lumen out: from stage 1's design (often far off the path in
+        # the replay) the path alone converges far faster; the lumen enters from its design
+        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1], lumen=False)
         self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         self._robust_nlps: dict = {}
 
@@ -312,21 +332,33 @@ class InsertionFormulation(TwoStageFormulation):
         m = self.nlp.model
         return DesignResult(m.directions(theta), m.schedule(theta), ok, status, f, iters, info or {}, theta)
 
+    @property
+    def lumen_designed(self) -> bool:
+        return self.checker.n_clear > 0
+
     def solve(self, start) -> DesignResult:
-        """Stages 1 and 2: the nominal design."""
+        """Stages 1 and 2: the nominal design; with a lumen designed for and no robust
+        stage to take it in, one more pass with the lumen, from stage 2's design."""
         theta, f, ok, iters, status = self.nlp.solve(self.stage1_theta(start))
-        return self._result(theta, f, ok, iters, status)
+        result = self._result(theta, f, ok, iters, status)
+        if self.lumen_designed and len(self.conditions) == 1:
+            result = self._passes(result, max_passes=1)
+        return result
 
     def robustify(self, result: DesignResult) -> DesignResult:
-        """Stage 3: the active-scenario passes from a nominal design."""
+        """Stage 3: the active-scenario passes from a nominal design (with the lumen, when
+        one is designed for)."""
         if len(self.conditions) == 1:
             return result
+        return self._passes(result, ROBUST_PASSES)
+
+    def _passes(self, result: DesignResult, max_passes: int) -> DesignResult:
         theta, f, ok, iters = result.variables, result.objective, result.converged, result.iterations
         status = result.status
         active = (0,)
         passes = []
         errors = self.condition_errors(theta)
-        for _ in range(ROBUST_PASSES):
+        for _ in range(max_passes):
             worst_in = max(errors[list(active)])
             outside = [int(i) for i in np.argsort(-errors) if int(i) not in active and errors[i] >= worst_in - 1e-9]
             if not outside and len(active) > 1:

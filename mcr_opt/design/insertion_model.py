@@ -71,7 +71,7 @@ class InsertionModel:
     """Replay + sensitivities of a design over the whole insertion, per rig condition."""
 
     def __init__(self, problem, profile, fields, conditions=(NOMINAL,), *, w_between: float = 0.3,
-                 margin: float = 0.1):
+                 margin: float = 0.1, lumen: bool = True):
         robot = problem.robot
         self.problem, self.profile, self.fields = problem, profile, fields
         self.conditions = tuple(conditions)
@@ -88,10 +88,9 @@ class InsertionModel:
         self.jump_slices = [(r, sl) for r in range(2, self.rows + 1) for sl in self._link_slices(r)]
         self.n_jump = len(self.jump_slices)
         self.n_res = sum(3 * len(t) for t in self.targets)
-        lumen = problem.lumen
         # the tube of allowed centerline offsets (world frame), with a lumen designed for
-        self.allowed = (lumen.allowed_tube(self.path_world, robot.diameter_m / 2)
-                        if lumen is not None and lumen.designed else None)
+        self.allowed = (problem.lumen.allowed_tube(self.path_world, robot.diameter_m / 2)
+                        if lumen and problem.lumen is not None and problem.lumen.designed else None)
         self.n_clear = self.rows if self.allowed is not None else 0
         self._cache: dict = {}
 
