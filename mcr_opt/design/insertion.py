@@ -62,6 +62,10 @@ CLEARANCE_PENALTY = 10.0  # mm of error per mm out of the lumen's allowed room (
 # zero), so the design is as it would be with hard constraints, from any start.
 CLEARANCE_WEIGHT = 30.0
 SLACK_START_MM = 0.01
+# Iterations of the lumen pass (nominal, from a design made without the lumen): measured on
+# the bile duct's stenosis, the room the rows lack shrinks from 0.8 to 0.2 mm in 80 and no
+# further in 200; at 15 (a robust pass's) it barely moves.
+LUMEN_MAX_ITER = 60
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first pass
 ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
 ROBUST_MAX_ITER = 15  # IPOPT iterations per pass (from a good nominal design)
@@ -305,6 +309,7 @@ class InsertionFormulation(TwoStageFormulation):
         self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1], lumen=False)
         self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         self._robust_nlps: dict = {}
+        self._lumen_nlp = None
 
     def condition_errors(self, theta) -> np.ndarray:
         """Mean path error [mm] of the design under every declared condition (replay),
@@ -338,27 +343,42 @@ class InsertionFormulation(TwoStageFormulation):
 
     def solve(self, start) -> DesignResult:
         """Stages 1 and 2: the nominal design; with a lumen designed for and no robust
-        stage to take it in, one more pass with the lumen, from stage 2's design."""
+        stage to take it in, the lumen pass from stage 2's design."""
         theta, f, ok, iters, status = self.nlp.solve(self.stage1_theta(start))
         result = self._result(theta, f, ok, iters, status)
         if self.lumen_designed and len(self.conditions) == 1:
-            result = self._passes(result, max_passes=1)
+            result = self._lumen_pass(result)
         return result
+
+    def _lumen_pass(self, result: DesignResult) -> DesignResult:
+        """The nominal NLP with the lumen in, ``LUMEN_MAX_ITER`` iterations from a design
+        made without it; kept only if it is better over every declared condition (the
+        clearance counted as in :meth:`condition_errors`)."""
+        if self._lumen_nlp is None:
+            self._lumen_nlp = InsertionNLP(self.problem, self.fields, self.profile, self.conditions[:1],
+                                           max_iter=LUMEN_MAX_ITER)
+        theta, errors = result.variables, self.condition_errors(result.variables)
+        theta_new, f_new, ok_new, it, status_new = self._lumen_nlp.solve(theta)
+        errors_new = self.condition_errors(theta_new)
+        info = {**(result.info or {}), "lumen_pass": {"iterations": it, "kept": bool(
+            self._value(errors_new) <= self._value(errors))}}
+        if info["lumen_pass"]["kept"]:
+            return self._result(theta_new, f_new, ok_new, result.iterations + it, status_new, info)
+        return self._result(theta, result.objective, result.converged, result.iterations + it, result.status, info)
 
     def robustify(self, result: DesignResult) -> DesignResult:
         """Stage 3: the active-scenario passes from a nominal design (with the lumen, when
         one is designed for)."""
         if len(self.conditions) == 1:
             return result
-        return self._passes(result, ROBUST_PASSES)
-
-    def _passes(self, result: DesignResult, max_passes: int) -> DesignResult:
+        if self.lumen_designed:
+            result = self._lumen_pass(result)
         theta, f, ok, iters = result.variables, result.objective, result.converged, result.iterations
         status = result.status
         active = (0,)
         passes = []
         errors = self.condition_errors(theta)
-        for _ in range(max_passes):
+        for _ in range(ROBUST_PASSES):
             worst_in = max(errors[list(active)])
             outside = [int(i) for i in np.argsort(-errors) if int(i) not in active and errors[i] >= worst_in - 1e-9]
             if not outside and len(active) > 1:
@@ -374,7 +394,7 @@ class InsertionFormulation(TwoStageFormulation):
                            "worst_mm": float(np.max(errors_new))})
             if self._value(errors_new) <= self._value(errors):  # never trade a better design away
                 theta, f, errors, ok, status = theta_new, f_new, errors_new, ok_new, status_new
-        info = {"passes": passes, "condition_errors_mm": [float(e) for e in errors],
+        info = {**(result.info or {}), "passes": passes, "condition_errors_mm": [float(e) for e in errors],
                 "active": [self.conditions[i].label for i in active]}
         return self._result(theta, f, ok, iters, status, info)
 
