@@ -316,15 +316,12 @@ class InsertionFormulation(TwoStageFormulation):
         +inf where the replay is unstable somewhere (an unstable condition is worst). With
         a lumen designed for, a condition where the robot leaves its allowed room counts
         ``CLEARANCE_PENALTY`` mm worse per mm it is out, so that it joins the NLP."""
-        out = []
-        for s in range(len(self.conditions)):
-            ev = self.checker.evaluate(theta, s)
-            rep = ev.replay
-            err = rep.mean_spatial_error_mm if rep.stable_throughout else np.inf
-            if ev.clear is not None:
-                err += CLEARANCE_PENALTY * max(0.0, -float(np.min(ev.clear)))
-            out.append(err)
-        return np.array(out)
+        return np.array([self._condition_value(theta, s) for s in range(len(self.conditions))])
+
+    def _condition_value(self, theta, s: int) -> float:
+        ev = self.checker.evaluate(theta, s)
+        err = ev.replay.mean_spatial_error_mm if ev.replay.stable_throughout else np.inf
+        return err + (CLEARANCE_PENALTY * max(0.0, -float(np.min(ev.clear))) if ev.clear is not None else 0.0)
 
     def _robust_nlp(self, active: tuple) -> InsertionNLP:
         if active not in self._robust_nlps:
@@ -352,16 +349,16 @@ class InsertionFormulation(TwoStageFormulation):
 
     def _lumen_pass(self, result: DesignResult) -> DesignResult:
         """The nominal NLP with the lumen in, ``LUMEN_MAX_ITER`` iterations from a design
-        made without it; kept only if it is better over every declared condition (the
-        clearance counted as in :meth:`condition_errors`)."""
+        made without it; kept only if it is better on the nominal rig (the clearance
+        counted as in :meth:`condition_errors`). The robust passes, if any, take the other
+        conditions from there."""
         if self._lumen_nlp is None:
             self._lumen_nlp = InsertionNLP(self.problem, self.fields, self.profile, self.conditions[:1],
                                            max_iter=LUMEN_MAX_ITER)
-        theta, errors = result.variables, self.condition_errors(result.variables)
+        theta = result.variables
         theta_new, f_new, ok_new, it, status_new = self._lumen_nlp.solve(theta)
-        errors_new = self.condition_errors(theta_new)
-        info = {**(result.info or {}), "lumen_pass": {"iterations": it, "kept": bool(
-            self._value(errors_new) <= self._value(errors))}}
+        before, after = (self._condition_value(t, 0) for t in (theta, theta_new))
+        info = {**(result.info or {}), "lumen_pass": {"iterations": it, "kept": bool(after <= before)}}
         if info["lumen_pass"]["kept"]:
             return self._result(theta_new, f_new, ok_new, result.iterations + it, status_new, info)
         return self._result(theta, result.objective, result.converged, result.iterations + it, result.status, info)
