@@ -1,0 +1,119 @@
+"""Designs in a lumen: clearance, wall force and error of the shipped ducts and of the stenosis.
+
+Solves (``--run``) and then reads, for each case, ``OUT/<case>/solution.json`` and
+``OUT/<case>/robustness/robustness.json``:
+
+- ``bile``, ``pancreatic``: the shipped robust designs (problems/bile_duct.toml,
+  pancreatic_duct.toml, with their ``[lumen]``);
+- ``stenosis``: problems/bile_duct_stenosis.toml (the bile duct narrowed to 3 mm at 30 mm),
+  designed for the lumen;
+- ``stenosis_unaware``: the same problem with ``[lumen] designed = false`` (the lumen
+  measured, the design made without it), solved at the same time as ``stenosis`` so that
+  both see the same machine load (the solve-time cost of the lumen constraints).
+
+The commands (``--run``), each solve with ``--workers 1``, two at a time:
+
+    mcr-opt solve PROBLEM.toml -o OUT/<case> --no-progress --workers 1
+    mcr-opt robustness OUT/<case>/solution.json -o OUT/<case>/robustness --draws D --no-progress
+
+and writes ``results/lumen_designs.json``. Timings are indicative: the machine is shared.
+
+    python benchmarks/lumen_designs.py OUT [--run] [--draws 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from common import ROOT, recorded_path, write_result
+
+CASES = {"bile": "problems/bile_duct.toml", "pancreatic": "problems/pancreatic_duct.toml",
+         "stenosis": "problems/bile_duct_stenosis.toml", "stenosis_unaware": None}
+PAIRS = (("stenosis", "stenosis_unaware"), ("bile", "pancreatic"))
+
+
+def unaware_problem(folder: Path) -> Path:
+    """The stenosis problem with the lumen measured only (``designed = false``)."""
+    text = (ROOT / CASES["stenosis"]).read_text()
+    text = text.replace('centerline = "paths/', f'centerline = "{ROOT / "problems" / "paths"}/')
+    text = re.sub(r"^margin_mm = (.*)$", r"margin_mm = \1\ndesigned = false", text, count=1, flags=re.M)
+    path = folder / "bile_duct_stenosis_unaware.toml"
+    path.write_text(text)
+    return path
+
+
+def run(out: Path, draws: int) -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    problems = {**CASES, "stenosis_unaware": unaware_problem(Path(tempfile.mkdtemp()))}
+    for pair in PAIRS:
+        procs = [subprocess.Popen([sys.executable, "-m", "mcr_opt", "solve", str(ROOT / problems[c]),
+                                   "-o", str(out / c), "--no-progress", "--workers", "1"], env=env,
+                                  stdout=subprocess.DEVNULL) for c in pair]
+        if any(p.wait() != 0 for p in procs):
+            raise SystemExit(f"a solve of {pair} failed")
+    for c in CASES:
+        subprocess.run([sys.executable, "-m", "mcr_opt", "robustness", str(out / c / "solution.json"), "-o",
+                        str(out / c / "robustness"), "--draws", str(draws), "--no-progress", "--no-figures"],
+                       check=True, env=env, stdout=subprocess.DEVNULL)
+
+
+def summary(out: Path, case: str) -> dict:
+    sol = json.loads((out / case / "solution.json").read_text())
+    m = sol["metrics"]
+    row = {"solution": recorded_path(out / case / "solution.json"), "lumen_radius_mm": sol["lumen"]["radius_mm"],
+           "margin_mm": sol["lumen"]["margin_mm"], "designed_for_lumen": sol["lumen"]["designed"],
+           **{k: m[k] for k in ("mean_spatial_error_mm", "step_mean_error_mm", "stable_throughout", "min_clearance_mm",
+                                "min_clearance_at", "contact_free", "max_contact_force_mN", "solve_time_s")},
+           "robust_worst_mm": (sol["design"].get("robust") or {}).get("worst_mm")}
+    rb_path = out / case / "robustness" / "robustness.json"
+    if rb_path.exists():
+        rb = json.loads(rb_path.read_text())
+        scen = rb["scenarios"]
+        tight = min(scen, key=lambda s: s["min_clearance_mm"])
+        mc = rb["monte_carlo"] or {}
+        row["robustness"] = {
+            "worst_scenario": rb["worst_scenario"],
+            "smallest_clearance_scenario": {"label": tight["label"], "min_clearance_mm": tight["min_clearance_mm"],
+                                            "max_contact_force_mN": tight["max_contact_force_mN"]},
+            "contact_free_in_all_scenarios": all(s["min_clearance_mm"] >= 0 for s in scen),
+            "largest_wall_force_mN": max(s["max_contact_force_mN"] for s in scen),
+            "monte_carlo": {k: mc.get(k) for k in ("draws", "median_mm", "p95_mm", "worst_mm", "min_clearance_median_mm",
+                                                   "min_clearance_p5_mm", "min_clearance_worst_mm",
+                                                   "fraction_contact_free", "max_contact_force_mN")}}
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--run", action="store_true", help="solve and judge the cases first (else read OUT)")
+    ap.add_argument("--draws", type=int, default=200)
+    args = ap.parse_args()
+    load = os.getloadavg()
+    if args.run:
+        run(args.out, args.draws)
+    rows = {c: summary(args.out, c) for c in CASES}
+    for c, r in rows.items():
+        rb = r.get("robustness", {})
+        mc = rb.get("monte_carlo", {})
+        print(f"{c:17s} error {r['mean_spatial_error_mm']:.2f} mm, clearance {r['min_clearance_mm']:.2f} mm "
+              f"(at {r['min_clearance_at']['robot_arc_mm']:.0f} mm along the robot, {r['min_clearance_at']['insertion_mm']:.0f} "
+              f"mm in), wall {r['max_contact_force_mN']:.2f} mN, solve {r['solve_time_s']:.0f} s; scenarios: smallest "
+              f"clearance {rb.get('smallest_clearance_scenario', {}).get('min_clearance_mm', float('nan')):.2f} mm, "
+              f"draws: clearance p5 {mc.get('min_clearance_p5_mm') or float('nan'):.2f} mm, contact free "
+              f"{100 * (mc.get('fraction_contact_free') or 0):.0f} %")
+    ratio = rows["stenosis"]["solve_time_s"] / rows["stenosis_unaware"]["solve_time_s"]
+    print(f"solve time with the lumen constraints / without: {ratio:.2f}")
+    write_result("lumen_designs", {"cases": rows, "solve_time_ratio_lumen": ratio,
+                                   "commands": __doc__.split("The commands")[1].split("and writes")[0].strip()}, load)
+
+
+if __name__ == "__main__":
+    main()
