@@ -7,7 +7,8 @@ end link's own direction), sampled at ``SAMPLES_PER_LINK`` points per link. The 
 smooth, the polyline of link points is not: a bending robot that follows the duct cuts
 the polyline's corners by up to ~1 mm on these paths, and would be counted in contact
 with walls that are not there. The radius is given per link point and interpolated
-linearly along the curve; past the last point the duct goes on straight with the last
+smoothly along the curve (``3 t^2 - 2 t^3`` between link points); past the last point
+the duct goes on straight with the last
 radius (and before the origin with the first), so a robot that overshoots its path is
 not "in contact" with an end cap that the real duct does not have (docs/replay.md,
 "Lumen and contact").
@@ -32,7 +33,9 @@ SAMPLES_PER_LINK = 10  # pieces of the sampled centerline per link (1 mm on 10 m
 
 def smooth_centerline(link_points, radius, per_link: int = SAMPLES_PER_LINK):
     """(points (N per_link + 1, 3), radius at each): the C1 curve through the link points
-    (cubic Hermite with Catmull-Rom tangents), the radius linear along each link."""
+    (cubic Hermite with Catmull-Rom tangents), the radius from one link point to the next
+    by ``3 t^2 - 2 t^3`` (C1 along the curve: a lumen narrowest at a link point, a
+    stenosis, has no corner in its wall there for the replay's Newton steps to cycle on)."""
     P = np.asarray(link_points, dtype=float).reshape(-1, 3)
     R = np.broadcast_to(np.asarray(radius, dtype=float), (len(P),))
     if len(P) < 3:
@@ -45,7 +48,8 @@ def smooth_centerline(link_points, radius, per_link: int = SAMPLES_PER_LINK):
     h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
     pieces = (h00[None, :, None] * P[:-1, None] + h10[None, :, None] * m[:-1, None]
               + h01[None, :, None] * P[1:, None] + h11[None, :, None] * m[1:, None])
-    radii = R[:-1, None] + t[None, :] * (R[1:] - R[:-1])[:, None]
+    smooth = t**2 * (3 - 2 * t)  # the radius' slope vanishes at the link points: no kink there
+    radii = R[:-1, None] + smooth[None, :] * (R[1:] - R[:-1])[:, None]
     return np.vstack([pieces.reshape(-1, 3), P[-1:]]), np.concatenate([radii.ravel(), R[-1:]])
 
 

@@ -124,8 +124,13 @@ def test_cantilever_pushed_against_a_rigid_wall_balances_the_magnetic_torque():
     f = result.frames[-1]
     q_c = math.asin((R - r) / L)
     F = (m * B * math.cos(q_c) - k * q_c) / (L * math.cos(q_c))
-    assert f.points_m[-1, 0] == pytest.approx(R - r, rel=1e-3)  # the tip stops at the wall
-    assert f.joint_angles_rad[0, 1] == pytest.approx(q_c, rel=1e-3)
+    # the tip stops at the wall, in it by what the wall law says it takes to carry F
+    from mcr_opt.simulate.contact import EDGE_M
+
+    sink = F / (k_w * L / 2) + EDGE_M / 2  # the tip point carries half the link (trapezoid)
+    assert f.points_m[-1, 0] - (R - r) == pytest.approx(sink, rel=2e-2)
+    assert sink < 3e-6
+    assert f.joint_angles_rad[0, 1] == pytest.approx(q_c, rel=2e-3)  # the sink turns it 1.3e-4 rad further
     assert f.contact_force_mN == pytest.approx(1e3 * F, rel=1e-3)
     assert f.contact_points == [1] and f.stable
     m_ = result.metrics()

@@ -4,16 +4,17 @@ Each free segment end j (the origin is held by the sleeve) sits at distance d_j 
 path, where the lumen radius is R_j (:class:`mcr_opt.lumen.Tube`); the robot's surface
 crosses the wall by ``delta_j = d_j + r - R_j`` when that is positive. The wall is a
 frictionless elastic foundation, force per unit length ``k_w delta`` along the wall's
-normal (the law's ``k_w``: :mod:`mcr_opt.lumen`), lumped on the points by the
+normal (the law's ``k_w``: :mod:`mcr_opt.lumen`; within the first ``EDGE_M`` of
+penetration the stiffness rises from zero, :func:`wall_law`), lumped on the points by the
 trapezoid rule over the segments (length ``ell_j``), so its energy is
 
-    W(q) = sum_j 1/2 k_w ell_j max(0, delta_j)^2,
+    W(q) = sum_j ell_j phi(delta_j),  phi(delta) ~ 1/2 k_w delta^2,
 
 added to the chain's U. Its derivatives are exact: with J_j = d p_j / d q
 (column e: ``w_e x (p_j - o_e)`` for the joints proximal to j),
-``grad W = sum_j k_w ell_j delta_j J_j^T n_j`` (n_j = d delta_j / d p_j) and
-``hess W = sum_j k_w ell_j J_j^T (n_j n_j^T + delta_j d^2 delta_j / dp^2) J_j`` plus the
-curvature of the chain, ``sum_j c_j . d^2 p_j / dq_e dq_f`` with ``c_j = k_w ell_j delta_j n_j``,
+``grad W = sum_j ell_j phi'_j J_j^T n_j`` (n_j = d delta_j / d p_j) and
+``hess W = sum_j ell_j J_j^T (phi''_j n_j n_j^T + phi'_j d^2 delta_j / dp^2) J_j`` plus the
+curvature of the chain, ``sum_j c_j . d^2 p_j / dq_e dq_f`` with ``c_j = ell_j phi'_j n_j``,
 which for f <= e is ``w_f . (Q_e w_e - (C_e . w_e) o_e - s_e w_e)`` (Q_e, C_e, s_e: the
 sums over the points distal to joint e of ``p_j c_j^T``, ``c_j``, ``c_j . (p_j - o_e)``).
 
@@ -31,6 +32,23 @@ import numpy as np
 from .. import model
 from ..lumen import Tube, wall_for
 from .lapack import DenseHessian
+
+
+EDGE_M = 1e-6  # the band of penetration over which the wall's stiffness rises from 0 to k_w
+
+
+def wall_law(delta, k_w: float):
+    """(energy, force, stiffness) per unit length at penetrations delta > 0: ``k_w delta``
+    beyond the first ``EDGE_M``, and within it a force ``k_w delta^2 / (2 EDGE_M)`` whose
+    stiffness rises linearly from zero, so that the energy is twice continuously
+    differentiable (a kink in the Hessian makes Newton's method cycle between a step
+    into the wall and one out of it)."""
+    e = EDGE_M
+    inner = delta < e
+    energy = k_w * np.where(inner, delta**3 / (6 * e), 0.5 * delta**2 - 0.5 * e * delta + e**2 / 6)
+    force = k_w * np.where(inner, delta**2 / (2 * e), delta - 0.5 * e)
+    stiffness = k_w * np.where(inner, delta / e, 1.0)
+    return energy, force, stiffness
 
 
 def point_weights(lengths) -> np.ndarray:
@@ -72,9 +90,9 @@ class ContactChain:
             self._reach = self._lipschitz * np.cumsum(lengths)
             return 0.0, None, None
         active = np.flatnonzero(pen > 0)
-        kl = self.k_w * point_weights(lengths)[active]
-        da = pen[active]
-        W = 0.5 * float(np.sum(kl * da**2))
+        ell = point_weights(lengths)[active]
+        energy, force, stiffness = wall_law(pen[active], self.k_w)
+        W = float(np.sum(ell * energy))
         if order == 0:
             return W, None, None
         j = active + 1  # point indices
@@ -88,12 +106,12 @@ class ContactChain:
         distal = seg[None, :] < j[:, None]  # (na, ne): joint e moves point j
         # J_j[:, e] = w_e x (p_j - o_e) for seg(e) < j
         lever = model._cross(axes[None, :, :], pj[:, None, :] - origins[None, :, :]) * distal[:, :, None]
-        c = (kl * da)[:, None] * n_vec  # (na, 3): minus the wall's force on each point
+        c = (ell * force)[:, None] * n_vec  # (na, 3): minus the wall's force on each point
         grad = np.einsum("aej,aj->e", lever, c)
         if order == 1:
             return W, grad, None
-        K = kl[:, None, None] * (n_vec[:, :, None] * n_vec[:, None, :]
-                                 + da[:, None, None] * self.tube.distance_hessian(pj, pr))
+        K = ell[:, None, None] * (stiffness[:, None, None] * n_vec[:, :, None] * n_vec[:, None, :]
+                                  + force[:, None, None] * self.tube.distance_hessian(pj, pr))
         Lt = lever.transpose(0, 2, 1)  # (na, 3, ne)
         H = Lt.reshape(-1, ne).T @ (K @ Lt).reshape(-1, ne)  # sum_j J_j^T K_j J_j
         # the chain's curvature: sums over the points distal to each joint
@@ -105,6 +123,15 @@ class ContactChain:
         T = a_e @ axes.T  # T[e, f] = a_e . w_f, the curvature for f <= e
         H += np.where(model._lower_mask(ne), T, T.T)
         return W, grad, H
+
+    def touching(self, q) -> frozenset:
+        """The free segment ends (1-based) beyond the wall at q."""
+        q = np.asarray(q, dtype=float).reshape(-1, 3)
+        lengths = self.lengths_of()
+        if q.size == 0 or self._still_clear(q, lengths):
+            return frozenset()
+        pen = self.tube.penetration(self.base.points(q, lengths)[1:], self.r)
+        return frozenset((np.flatnonzero(pen > 0) + 1).tolist())
 
     def _still_clear(self, q, lengths) -> bool:
         """Whether q is certainly clear of the wall without looking: point j moves by at
@@ -147,7 +174,8 @@ def frame_contact(points_m, lengths, tube: Tube, robot_radius_m: float, k_w: flo
     if k_w is not None and len(points_m) > 1 and np.min(clearance[1:]) < 0.0:
         pr = tube.project(points_m[1:])
         n_vec = pr.normal - pr.radius_gradient
-        force[1:] = k_w * point_weights(lengths) * np.maximum(-clearance[1:], 0.0) * np.linalg.norm(n_vec, axis=1)
+        per_length = wall_law(np.maximum(-clearance[1:], 0.0), k_w)[1]
+        force[1:] = point_weights(lengths) * per_length * np.linalg.norm(n_vec, axis=1)
     return clearance, force
 
 

@@ -307,9 +307,12 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
             w, V = np.linalg.eigh(H.dense_lower())
             step = -(V @ ((V.T @ g) / np.maximum(np.abs(w), floor)))
         qf = q.reshape(-1)
-        if H.positive_definite and np.max(np.abs(step)) < 1e-3:
+        if (H.positive_definite and np.max(np.abs(step)) < 1e-3
+                and not _touches_differently(ev, q, (qf + step).reshape(-1, 3))):
             # convex and close: the full Newton step; the energy test would only see
-            # round-off here (U changes below its last digits)
+            # round-off here (U changes below its last digits). Not where the step
+            # changes which points touch a lumen's wall: the Hessian does not see that
+            # coming, and full steps into the wall and out again can cycle.
             q_try = (qf + step).reshape(-1, 3)
         else:
             slope = float(g @ step)
@@ -324,6 +327,13 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None):
         q = q_try
         U, g, H = ev.derivatives(q, k, m, B)
     return q, H, bool(np.max(np.abs(g)) / k_bar < GRAD_TOL)
+
+
+def _touches_differently(ev, q_a, q_b) -> bool:
+    """Whether a lumen's wall (:class:`~mcr_opt.simulate.contact.ContactChain`) touches
+    other points at q_b than at q_a; False for an evaluator without a wall."""
+    touching = getattr(ev, "touching", None)
+    return touching is not None and touching(q_a) != touching(q_b)
 
 
 class Replayer:
