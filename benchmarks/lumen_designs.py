@@ -84,9 +84,10 @@ def summary(out: Path, case: str) -> dict:
                                             "max_contact_force_mN": tight["max_contact_force_mN"]},
             "contact_free_in_all_scenarios": all(s["min_clearance_mm"] >= 0 for s in scen),
             "largest_wall_force_mN": max(s["max_contact_force_mN"] for s in scen),
-            "monte_carlo": {k: mc.get(k) for k in ("draws", "median_mm", "p95_mm", "worst_mm", "min_clearance_median_mm",
-                                                   "min_clearance_p5_mm", "min_clearance_worst_mm",
-                                                   "fraction_contact_free", "max_contact_force_mN")}}
+            "monte_carlo": {**{k: mc.get(k) for k in ("draws", "median_mm", "p95_mm", "worst_mm",
+                                                      "min_clearance_median_mm", "min_clearance_p5_mm",
+                                                      "min_clearance_worst_mm", "fraction_contact_free")},
+                            "max_contact_force_worst_mN": max(mc.get("max_contact_force_mN") or [0.0])}}
     return row
 
 

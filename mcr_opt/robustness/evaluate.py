@@ -200,7 +200,7 @@ def distribution(results: list[ConditionResult]) -> dict | None:
         c = np.array([r.min_clearance_mm for r in results], dtype=float)
         out.update({"min_clearance_median_mm": float(np.median(c)), "min_clearance_p5_mm": float(np.percentile(c, 5)),
                     "min_clearance_worst_mm": float(np.min(c)), "fraction_contact_free": float(np.mean(c >= 0.0)),
-                    "max_contact_force_mN": float(max(r.max_contact_force_mN for r in results))})
+                    "max_contact_force_worst_mN": float(max(r.max_contact_force_mN for r in results))})
     return out
 
 

@@ -31,7 +31,7 @@ def distribution_line(rb: Robustness) -> str:
     if "min_clearance_worst_mm" in mc:
         line += (f"; lumen clearance median {mc['min_clearance_median_mm']:.2f} mm, 5th percentile "
                  f"{mc['min_clearance_p5_mm']:.2f} mm, worst {mc['min_clearance_worst_mm']:.2f} mm, contact free in "
-                 f"{100 * mc['fraction_contact_free']:.0f} %, largest wall force {mc['max_contact_force_mN']:.2f} mN")
+                 f"{100 * mc['fraction_contact_free']:.0f} %, largest wall force {mc['max_contact_force_worst_mN']:.2f} mN")
     return line
 
 
