@@ -323,12 +323,17 @@ class InsertionFormulation(TwoStageFormulation):
         err = ev.replay.mean_spatial_error_mm if ev.replay.stable_throughout else np.inf
         return err + (CLEARANCE_PENALTY * max(0.0, -float(np.min(ev.clear))) if ev.clear is not None else 0.0)
 
-    def _robust_nlp(self, active: tuple) -> InsertionNLP:
-        if active not in self._robust_nlps:
-            self._robust_nlps[active] = InsertionNLP(self.problem, self.fields, self.profile,
-                                                     [self.conditions[i] for i in active], self.objective,
-                                                     max_iter=min(ROBUST_MAX_ITER, self.problem.max_evaluations or ROBUST_MAX_ITER))
-        return self._robust_nlps[active]
+    def _out_of_lumen(self, theta, conditions) -> bool:
+        """Whether the design leaves its room in the lumen under any of these conditions."""
+        return self.lumen_designed and any(float(np.min(self.checker.evaluate(theta, s).clear)) < 0.0
+                                           for s in conditions)
+
+    def _robust_nlp(self, active: tuple, lumen: bool = False) -> InsertionNLP:
+        if (active, lumen) not in self._robust_nlps:
+            self._robust_nlps[active, lumen] = InsertionNLP(
+                self.problem, self.fields, self.profile, [self.conditions[i] for i in active], self.objective,
+                max_iter=min(ROBUST_MAX_ITER, self.problem.max_evaluations or ROBUST_MAX_ITER), lumen=lumen)
+        return self._robust_nlps[active, lumen]
 
     def _result(self, theta, f, ok, iters, status, info=None) -> DesignResult:
         m = self.nlp.model
@@ -349,9 +354,11 @@ class InsertionFormulation(TwoStageFormulation):
 
     def _lumen_pass(self, result: DesignResult) -> DesignResult:
         """The nominal NLP with the lumen in, ``LUMEN_MAX_ITER`` iterations from a design
-        made without it; kept only if it is better on the nominal rig (the clearance
-        counted as in :meth:`condition_errors`). The robust passes, if any, take the other
-        conditions from there."""
+        made without it, where that design leaves its room on the nominal rig; kept only if
+        it is better there (the clearance counted as in :meth:`condition_errors`). The
+        robust passes, if any, take the other conditions from there."""
+        if not self._out_of_lumen(result.variables, (0,)):
+            return result  # already in: the lumen changes nothing
         if self._lumen_nlp is None:
             self._lumen_nlp = InsertionNLP(self.problem, self.fields, self.profile, self.conditions[:1],
                                            max_iter=LUMEN_MAX_ITER)
@@ -364,8 +371,9 @@ class InsertionFormulation(TwoStageFormulation):
         return self._result(theta, result.objective, result.converged, result.iterations + it, result.status, info)
 
     def robustify(self, result: DesignResult) -> DesignResult:
-        """Stage 3: the active-scenario passes from a nominal design (with the lumen, when
-        one is designed for)."""
+        """Stage 3: the active-scenario passes from a nominal design (with the lumen in the
+        NLP when one is designed for and the design leaves its room under some declared
+        condition; a pass that leaves it is counted worse either way)."""
         if len(self.conditions) == 1:
             return result
         if self.lumen_designed:
@@ -383,7 +391,7 @@ class InsertionFormulation(TwoStageFormulation):
             add = outside[:ACTIVE_FIRST if len(active) == 1 else ACTIVE_MORE] or \
                 [int(i) for i in np.argsort(-errors) if int(i) not in active][:ACTIVE_FIRST]
             active = tuple(sorted(set(active) | set(add)))
-            nlp = self._robust_nlp(active)
+            nlp = self._robust_nlp(active, self._out_of_lumen(theta, range(len(self.conditions))))
             theta_new, f_new, ok_new, it, status_new = nlp.solve(theta)
             iters += it
             errors_new = self.condition_errors(theta_new)
