@@ -3,13 +3,14 @@
 Solves (``--run``) and then reads, for each case, ``OUT/<case>/solution.json`` and
 ``OUT/<case>/robustness/robustness.json``:
 
-- ``bile``, ``pancreatic``: the shipped robust designs (problems/bile_duct.toml,
-  pancreatic_duct.toml, with their ``[lumen]``);
+- ``bile``: the shipped robust design of problems/bile_duct.toml, designed for its lumen;
+- ``pancreatic``: problems/pancreatic_duct.toml as shipped (its lumen measured only,
+  ``designed = false``), and ``pancreatic_designed``: the same with ``designed = true``;
 - ``stenosis``: problems/bile_duct_stenosis.toml (the bile duct narrowed to 3 mm at 30 mm),
-  designed for the lumen;
-- ``stenosis_unaware``: the same problem with ``[lumen] designed = false`` (the lumen
-  measured, the design made without it), solved at the same time as ``stenosis`` so that
-  both see the same machine load (the solve-time cost of the lumen constraints).
+  designed for the lumen, and ``stenosis_unaware``: the same with ``designed = false``.
+
+Each pair of variants is solved side by side, so that both see the same machine load (the
+solve-time cost of the lumen constraints).
 
 The commands (``--run``), each solve with ``--workers 1``, two at a time:
 
@@ -34,26 +35,34 @@ from pathlib import Path
 
 from common import ROOT, recorded_path, write_result
 
-CASES = {"bile": "problems/bile_duct.toml", "pancreatic": "problems/pancreatic_duct.toml",
-         "stenosis": "problems/bile_duct_stenosis.toml", "stenosis_unaware": None}
-PAIRS = (("stenosis", "stenosis_unaware"), ("bile", "pancreatic"))
+# case: (problem file, [lumen] designed as shipped (None) or set to this)
+CASES = {"bile": ("problems/bile_duct.toml", None),
+         "pancreatic": ("problems/pancreatic_duct.toml", None),
+         "pancreatic_designed": ("problems/pancreatic_duct.toml", True),
+         "stenosis": ("problems/bile_duct_stenosis.toml", None),
+         "stenosis_unaware": ("problems/bile_duct_stenosis.toml", False)}
+PAIRS = (("stenosis", "stenosis_unaware"), ("pancreatic", "pancreatic_designed"), ("bile",))
 
 
-def unaware_problem(folder: Path) -> Path:
-    """The stenosis problem with the lumen measured only (``designed = false``)."""
-    text = (ROOT / CASES["stenosis"]).read_text()
-    text = text.replace('centerline = "paths/', f'centerline = "{ROOT / "problems" / "paths"}/')
-    text = re.sub(r"^margin_mm = (.*)$", r"margin_mm = \1\ndesigned = false", text, count=1, flags=re.M)
-    path = folder / "bile_duct_stenosis_unaware.toml"
+def variant(case: str, folder: Path) -> Path:
+    """The case's problem file, with ``[lumen] designed`` set as the case says."""
+    rel, designed = CASES[case]
+    if designed is None:
+        return ROOT / rel
+    text = (ROOT / rel).read_text().replace('centerline = "paths/', f'centerline = "{ROOT / "problems" / "paths"}/')
+    text = re.sub(r"^designed = .*\n", "", text, flags=re.M)
+    text = re.sub(r"^margin_mm = (.*)$", rf"margin_mm = \1\ndesigned = {str(designed).lower()}", text,
+                  count=1, flags=re.M)
+    path = folder / f"{case}.toml"
     path.write_text(text)
     return path
 
 
 def run(out: Path, draws: int) -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    problems = {**CASES, "stenosis_unaware": unaware_problem(Path(tempfile.mkdtemp()))}
+    folder = Path(tempfile.mkdtemp())
     for pair in PAIRS:
-        procs = [subprocess.Popen([sys.executable, "-m", "mcr_opt", "solve", str(ROOT / problems[c]),
+        procs = [subprocess.Popen([sys.executable, "-m", "mcr_opt", "solve", str(variant(c, folder)),
                                    "-o", str(out / c), "--no-progress", "--workers", "1"], env=env,
                                   stdout=subprocess.DEVNULL) for c in pair]
         if any(p.wait() != 0 for p in procs):
@@ -110,8 +119,10 @@ def main() -> None:
               f"clearance {rb.get('smallest_clearance_scenario', {}).get('min_clearance_mm', float('nan')):.2f} mm, "
               f"draws: clearance p5 {mc.get('min_clearance_p5_mm') or float('nan'):.2f} mm, contact free "
               f"{100 * (mc.get('fraction_contact_free') or 0):.0f} %")
-    ratio = rows["stenosis"]["solve_time_s"] / rows["stenosis_unaware"]["solve_time_s"]
-    print(f"solve time with the lumen constraints / without: {ratio:.2f}")
+    ratio = {"stenosis": rows["stenosis"]["solve_time_s"] / rows["stenosis_unaware"]["solve_time_s"],
+             "pancreatic": rows["pancreatic_designed"]["solve_time_s"] / rows["pancreatic"]["solve_time_s"]}
+    print("solve time with the lumen constraints / without: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in ratio.items()))
     write_result("lumen_designs", {"cases": rows, "solve_time_ratio_lumen": ratio,
                                    "commands": __doc__.split("The commands")[1].split("and writes")[0].strip()}, load)
 
