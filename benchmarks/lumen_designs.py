@@ -3,9 +3,9 @@
 Solves (``--run``) and then reads, for each case, ``OUT/<case>/solution.json`` and
 ``OUT/<case>/robustness/robustness.json``:
 
-- ``bile``: the shipped robust design of problems/bile_duct.toml, designed for its lumen;
-- ``pancreatic``: problems/pancreatic_duct.toml as shipped (its lumen measured only,
-  ``designed = false``), and ``pancreatic_designed``: the same with ``designed = true``;
+- ``bile``, ``pancreatic``: problems/bile_duct.toml and pancreatic_duct.toml as shipped
+  (their lumen measured only, ``designed = false``), and ``bile_designed``,
+  ``pancreatic_designed``: the same with ``designed = true``;
 - ``stenosis``: problems/bile_duct_stenosis.toml (the bile duct narrowed to 3 mm at 30 mm),
   designed for the lumen, and ``stenosis_unaware``: the same with ``designed = false``.
 
@@ -37,11 +37,12 @@ from common import ROOT, recorded_path, write_result
 
 # case: (problem file, [lumen] designed as shipped (None) or set to this)
 CASES = {"bile": ("problems/bile_duct.toml", None),
+         "bile_designed": ("problems/bile_duct.toml", True),
          "pancreatic": ("problems/pancreatic_duct.toml", None),
          "pancreatic_designed": ("problems/pancreatic_duct.toml", True),
          "stenosis": ("problems/bile_duct_stenosis.toml", None),
          "stenosis_unaware": ("problems/bile_duct_stenosis.toml", False)}
-PAIRS = (("stenosis", "stenosis_unaware"), ("pancreatic", "pancreatic_designed"), ("bile",))
+PAIRS = (("stenosis", "stenosis_unaware"), ("pancreatic", "pancreatic_designed"), ("bile", "bile_designed"))
 
 
 def variant(case: str, folder: Path) -> Path:
