@@ -13,8 +13,11 @@
                  the smallest Hessian eigenvalue >= ``margin`` (stable, away from the
                  folds where the robot snaps) and the mean squared joint-angle change
                  from the previous row <= ``jump_limit`` (branch continuity: a snap is a
-                 jump); the coil limit per axis (bounds); the field change per row
-                 <= ``[field] max_change_mT_per_row`` (linear).
+                 jump); with a ``[lumen]`` designed for, the room every row's segment
+                 ends have left in it (a soft minimum, :mod:`.insertion_model`) >= 0,
+                 which keeps the lumen's margin (elastic: a slack per row at an exact
+                 L1 penalty, ``CLEARANCE_WEIGHT``); the coil limit per axis (bounds); the
+                 field change per row <= ``[field] max_change_mT_per_row`` (linear).
 
 The model enters the NLP as one CasADi Function with an exact Jacobian (implicit-function
 sensitivities of each row's equilibrium). Its own second derivative is declared zero, so
@@ -53,6 +56,16 @@ TIKHONOV = 1e-3
 # design's other directions.
 GAUGE_WEIGHT = 0.1
 ROBUST_PASSES = 3  # active-scenario passes of a robust design
+CLEARANCE_PENALTY = 10.0  # mm of error per mm out of the lumen's allowed room (choosing the active scenarios)
+# The lumen constraints' exact L1 penalty [mm^2 per mm a row is out of its room]: above
+# the constraints' multipliers wherever the lumen can be kept (then the slacks end at
+# zero), so the design is as it would be with hard constraints, from any start.
+CLEARANCE_WEIGHT = 30.0
+SLACK_START_MM = 0.01
+# Iterations of the lumen pass (nominal, from a design made without the lumen): measured on
+# the bile duct's stenosis, the room the rows lack shrinks from 0.8 to 0.2 mm in 80 and no
+# further in 200; at 15 (a robust pass's) it barely moves.
+LUMEN_MAX_ITER = 60
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first pass
 ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
 ROBUST_MAX_ITER = 15  # IPOPT iterations per pass (from a good nominal design)
@@ -153,14 +166,14 @@ class InsertionNLP:
 
     def __init__(self, problem, fields, profile, conditions=(NOMINAL,), objective=None, *,
                  margin: float | None = None, jump_limit_rad: float = JUMP_LIMIT_RAD,
-                 max_iter: int | None = None):
+                 max_iter: int | None = None, lumen: bool = True):
         margin = row_margin(problem) if margin is None else margin
         self.problem, self.fields, self.profile = problem, fields, profile
         self.conditions = tuple(conditions)
-        self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin)
+        self.model = InsertionModel(problem, profile, fields, self.conditions, margin=margin, lumen=lumen)
         m = self.model
         K = len(self.conditions)
-        self.block = m.n_res + m.rows + m.n_jump  # outputs per condition
+        self.block = m.n_res + m.rows + m.n_jump + m.n_clear  # outputs per condition
         self.n_out = K * self.block
         self._fn = _ModelFunction("insertion_model", self)
 
@@ -179,8 +192,15 @@ class InsertionNLP:
         for s in range(K):
             o = s * self.block
             eig = y[o + m.n_res:o + m.n_res + m.rows]
-            jump = y[o + m.n_res + m.rows:o + self.block]
+            jump = y[o + m.n_res + m.rows:o + m.n_res + m.rows + m.n_jump]
             cons += [(eig, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
+        # the lumen: every row's soft-min room + its slack >= 0 (insertion_model), the slacks
+        # (how far a row is out, mm) at an exact L1 penalty in the objective: an elastic
+        # constraint, so that a start far out of the lumen is not a restoration problem
+        slacks = [ca.MX.sym(f"lumen_slack_{s}", m.n_clear) for s in range(K)] if m.n_clear else []
+        for s, slack in enumerate(slacks):
+            o = s * self.block
+            cons.append((y[o + self.block - m.n_clear:o + self.block] + slack, 0.0, np.inf))
         extra_vars = []
         if K == 1:
             f = costs[0]
@@ -193,6 +213,8 @@ class InsertionNLP:
             f += 0.5 * ca.sumsqr(w * ca.mtimes(ca.DM(fields.change_matrix()[3:]), b))
         # a tie-break toward weaker fields; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
         f += 0.5 * TIKHONOV * ca.sumsqr(b)
+        for slack in slacks:
+            f += CLEARANCE_WEIGHT * ca.sum1(slack)
         # |p_i| is a gauge (the model normalises each link's direction). Fixed by a penalty,
         # not by unit equalities: their multipliers would add an indefinite curvature
         # (-2 lambda I) on p during the iterations, and cancel any tie-break on p.
@@ -214,12 +236,14 @@ class InsertionNLP:
             dB = problem.max_field_change_T
             C, c0 = fields.distinct_changes()  # each limit once (LICQ)
             cons.append((ca.mtimes(ca.DM(C), b) + ca.DM(c0), -dB, dB))
-        x = ca.vertcat(theta, *[v for v, *_ in extra_vars])
+        x = ca.vertcat(theta, *[v for v, *_ in extra_vars], *slacks)
         g = ca.vertcat(*[c for c, _, _ in cons])
         self.lbg = np.concatenate([np.broadcast_to(lo, (c.numel(),)) for c, lo, _ in cons])
         self.ubg = np.concatenate([np.broadcast_to(hi, (c.numel(),)) for c, _, hi in cons])
-        self.lbx = np.concatenate([np.full(m.n_theta, -1.0)] + [np.full(v.numel(), lo) for v, lo, _, _ in extra_vars])
-        self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars])
+        self.lbx = np.concatenate([np.full(m.n_theta, -1.0)] + [np.full(v.numel(), lo) for v, lo, _, _ in extra_vars]
+                                  + [np.zeros(v.numel()) for v in slacks])
+        self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars]
+                                  + [np.full(v.numel(), np.inf) for v in slacks])
         self._extra_start = [(v.numel(), x0) for v, _, _, x0 in extra_vars]
         ours = {**INSERTION_IPOPT, "max_iter": max_iter or problem.max_evaluations or INSERTION_IPOPT["max_iter"]}
         self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g, "p": gauge_start},
@@ -230,14 +254,14 @@ class InsertionNLP:
         out = []
         for s in range(len(self.conditions)):
             ev = self.model.evaluate(theta, s)
-            out += [ev.residuals, ev.eig, ev.jump]
+            out += [ev.residuals, ev.eig, ev.jump] + ([ev.clear] if self.model.n_clear else [])
         return np.concatenate(out)
 
     def jacobian(self, theta) -> np.ndarray:
         out = []
         for s in range(len(self.conditions)):
             ev = self.model.evaluate(theta, s, jacobian=True)
-            out += [ev.J_residuals, ev.J_eig, ev.J_jump]
+            out += [ev.J_residuals, ev.J_eig, ev.J_jump] + ([ev.J_clear] if self.model.n_clear else [])
         return np.vstack(out)
 
     def solve(self, theta0: np.ndarray):
@@ -250,6 +274,9 @@ class InsertionNLP:
             costs = [0.5 * float(np.sum(self.model.evaluate(theta0, s).residuals ** 2))
                      for s in range(len(self.conditions))]
             x0[1:] = [np.full(n, max(costs) if n == 1 else 0.0) for n, _ in self._extra_start]
+        if self.model.n_clear:  # the lumen's slacks: start where every row is in
+            x0 += [np.maximum(0.0, -self.model.evaluate(theta0, s).clear) + SLACK_START_MM
+                   for s in range(len(self.conditions))]
         sol = self.solver(x0=np.concatenate(x0), lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
                           p=theta0[[self.gauge]] if self.gauge is not None else [])
         stats = self.solver.stats()
@@ -277,39 +304,80 @@ class InsertionFormulation(TwoStageFormulation):
     def __init__(self, problem, conditions=None):
         super().__init__(problem, conditions)
         self.objective = problem.robust.robust_objective if problem.robust is not None else None
-        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1])
+        # stage 2 leaves the lumen out: from stage 1's design (often far off the path in
+        # the replay) the path alone converges far faster; the lumen enters from its design
+        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1], lumen=False)
         self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         self._robust_nlps: dict = {}
+        self._lumen_nlp = None
 
     def condition_errors(self, theta) -> np.ndarray:
         """Mean path error [mm] of the design under every declared condition (replay),
-        +inf where the replay is unstable somewhere (an unstable condition is worst)."""
-        out = []
-        for s in range(len(self.conditions)):
-            rep = self.checker.evaluate(theta, s).replay
-            out.append(rep.mean_spatial_error_mm if rep.stable_throughout else np.inf)
-        return np.array(out)
+        +inf where the replay is unstable somewhere (an unstable condition is worst). With
+        a lumen designed for, a condition where the robot leaves its allowed room counts
+        ``CLEARANCE_PENALTY`` mm worse per mm it is out, so that it joins the NLP."""
+        return np.array([self._condition_value(theta, s) for s in range(len(self.conditions))])
 
-    def _robust_nlp(self, active: tuple) -> InsertionNLP:
-        if active not in self._robust_nlps:
-            self._robust_nlps[active] = InsertionNLP(self.problem, self.fields, self.profile,
-                                                     [self.conditions[i] for i in active], self.objective,
-                                                     max_iter=min(ROBUST_MAX_ITER, self.problem.max_evaluations or ROBUST_MAX_ITER))
-        return self._robust_nlps[active]
+    def _condition_value(self, theta, s: int) -> float:
+        ev = self.checker.evaluate(theta, s)
+        err = ev.replay.mean_spatial_error_mm if ev.replay.stable_throughout else np.inf
+        return err + (CLEARANCE_PENALTY * max(0.0, -float(np.min(ev.clear))) if ev.clear is not None else 0.0)
+
+    def _out_of_lumen(self, theta, conditions) -> bool:
+        """Whether the design leaves its room in the lumen under any of these conditions."""
+        return self.lumen_designed and any(float(np.min(self.checker.evaluate(theta, s).clear)) < 0.0
+                                           for s in conditions)
+
+    def _robust_nlp(self, active: tuple, lumen: bool = False) -> InsertionNLP:
+        if (active, lumen) not in self._robust_nlps:
+            self._robust_nlps[active, lumen] = InsertionNLP(
+                self.problem, self.fields, self.profile, [self.conditions[i] for i in active], self.objective,
+                max_iter=min(ROBUST_MAX_ITER, self.problem.max_evaluations or ROBUST_MAX_ITER), lumen=lumen)
+        return self._robust_nlps[active, lumen]
 
     def _result(self, theta, f, ok, iters, status, info=None) -> DesignResult:
         m = self.nlp.model
         return DesignResult(m.directions(theta), m.schedule(theta), ok, status, f, iters, info or {}, theta)
 
+    @property
+    def lumen_designed(self) -> bool:
+        return self.checker.n_clear > 0
+
     def solve(self, start) -> DesignResult:
-        """Stages 1 and 2: the nominal design."""
+        """Stages 1 and 2: the nominal design; with a lumen designed for and no robust
+        stage to take it in, the lumen pass from stage 2's design."""
         theta, f, ok, iters, status = self.nlp.solve(self.stage1_theta(start))
-        return self._result(theta, f, ok, iters, status)
+        result = self._result(theta, f, ok, iters, status)
+        if self.lumen_designed and len(self.conditions) == 1:
+            result = self._lumen_pass(result)
+        return result
+
+    def _lumen_pass(self, result: DesignResult) -> DesignResult:
+        """The nominal NLP with the lumen in, ``LUMEN_MAX_ITER`` iterations from a design
+        made without it, where that design leaves its room on the nominal rig; kept only if
+        it is better there (the clearance counted as in :meth:`condition_errors`). The
+        robust passes, if any, take the other conditions from there."""
+        if not self._out_of_lumen(result.variables, (0,)):
+            return result  # already in: the lumen changes nothing
+        if self._lumen_nlp is None:
+            self._lumen_nlp = InsertionNLP(self.problem, self.fields, self.profile, self.conditions[:1],
+                                           max_iter=LUMEN_MAX_ITER)
+        theta = result.variables
+        theta_new, f_new, ok_new, it, status_new = self._lumen_nlp.solve(theta)
+        before, after = (self._condition_value(t, 0) for t in (theta, theta_new))
+        info = {**(result.info or {}), "lumen_pass": {"iterations": it, "kept": bool(after <= before)}}
+        if info["lumen_pass"]["kept"]:
+            return self._result(theta_new, f_new, ok_new, result.iterations + it, status_new, info)
+        return self._result(theta, result.objective, result.converged, result.iterations + it, result.status, info)
 
     def robustify(self, result: DesignResult) -> DesignResult:
-        """Stage 3: the active-scenario passes from a nominal design."""
+        """Stage 3: the active-scenario passes from a nominal design (with the lumen in the
+        NLP when one is designed for and the design leaves its room under some declared
+        condition; a pass that leaves it is counted worse either way)."""
         if len(self.conditions) == 1:
             return result
+        if self.lumen_designed:
+            result = self._lumen_pass(result)
         theta, f, ok, iters = result.variables, result.objective, result.converged, result.iterations
         status = result.status
         active = (0,)
@@ -323,7 +391,7 @@ class InsertionFormulation(TwoStageFormulation):
             add = outside[:ACTIVE_FIRST if len(active) == 1 else ACTIVE_MORE] or \
                 [int(i) for i in np.argsort(-errors) if int(i) not in active][:ACTIVE_FIRST]
             active = tuple(sorted(set(active) | set(add)))
-            nlp = self._robust_nlp(active)
+            nlp = self._robust_nlp(active, self._out_of_lumen(theta, range(len(self.conditions))))
             theta_new, f_new, ok_new, it, status_new = nlp.solve(theta)
             iters += it
             errors_new = self.condition_errors(theta_new)
@@ -331,7 +399,7 @@ class InsertionFormulation(TwoStageFormulation):
                            "worst_mm": float(np.max(errors_new))})
             if self._value(errors_new) <= self._value(errors):  # never trade a better design away
                 theta, f, errors, ok, status = theta_new, f_new, errors_new, ok_new, status_new
-        info = {"passes": passes, "condition_errors_mm": [float(e) for e in errors],
+        info = {**(result.info or {}), "passes": passes, "condition_errors_mm": [float(e) for e in errors],
                 "active": [self.conditions[i].label for i in active]}
         return self._result(theta, f, ok, iters, status, info)
 

@@ -80,7 +80,8 @@ def _shape_key(problem) -> tuple:
             problem.max_field_change_T, arr(problem.path_joint_angles_rad), problem.design_steps,
             problem.increment_m, arr(problem.base_rotation), arr(problem.base_origin_m),
             problem.max_evaluations, repr(problem.robust and problem.robust.to_json()),
-            repr(sorted(problem.ipopt_options.items())))
+            repr(sorted(problem.ipopt_options.items())), repr(problem.environment.to_json()),
+            repr(problem.lumen and problem.lumen.to_json()))
 
 
 def design_conditions(problem) -> list:

@@ -105,11 +105,12 @@ class Retraction:
 
 def retract(design: ChainDesign, schedule, retraction_rows, segments_per_link: int = 10, path_points_m=None,
             perturbation_rad: float = 0.0, condition: RigCondition | None = None,
-            source: str = DESIGNED) -> Retraction:
+            source: str = DESIGNED, contact=None) -> Retraction:
     """Replay the insertion ``schedule``, then ``retraction_rows`` (field-first withdraw
     rows, :func:`reversed_schedule` or a designed one) on the same robot. The arguments
-    are those of :func:`~mcr_opt.simulate.replay.replay`."""
-    robot = Replayer(design, segments_per_link, 0.0, perturbation_rad, condition)
+    are those of :func:`~mcr_opt.simulate.replay.replay` (``contact``: the lumen, whose
+    clearance and wall force every frame of both then reports)."""
+    robot = Replayer(design, segments_per_link, 0.0, perturbation_rad, condition, contact)
     insertion = run_rows(robot, schedule, path_points_m)
     result = run_rows(robot, retraction_rows, path_points_m, withdraw=True)
     return Retraction(source, insertion, result, design.link_length_m,
