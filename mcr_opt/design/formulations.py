@@ -17,9 +17,11 @@ from .formulation import Formulation
 from .insertion import InsertionFormulation
 from .least_squares import LeastSquaresFormulation
 from .residual import ResidualFormulation
+from .transcription import TranscriptionFormulation
 
 FORMULATIONS: dict[str, type[Formulation]] = {
-    c.name: c for c in (InsertionFormulation, ResidualFormulation, LeastSquaresFormulation)}
+    c.name: c for c in (InsertionFormulation, ResidualFormulation, LeastSquaresFormulation,
+                        TranscriptionFormulation)}
 DEFAULT_FORMULATION = InsertionFormulation.name
 
 

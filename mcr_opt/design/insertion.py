@@ -72,6 +72,47 @@ def row_margin(problem) -> float:
     return MARGIN_FRACTION * zero_field
 
 
+def design_terms(problem, fields, profile, p, b, sym):
+    """What the insertion NLPs add to the path cost, for symbolic p and b (``sym`` makes
+    their symbols: ``ca.MX.sym`` or ``ca.SX.sym``): (f, constraints, gauge, gauge_start).
+
+    f: with a field per row, the smoothness term; the Tikhonov tie-break on b; the
+    penalty on |p_i| and the rotation gauge's tie-break (below). constraints: the field
+    change per row (linear, each limit once), as (expression, lower, upper). gauge: the
+    index into p of the gauge component (None without a gauge); gauge_start: the NLP
+    parameter its tie-break holds it near (0 x 1 without a gauge).
+    """
+    f = 0
+    if fields.n_vars and fields.free_per_row:
+        w = 1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)
+        f += 0.5 * ca.sumsqr(w * ca.mtimes(ca.DM(fields.change_matrix()[3:]), b))
+    # a tie-break toward weaker fields; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
+    f += 0.5 * TIKHONOV * ca.sumsqr(b)
+    # |p_i| is a gauge (the model normalises each link's direction). Fixed by a penalty,
+    # not by unit equalities: their multipliers would add an indefinite curvature
+    # (-2 lambda I) on p during the iterations, and cancel any tie-break on p.
+    unit = profile.unit_residuals(p)
+    if unit:
+        f += 0.5 * ca.sumsqr(ca.vertcat(*unit))
+    # a planar path's rotation gauge (all directions and fields turned together about
+    # the bending axis leave every planar equilibrium unchanged): a tie-break that is
+    # not invariant to it makes the minimiser isolated
+    # The tie-break holds that component near its value at the start (a parameter):
+    # pulling every start to one representative would turn whole designs through
+    # the replay's branches on the way.
+    gauge = RotationGauge.of(problem, profile, fields)
+    gauge = None if gauge is None else gauge.component
+    gauge_start = sym("gauge_start", 0 if gauge is None else 1)
+    if gauge is not None:
+        f += 0.5 * GAUGE_WEIGHT * (p[gauge] - gauge_start) ** 2
+    cons = []
+    if fields.n_vars:
+        dB = problem.max_field_change_T
+        C, c0 = fields.distinct_changes()  # each limit once (LICQ)
+        cons.append((ca.mtimes(ca.DM(C), b) + ca.DM(c0), -dB, dB))
+    return f, cons, gauge, gauge_start
+
+
 class _ModelFunction(ca.Callback):
     """theta -> stacked model outputs, with the model's exact Jacobian."""
 
@@ -188,32 +229,9 @@ class InsertionNLP:
             objective = objective or WorstCase()
             f, obj_cons, extra_vars = objective.epigraph(costs, lambda name, n: ca.MX.sym(name, n))
             cons += obj_cons
-        if fields.n_vars and fields.free_per_row:
-            w = 1.0 / (FIELD_STEP_MT_PER_MM * 1e-3)
-            f += 0.5 * ca.sumsqr(w * ca.mtimes(ca.DM(fields.change_matrix()[3:]), b))
-        # a tie-break toward weaker fields; 1e-3 of (b in coil-limit units)^2 is far below 1 mm^2
-        f += 0.5 * TIKHONOV * ca.sumsqr(b)
-        # |p_i| is a gauge (the model normalises each link's direction). Fixed by a penalty,
-        # not by unit equalities: their multipliers would add an indefinite curvature
-        # (-2 lambda I) on p during the iterations, and cancel any tie-break on p.
-        unit = profile.unit_residuals(p)
-        if unit:
-            f += 0.5 * ca.sumsqr(ca.vertcat(*unit))
-        # a planar path's rotation gauge (all directions and fields turned together about
-        # the bending axis leave every planar equilibrium unchanged): a tie-break that is
-        # not invariant to it makes the minimiser isolated
-        # The tie-break holds that component near its value at the start (a parameter):
-        # pulling every start to one representative would turn whole designs through
-        # the replay's branches on the way.
-        gauge = RotationGauge.of(problem, profile, fields)
-        self.gauge = None if gauge is None else gauge.component
-        gauge_start = ca.MX.sym("gauge_start", 0 if self.gauge is None else 1)
-        if self.gauge is not None:
-            f += 0.5 * GAUGE_WEIGHT * (p[self.gauge] - gauge_start) ** 2
-        if fields.n_vars:
-            dB = problem.max_field_change_T
-            C, c0 = fields.distinct_changes()  # each limit once (LICQ)
-            cons.append((ca.mtimes(ca.DM(C), b) + ca.DM(c0), -dB, dB))
+        terms, field_cons, self.gauge, gauge_start = design_terms(problem, fields, profile, p, b, ca.MX.sym)
+        f += terms
+        cons += field_cons
         x = ca.vertcat(theta, *[v for v, *_ in extra_vars])
         g = ca.vertcat(*[c for c, _, _ in cons])
         self.lbg = np.concatenate([np.broadcast_to(lo, (c.numel(),)) for c, lo, _ in cons])
