@@ -51,7 +51,7 @@ from .insertion_model import MM, InsertionModel
 from .residual import PIVOT_FLOOR
 from .solver_options import ipopt_options
 
-STRIDE = 1  # transcribe every row (the rig's 1 mm increment on the ducts)
+STRIDE = 5  # every 5th row (5 mm on the ducts) and the design-step rows; see docs/design.md
 # per-joint change allowed per row: about 1.7x the largest a continuation made on the
 # shipped duct designs (0.9 deg per row, 1.8 deg for a segment emerging)
 CONTINUITY_RAD_PER_ROW = np.radians(1.5)

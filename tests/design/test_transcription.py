@@ -41,12 +41,12 @@ def test_equalities_vanish_at_the_replays_rows(problem):
     n_eq = sum(60 * r - 10 for r in nlp.rows)
     assert np.max(np.abs(g[:n_eq])) < 1e-8
     # the pivots' sign against numpy's eigenvalues of the replay's Hessian (independent)
-    for r, o_q, o_lift in nlp.layout:
-        frame = ev.replay.frames[r - 1]
-        assert np.all(x[o_lift:o_lift + 3 * r] >= 0.01) == (frame.min_hessian_eig > nlp.margin)
+    for r, off in nlp.layout:
+        pivots = np.concatenate([x[off + 60 * i + 15:off + 60 * i + 18] for i in range(r)])
+        assert np.all(pivots > 0.01) == (ev.replay.frames[r - 1].min_hessian_eig > nlp.margin)
     # a perturbed row is not an equilibrium
     x_bad = x.copy()
-    x_bad[nlp.layout[-1][1]] += 0.05
+    x_bad[nlp.layout[-1][1]] += 0.05  # the last row's first joint
     assert np.max(np.abs(nlp_constraints(nlp, x_bad, theta)[:n_eq])) > 1e-3
 
 
