@@ -24,7 +24,8 @@ simultaneously instead of through the replay callback:
                  points between them), over the transcribed rows, plus its tie-breaks
                  (:func:`.insertion.design_terms`).
 
-Rows: every ``stride``-th row and every design-step row (``stride = 1``: all rows). The
+Rows: every ``stride``-th row (:data:`STRIDE`, 5: every 2nd row did not converge within
+the budget on the bile duct, docs/design.md) and every design-step row. The
 start is the replay of stage 1's design, so the initial guess is a continuation
 solution. Every residual involves one segment and its neighbours, so the Jacobian and
 the exact Hessian of the Lagrangian (CasADi's AD) are banded within a row plus theta's
@@ -55,8 +56,7 @@ STRIDE = 5  # every 5th row (5 mm on the ducts) and the design-step rows; see do
 # per-joint change allowed per row: about 1.7x the largest a continuation made on the
 # shipped duct designs (0.9 deg per row, 1.8 deg for a segment emerging)
 CONTINUITY_RAD_PER_ROW = np.radians(1.5)
-TRANSCRIPTION_IPOPT = {**INSERTION_IPOPT, "max_iter": 200}
-DEFAULT_BUDGET = 200  # IPOPT iterations per start
+DEFAULT_BUDGET = 200  # IPOPT iterations per start (the stopping rules are insertion's)
 # unknowns (and equalities) per segment of a row: q 3, frames 9, distal moments 3 and the
 # lifted pivot recursion 45 (less 10 per row: no state after the last joint)
 ROW_SIZE = SEGMENT_SIZE = 60
@@ -106,7 +106,7 @@ class TranscriptionNLP:
             self.layout.append((r, offset))
             offset += ROW_SIZE * r - 10
         self.n_x = offset
-        ours = {**TRANSCRIPTION_IPOPT, "max_iter": max_iter or TRANSCRIPTION_IPOPT["max_iter"]}
+        ours = {**INSERTION_IPOPT, "max_iter": max_iter or DEFAULT_BUDGET}
         options = ipopt_options(problem, **ours)
         self.solver = nlp_cache.cached_function(
             {"kind": "transcription_nlp", "source": _source_digest(), "robot": robot, "profile": problem.profile,
