@@ -44,6 +44,7 @@ class Formulation(ABC):
     default_starts: int = 8
     default_budget: int = 0  # [solver] max_evaluations when unset: iterations or evaluations per start
     field_parametrizations: tuple[str, ...] | None = None  # the ones it can design (None: every selectable one)
+    models_gravity = True  # its model includes an [environment]'s weight (docs/conventions.md, "Gravity")
 
     def __init__(self, problem):
         self.problem = problem
