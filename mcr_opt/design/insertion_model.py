@@ -161,12 +161,7 @@ class InsertionModel:
         u, du_dp = self.profile.unit_directions(p)
         result = replay(chain_design(pr, u), self.fields.schedule(b), self.S, self.path_world, condition=cond)
         frames = result.frames
-        res = np.zeros(self.n_res)
-        i = 0
-        for frame, targets in zip(frames, self.targets):
-            for col, world, w in targets:
-                res[i:i + 3] = w * (frame.points_m[col] - world) / MM
-                i += 3
+        res = path_residuals(frames, self.targets, self.n_res)
         eig = np.array([f.min_hessian_eig for f in frames])
         deltas = {r: frames[r - 1].joint_angles_rad - _emerged(frames[r - 2].joint_angles_rad, r)
                   for r in range(2, self.rows + 1)}
@@ -277,6 +272,18 @@ def _weighted_point_gradient(axes, points, g, dq) -> np.ndarray:
     origins = points[seg - 1]
     coef = np.einsum("ej,ej->e", axes, pg_d) - np.einsum("ej,ej->e", model._cross(axes, origins), gg_d)
     return coef @ dq
+
+
+def path_residuals(frames, targets, n_res: int) -> np.ndarray:
+    """The weighted point residuals [mm] of replayed ``frames`` against their ``targets``
+    (per frame: (point column, world point, weight)), stacked frame by frame."""
+    res = np.zeros(n_res)
+    i = 0
+    for frame, row_targets in zip(frames, targets):
+        for col, world, w in row_targets:
+            res[i:i + 3] = w * (frame.points_m[col] - world) / MM
+            i += 3
+    return res
 
 
 def _gradient_sensitivity(axes, rots, M, B, dm_dtheta, dB_dtheta) -> np.ndarray:

@@ -41,7 +41,7 @@ from ..solution import retraction_document
 from .chain import chain_design
 from .eigen import eigen_directional
 from .insertion import INSERTION_IPOPT, JUMP_LIMIT_RAD, TIKHONOV, _ModelFunction, row_margin
-from .insertion_model import _gradient_sensitivity, _point_sensitivity
+from .insertion_model import _gradient_sensitivity, _point_sensitivity, path_residuals
 from .paths import path_points_base, path_points_world, polyline_point
 from .solver_options import ipopt_options
 
@@ -142,12 +142,7 @@ class RetractionModel:
         if len(self._cache) > 4:
             self._cache.clear()
         frames = self.replay(b).result.frames
-        res = np.zeros(self.n_res)
-        i = 0
-        for frame, targets in zip(frames, self.targets):
-            for col, world, w in targets:
-                res[i:i + 3] = w * (frame.points_m[col] - world) / MM
-                i += 3
+        res = path_residuals(frames, self.targets, self.n_res)
         eig = np.array([frames[k].min_hessian_eig for k in self.eig_rows])
         q_before = [self.start[0]] + [f.joint_angles_rad for f in frames[:-1]]
         jump = np.array([np.mean((frames[k].joint_angles_rad[sl] - q_before[k][1:][sl]) ** 2)
