@@ -13,7 +13,7 @@ The objective is the paper's Eq. 2 residual of ``problems/bile_duct.toml``
   clock starts before ``ResidualNLP(problem)``, so the build or the load is counted.
   ``--ipopt-repeat`` such pairs (default 5); the run with the median time to its first
   start's end is the one reported.
-- GA (pymoo 0.6): the same expression rebuilt here from ``mcr_opt.model.chain_functions``
+- GA (pymoo 0.6): the same expression rebuilt here from ``mcr_opt.model_symbolic.chain_functions``
   (checked against IPOPT's objective at IPOPT's optimum), each direction parametrised by
   spherical angles so the GA is bounded but unconstrained, evaluated a whole population
   at a time through ``Function.map``. Settings as MATLAB ``ga``'s defaults where pymoo

@@ -36,7 +36,7 @@ UNSEEN = ROOT / "problems" / "unseen"
 
 def every_row_error_mm(simulation: dict, link_points_m, link_length_m: float) -> tuple[float, float]:
     """(mean over rows, worst row) of the follow-the-leader error [mm] (module docstring)."""
-    from mcr_opt.design.paths import polyline_point
+    from mcr_opt.model import polyline_point
 
     path = np.asarray(link_points_m)
     seg = link_length_m / simulation["segments_per_link"]

@@ -30,18 +30,6 @@ from functools import lru_cache
 
 import numpy as np
 
-# What moved to model_symbolic is still reachable as model.<name>, imported on first use
-# (older callers and scripts keep working; importing this module stays CasADi-free).
-_SYMBOLIC = ("chain_functions", "symbolic_chain", "_ca_rot")
-
-
-def __getattr__(name):
-    if name in _SYMBOLIC:
-        from . import model_symbolic
-
-        return getattr(model_symbolic, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
 
 def rot(axis: int, angle: float) -> np.ndarray:
     """Elementary rotation about body axis 0 (x), 1 (y) or 2 (z)."""
@@ -112,6 +100,13 @@ def points_from_rotations(rots: np.ndarray, lengths) -> np.ndarray:
     pts = np.zeros((len(rots) + 1, 3))
     np.cumsum(rots[:, :, 2] * lengths[:, None], axis=0, out=pts[1:])
     return pts
+
+
+def polyline_point(points: np.ndarray, link_length: float, arc: float) -> np.ndarray:
+    """The point at arc length ``arc`` along the polyline through equally spaced points."""
+    i = min(int(arc // link_length), len(points) - 2)
+    frac = (arc - i * link_length) / link_length
+    return points[i] + frac * (points[i + 1] - points[i])
 
 
 def elementary_frames(q: np.ndarray):

@@ -16,14 +16,14 @@ VERSION = 1
 
 
 def build_solution(problem, best, results, solve_time_s: float, steps: list, path_points_world,
-                   extra: dict | None = None) -> dict:
+                   extra: dict | None = None, replay=None) -> dict:
     """The solution document for the chosen start ``best`` (a multistart.StartResult);
-    ``path_points_world`` (N+1, 3) are the desired path's link points, world frame."""
+    ``path_points_world`` (N+1, 3) are the desired path's link points, world frame;
+    ``replay``: the replay whose metrics it reports (default the start's own; with a
+    lumen, the replay in it, as `simulate` replays the file)."""
     robot = problem.robot
-    replay = best.replay
+    replay = replay or best.replay
     lumen = getattr(problem, "lumen", None)
-    if lumen is not None:  # the metrics of the replay in the lumen, as `simulate` replays it
-        replay = lumen_replay(problem, best.directions, best.schedule, path_points_world)
     sol = {
         "format": FORMAT, "version": VERSION,
         "problem": problem.name,
@@ -68,18 +68,6 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
     if extra:
         sol.update(extra)
     return sol
-
-
-def lumen_replay(problem, directions, schedule, path_points_world, condition=None, segments_per_link: int = 10):
-    """The replay of a design in its problem's lumen, with the wall (docs/replay.md)."""
-    from .design.chain import chain_design
-    from .simulate.contact import lumen_contact
-    from .simulate.replay import replay
-
-    chain = chain_design(problem, directions)
-    contact = lumen_contact(problem.lumen, path_points_world, problem.robot.diameter_m,
-                            chain.k_bar * chain.link_length_m)
-    return replay(chain, schedule, segments_per_link, path_points_world, condition=condition, contact=contact)
 
 
 @dataclass(frozen=True)

@@ -328,10 +328,8 @@ def test_numpy_model_imports_without_casadi():
     import sys
 
     code = ("import sys, mcr_opt.model as m; m.energy_derivatives([[0.1, 0.2, 0.3]], [1, 1, 1], [0, 0, 1], [0, 0, 1]); "
-            "assert 'casadi' not in sys.modules, 'casadi imported'; "
-            "m.chain_functions; assert 'casadi' in sys.modules")  # the old name still reaches it, on demand
+            "assert 'casadi' not in sys.modules, 'casadi imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
-    assert model.chain_functions is model_symbolic.chain_functions
 
 
 @pytest.mark.parametrize("n,seed", [(1, 3), (7, 4)])

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..simulate.replay import ChainDesign
+from ..simulate.contact import lumen_contact
+from ..simulate.replay import ChainDesign, replay
 
 
 def chain_design(problem, directions, robot=None) -> ChainDesign:
@@ -17,3 +18,11 @@ def chain_design(problem, directions, robot=None) -> ChainDesign:
     return ChainDesign(robot.link_length_m, robot.joint_stiffness_table,
                        robot.link_moment_Am2 * np.asarray(directions, dtype=float).reshape(-1, 3),
                        problem.base_rotation, problem.base_origin_m, weight)
+
+
+def lumen_replay(problem, directions, schedule, path_points_world, condition=None, segments_per_link: int = 10):
+    """The replay of a design in its problem's lumen, with the wall (docs/replay.md)."""
+    chain = chain_design(problem, directions)
+    contact = lumen_contact(problem.lumen, path_points_world, problem.robot.diameter_m,
+                            chain.k_bar * chain.link_length_m)
+    return replay(chain, schedule, segments_per_link, path_points_world, condition=condition, contact=contact)

@@ -63,7 +63,7 @@ def run(args) -> int:
     folder = OutputFolder(out, owned=OUTPUT_FILES)
 
     from . import figures
-    from .chain import chain_design
+    from .chain import chain_design, lumen_replay
     from .multistart import Stopped, multistart
     from .paths import path_points_world
     from .report import design_object, design_steps, ramp_comparison, ramp_table, table
@@ -95,7 +95,10 @@ def run(args) -> int:
 
         extra["retraction"] = design_retraction(problem, best.directions, best.schedule)
         text += "\n" + retraction_table(extra["retraction"])
-    solution = build_solution(problem, best, results, seconds, steps, path_points_world(problem), extra)
+    # with a lumen, the metrics of the replay in it (with its wall), as `simulate` replays the file
+    in_lumen = (lumen_replay(problem, best.directions, best.schedule, path_points_world(problem))
+                if problem.lumen is not None else None)
+    solution = build_solution(problem, best, results, seconds, steps, path_points_world(problem), extra, in_lumen)
     # every file goes into a hidden staging folder that replaces OUTDIR only when all are
     # written: a failure (or a kill) part-way leaves the previous solution intact
     with folder.staging() as tmp:

@@ -9,15 +9,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..fileio import atomic_savefig  # noqa: E402
+from ..simulate.figure import plane_axes  # noqa: E402
 from ..simulate.replay import whole_link_frames  # noqa: E402
-
-
-def _plane_axes(points: np.ndarray) -> tuple[int, int, str, str]:
-    """The two world axes with the most spread (planar paths live in x-z)."""
-    spread = np.ptp(points, axis=0)
-    a, b = sorted(np.argsort(spread)[-2:])
-    names = "xyz"
-    return a, b, f"{names[a]} [mm]", f"{names[b]} [mm]"
 
 
 def shapes_figure(path_points_m, replay, link_length_m, n_links, out_path, title=""):
@@ -26,7 +19,7 @@ def shapes_figure(path_points_m, replay, link_length_m, n_links, out_path, title
     steps = sorted(frames)
     P = 1e3 * np.asarray(path_points_m)
     allpts = np.vstack([P] + [1e3 * frames[t].points_m for t in steps])
-    a, b, la, lb = _plane_axes(allpts)
+    a, b, la, lb = plane_axes(allpts)
     fig, axes = plt.subplots(1, len(steps), figsize=(2.6 * len(steps), 3.2), sharex=True, sharey=True,
                              squeeze=False)
     S = replay.segments_per_link

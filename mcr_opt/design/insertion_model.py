@@ -50,7 +50,8 @@ from ..rig_errors import NOMINAL, base_pose_matrix
 from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
 from .eigen import eigen_directional
-from .paths import path_points_base, path_points_world, polyline_point
+from ..model import polyline_point
+from .paths import path_points_base, path_points_world
 
 MM = 1e-3
 CLEAR_TAU_MM = 0.02  # the clearance soft minimum's temperature: at most tau ln(n) (0.08 mm at 50) below the minimum

@@ -1,4 +1,4 @@
-"""The desired path: link points of the planned chain and its arc-length polyline."""
+"""The desired path: link points of the planned chain (its arc-length polyline: :func:`mcr_opt.model.polyline_point`)."""
 
 from __future__ import annotations
 
@@ -15,10 +15,3 @@ def path_points_base(problem: Problem) -> np.ndarray:
 
 def path_points_world(problem: Problem) -> np.ndarray:
     return problem.base_origin_m + path_points_base(problem) @ problem.base_rotation.T
-
-
-def polyline_point(points: np.ndarray, link_length: float, arc: float) -> np.ndarray:
-    """The point at arc length ``arc`` along the polyline through equally spaced points."""
-    i = min(int(arc // link_length), len(points) - 2)
-    frac = (arc - i * link_length) / link_length
-    return points[i] + frac * (points[i + 1] - points[i])

@@ -42,7 +42,8 @@ from .chain import chain_design
 from .eigen import eigen_directional
 from .insertion import INSERTION_IPOPT, JUMP_LIMIT_RAD, TIKHONOV, _ModelFunction, row_margin
 from .insertion_model import _gradient_sensitivity, _point_sensitivity, path_residuals
-from .paths import path_points_base, path_points_world, polyline_point
+from ..model import polyline_point
+from .paths import path_points_base, path_points_world
 from .solver_options import ipopt_options
 
 MM = 1e-3

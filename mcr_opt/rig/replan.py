@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import model
-from ..design.paths import polyline_point
+from ..model import polyline_point
 from ..simulate.lapack import min_eigenvalue
 from ..simulate.replay import equilibrium
 

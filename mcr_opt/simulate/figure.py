@@ -13,9 +13,16 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..design.figures import _plane_axes  # noqa: E402
 from ..fileio import atomic_savefig  # noqa: E402
 from .replay import whole_link_frames  # noqa: E402
+
+
+def plane_axes(points: np.ndarray) -> tuple[int, int, str, str]:
+    """The two world axes with the most spread (planar paths live in x-z)."""
+    spread = np.ptp(points, axis=0)
+    a, b = sorted(np.argsort(spread)[-2:])
+    names = "xyz"
+    return a, b, f"{names[a]} [mm]", f"{names[b]} [mm]"
 
 
 def _wall_field(tube, a: int, b: int, lo, hi, n: int = 160):
@@ -35,7 +42,7 @@ def replay_figure(result, path_points_m, contact, link_length_m, n_links, out_pa
     if not steps or path_points_m is None:
         return
     P = 1e3 * np.asarray(path_points_m)
-    a, b, la, lb = _plane_axes(np.vstack([P] + [1e3 * frames[t].points_m for t in steps]))
+    a, b, la, lb = plane_axes(np.vstack([P] + [1e3 * frames[t].points_m for t in steps]))
     grid = None
     if contact is not None:
         every = np.vstack([P] + [1e3 * frames[t].points_m for t in steps])

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..design.paths import polyline_point
+from ..model import polyline_point
 from ..rig_errors import RigCondition
 from .replay import ChainDesign, ReplayResult, Replayer, run_rows
 
