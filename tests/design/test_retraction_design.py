@@ -72,7 +72,8 @@ def test_solve_retract_writes_the_retraction_that_simulate_replays(tmp_path, cap
     got, written = json.loads(sim.read_text())["metrics"], doc["retraction"]["metrics"]
     assert set(got) == set(written)
     for key, value in written.items():  # the same replay (eigenvalue searches started elsewhere)
-        assert got[key] == (value if isinstance(value, bool) else pytest.approx(value, rel=1e-9, abs=1e-12)), key
+        assert got[key] == (value if value is None or isinstance(value, (bool, dict))
+                            else pytest.approx(value, rel=1e-9, abs=1e-12)), key
 
 
 def test_fixed_field_writes_the_reversed_insertion(tmp_path):

@@ -232,7 +232,9 @@ def test_replay_structured_equals_dense(case, monkeypatch):
         assert a.min_hessian_eig == pytest.approx(b.min_hessian_eig, rel=2 * EIG_RTOL, abs=1e-12)
         assert (a.stable, a.converged) == (b.stable, b.converged)
     for key, value in slow.metrics().items():
-        assert fast.metrics()[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+        # exact for flags and absent values (None: no lumen), to round-off for numbers
+        expected = value if value is None or isinstance(value, (bool, dict)) else pytest.approx(value, rel=1e-9, abs=1e-12)
+        assert fast.metrics()[key] == expected, key
     if case == "buckling":
         assert min(f.min_hessian_eig for f in fast.frames) > 0 and fast.stable_throughout
         assert np.max(np.abs(fast.frames[-1].joint_angles_rad)) > 0.1  # it did buckle
