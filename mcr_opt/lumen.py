@@ -22,6 +22,7 @@ This module is numpy only; it knows no robot, replay or design (they call it).
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -215,17 +216,19 @@ def wall_for(lumen: Lumen, robot_diameter_m: float, robot_bending_EI: float) -> 
     return WALLS[lumen.wall](lumen, robot_diameter_m, robot_bending_EI)
 
 
-class WallLaw:
+class WallLaw(ABC):
     """A frictionless wall that pushes back on the robot's surface where it would cross:
-    force per unit length ``k_w * penetration``, normal to the path (docs/replay.md)."""
+    force per unit length ``k_w * penetration``, normal to the path (docs/replay.md).
+    A law is a subclass that names itself and gives its foundation modulus k_w."""
 
     name = ""
 
     def __init__(self, lumen: Lumen, robot_diameter_m: float, robot_bending_EI: float):
         self.stiffness_N_per_m2 = self.foundation_modulus(lumen, robot_diameter_m, robot_bending_EI)
 
+    @abstractmethod
     def foundation_modulus(self, lumen, robot_diameter_m, robot_bending_EI) -> float:
-        raise NotImplementedError
+        """k_w [N/m^2]: wall force per unit length of the robot per metre of penetration."""
 
 
 @register_wall

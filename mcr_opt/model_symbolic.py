@@ -280,17 +280,3 @@ def lifted_segment_residuals(q, R_prev, R, M, M_next, m_body, k, B, mu, d, c, P_
         P = nxt
     out[0] = ca.vertcat(*grad)
     return ca.vertcat(*out, *pivots)
-
-
-def lifted_chain_values(q, m_body):
-    """Numeric (R (9n), M (3n)): every segment's world rotation (column-major) and distal
-    moment sum at joint angles q (n, 3), the values of :func:`lifted_segment_residuals`'
-    frame unknowns where its kinematic residuals vanish."""
-    import numpy as np
-
-    from . import model
-
-    rots = model.chain_rotations(np.asarray(q, dtype=float).reshape(-1, 3))
-    m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body, dtype=float).reshape(-1, 3))
-    distal = np.cumsum(m_world[::-1], axis=0)[::-1]
-    return rots.transpose(0, 2, 1).reshape(-1), distal.reshape(-1)

@@ -104,32 +104,16 @@ class InsertionModel:
 
     def _targets(self, w_between):
         """Per row: (point index on the free chain, world target, weight)."""
-        pr, robot = self.problem, self.problem.robot
+        pr = self.problem
         P = path_points_base(pr)
-        l, seg = robot.link_length_m, robot.link_length_m / self.S
         design_rows = {t * self.S for t in pr.design_step_list}
         final_only = pr.design_steps == "final"
-        out = []
-        for r in range(1, self.rows + 1):
-            weight = 1.0 if r in design_rows else (0.0 if final_only else w_between)
-            row = []
-            if weight:
-                s_r = r * seg
-                arcs = [a for a in (s_r - j * l for j in range(int(np.floor(s_r / l + 1e-9)) + 1)) if a > 1e-12]
-                for a in arcs:
-                    world = pr.base_origin_m + pr.base_rotation @ polyline_point(P, l, a)
-                    row.append((int(round(a / seg)), world, np.sqrt(weight / len(arcs))))
-            out.append(row)
-        return out
+        return [row_targets(pr, P, r, self.S, 1.0 if r in design_rows else (0.0 if final_only else w_between))
+                for r in range(1, self.rows + 1)]
 
     def _link_slices(self, r: int) -> list[slice]:
         """Free-chain segment slices (base first) of each link that is out at row r."""
-        first = self.n_total - r  # robot segment index of the free chain's base segment
-        out = []
-        for link in range(first // self.S, self.problem.robot.n_links):
-            lo, hi = max(link * self.S, first), (link + 1) * self.S
-            out.append(slice(lo - first, hi - first))
-        return out
+        return link_slices(r, self.S, self.problem.robot.n_links)
 
     # ----------------------------------------------------------------- pieces of theta
     def split(self, theta):
@@ -273,6 +257,27 @@ def _weighted_point_gradient(axes, points, g, dq) -> np.ndarray:
     origins = points[seg - 1]
     coef = np.einsum("ej,ej->e", axes, pg_d) - np.einsum("ej,ej->e", model._cross(axes, origins), gg_d)
     return coef @ dq
+
+
+def row_targets(problem, path_base, n_free: int, S: int, weight: float) -> list:
+    """Follow-the-leader targets of a chain with ``n_free`` segments out: (free point
+    index, world target, weight) for the tip and every link length back from it, each on
+    the path (its base-frame link points ``path_base``) at the same arc length; the
+    weights share ``weight`` (none at weight 0)."""
+    if not weight or n_free == 0:
+        return []
+    l = problem.robot.link_length_m
+    seg = l / S
+    idx = list(range(n_free, 0, -S))
+    return [(i, problem.base_origin_m + problem.base_rotation @ polyline_point(path_base, l, i * seg),
+             np.sqrt(weight / len(idx))) for i in idx]
+
+
+def link_slices(n_free: int, S: int, n_links: int) -> list[slice]:
+    """Free-chain segment slices (base first) of each link that is out, with ``n_free``
+    segments of ``n_links`` links of S segments out."""
+    first = n_links * S - n_free  # robot segment index of the free chain's base segment
+    return [slice(max(link * S, first) - first, (link + 1) * S - first) for link in range(first // S, n_links)]
 
 
 def path_residuals(frames, targets, n_res: int) -> np.ndarray:

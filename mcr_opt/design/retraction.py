@@ -41,8 +41,7 @@ from ..solution import retraction_document
 from .chain import chain_design
 from .eigen import eigen_directional
 from .insertion import INSERTION_IPOPT, JUMP_LIMIT_RAD, TIKHONOV, _ModelFunction, row_margin
-from .insertion_model import _gradient_sensitivity, _point_sensitivity, path_residuals
-from ..model import polyline_point
+from .insertion_model import _gradient_sensitivity, _point_sensitivity, link_slices, path_residuals, row_targets
 from .paths import path_points_base, path_points_world
 from .solver_options import ipopt_options
 
@@ -91,6 +90,7 @@ class RetractionModel:
         self.insertions_m = [n * seg for n in self.n_free]
         self.rows = len(self.n_free)
         self.n_theta = 3 * self.rows
+        self._path_base = path_points_base(problem)
         self.targets = [self._targets(n, w_between) for n in self.n_free]
         self.n_res = sum(3 * len(t) for t in self.targets)
         self.eig_rows = [k for k, n in enumerate(self.n_free) if n > 0]
@@ -99,22 +99,11 @@ class RetractionModel:
         self._cache: dict = {}
 
     def _targets(self, n: int, w_between: float):
-        """(free point index, world target, weight) of a row with n free segments: the tip
-        and every link length back from it, on the path at the same arc length."""
-        pr, l = self.problem, self.problem.robot.link_length_m
-        if n == 0:
-            return []
-        weight = 1.0 if n % self.S == 0 else w_between
-        P = path_points_base(pr)
-        idx = list(range(n, 0, -self.S))
-        seg = l / self.S
-        return [(i, pr.base_origin_m + pr.base_rotation @ polyline_point(P, l, i * seg),
-                 np.sqrt(weight / len(idx))) for i in idx]
+        """The follow-the-leader targets of a row with n free segments (weight 1 at whole links)."""
+        return row_targets(self.problem, self._path_base, n, self.S, 1.0 if n % self.S == 0 else w_between)
 
     def _link_slices(self, n: int) -> list[slice]:
-        first = self.n_total - n
-        return [slice(max(link * self.S, first) - first, (link + 1) * self.S - first)
-                for link in range(first // self.S, self.problem.robot.n_links)]
+        return link_slices(n, self.S, self.problem.robot.n_links)
 
     def schedule(self, b) -> list[tuple[float, np.ndarray]]:
         F = self.scale * np.asarray(b, dtype=float).reshape(self.rows, 3)

@@ -71,6 +71,17 @@ def _source_digest() -> str:
         magnetization.__name__, residual.__name__)))
 
 
+def _lifted_chain_values(q, m_body):
+    """Numeric (R (9n), M (3n)): every segment's world rotation (column-major) and distal
+    moment sum at joint angles q (n, 3), the values of
+    :func:`mcr_opt.model_symbolic.lifted_segment_residuals`' frame unknowns where its
+    kinematic residuals vanish."""
+    rots = model.chain_rotations(np.asarray(q, dtype=float).reshape(-1, 3))
+    m_world = np.einsum("nij,nj->ni", rots, np.asarray(m_body, dtype=float).reshape(-1, 3))
+    distal = np.cumsum(m_world[::-1], axis=0)[::-1]
+    return rots.transpose(0, 2, 1).reshape(-1), distal.reshape(-1)
+
+
 class TranscriptionNLP:
     """The simultaneous NLP, built (or loaded) once per problem shape; solved from many starts.
 
@@ -277,7 +288,7 @@ class TranscriptionNLP:
             a, bb = model.hessian_generators(q, k, m, B)[:2]
             D, Cm, P = model.ldl_recursion(a, bb, k, self.margin)
             packed = np.array([[Pe[i, j] for i, j in model_symbolic.PACKED] for Pe in P[1:]] + [[0.0] * 10])
-            R, M = model_symbolic.lifted_chain_values(q, m)
+            R, M = _lifted_chain_values(q, m)
             chunks = np.hstack([q, R.reshape(r, 9), M.reshape(r, 3), np.maximum(D, PIVOT_FLOOR).reshape(r, 3),
                                 Cm.reshape(r, 12), packed.reshape(r, 30)]).reshape(-1)
             x[off:off + ROW_SIZE * r - 10] = chunks[:-10]
