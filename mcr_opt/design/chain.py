@@ -23,6 +23,5 @@ def chain_design(problem, directions, robot=None) -> ChainDesign:
 def lumen_replay(problem, directions, schedule, path_points_world, condition=None, segments_per_link: int = 10):
     """The replay of a design in its problem's lumen, with the wall (docs/replay.md)."""
     chain = chain_design(problem, directions)
-    contact = lumen_contact(problem.lumen, path_points_world, problem.robot.diameter_m,
-                            chain.k_bar * chain.link_length_m)
+    contact = lumen_contact(problem.lumen, path_points_world, problem.robot.diameter_m, chain.bending_EI_Nm2)
     return replay(chain, schedule, segments_per_link, path_points_world, condition=condition, contact=contact)

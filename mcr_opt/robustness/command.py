@@ -131,7 +131,7 @@ def run(args) -> int:
     if sol.lumen is not None:  # the clearance beside the error, in the solution's lumen (with its wall)
         from ..simulate.contact import lumen_contact
 
-        contact = lumen_contact(sol.lumen, path, sol.diameter_m, design.k_bar * design.link_length_m)
+        contact = lumen_contact(sol.lumen, path, sol.diameter_m, design.bending_EI_Nm2)
     rb = evaluate(design, schedule, path, spec, draws=args.draws, seed=args.seed, imperfection_deg=imperfection,
                   declared=declared, spec_source=source, segments_per_link=args.segments_per_link,
                   workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(), contact=contact)

@@ -294,5 +294,5 @@ def _contact(args, sol, design):
     wall = args.wall or lumen.wall
     if wall != "none":
         lumen = replace(lumen, wall=wall)
-    return lumen_contact(lumen, sol.path_points_m, sol.diameter_m, design.k_bar * design.link_length_m,
+    return lumen_contact(lumen, sol.path_points_m, sol.diameter_m, design.bending_EI_Nm2,
                          wall=wall != "none")

@@ -193,6 +193,6 @@ class LumenContact:
 def lumen_contact(lumen, path_points_world, robot_diameter_m: float, bending_EI: float,
                   wall: bool = True) -> LumenContact:
     """The :class:`LumenContact` of a :class:`mcr_opt.lumen.Lumen` around this path;
-    ``bending_EI`` [N m^2] the robot's (mean bending joint stiffness times link length)."""
+    ``bending_EI`` [N m^2] the robot's (:attr:`~mcr_opt.simulate.replay.ChainDesign.bending_EI_Nm2`)."""
     k_w = wall_for(lumen, robot_diameter_m, bending_EI).stiffness_N_per_m2 if wall else None
     return LumenContact(lumen.tube(path_points_world), 0.5 * robot_diameter_m, k_w)

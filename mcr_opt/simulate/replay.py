@@ -71,6 +71,11 @@ class ChainDesign:
         """Mean bending joint stiffness of the design links (the eigenvalue scale)."""
         return float(np.mean(self.joint_stiffness[:, :2]))
 
+    @property
+    def bending_EI_Nm2(self) -> float:
+        """The links' mean bending stiffness E I [N m^2] (k_bar times the link length)."""
+        return self.k_bar * self.link_length_m
+
 
 def design_from_solution(sol):
     """``(ChainDesign, schedule, path_points_world)`` of a loaded solution file
