@@ -271,10 +271,13 @@ class PtyInstrument(threading.Thread):
                 ready, _, _ = select.select([self._master], [], [], 0.005)
                 if not ready:
                     continue
+                # busy before the bytes leave the terminal: idle() must never see them
+                # neither waiting nor in hand (a move would then outrun a current)
+                self._busy = True
                 data = os.read(self._master, 4096)
             except OSError:
+                self._busy = False
                 return  # closed under us
-            self._busy = True
             try:
                 buf += data
                 while self._eol in buf:
