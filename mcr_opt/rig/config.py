@@ -10,7 +10,7 @@ are in docs/rig.md too.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +26,15 @@ from .coil import CoilModel, read_coil_file, read_coil_table
 from .drive import PolarityRelay
 from .protocols import Inserter, Supply, Tracker, format_current, protocol_class
 from .readings import TrackerPolicy, read_tracker_policy
-from .slew import Electrics, check_schedule_slew, read_electrics
-from .teslameter import Teslameter
+from .slew import Electrics, plan_row_times, read_electrics
+from .teslameter import Teslameter, check_every_axis_seen
 
 AXES = ("x", "y", "z")
 # A nanotesla of slack, so that a field written exactly at the limit (0.03 T against
 # 30 mT) is not refused for its last floating-point bit.
 _FIELD_SLACK_mT = 1e-6
+# A polarity relay's switching time when [polarity.x] switch_time_s does not say.
+DEFAULT_RELAY_TIME_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,8 @@ class TeslameterConfig:
     device: DeviceConfig
     position_mm: tuple[float, float, float]  # where the probe sits, coil frame
     tolerance_mT: float  # a larger difference from the coil model, two rows in a row, stops the run
+    probe_axes: np.ndarray = field(default_factory=lambda: np.eye(3))  # rows: the probe's x, y, z in the coil frame
+    field_model: CoilModel | None = None  # [teslameter] field_map: the coil's field at the probe (None: [coil]'s)
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,8 @@ class RigConfig:
     polarity: tuple = (None, None, None)  # [polarity.x]...: the relay of each unipolar axis
     teslameter: TeslameterConfig | None = None
     visa_backend: str = "@py"  # [visa] backend: pyvisa-py, or "FILE.yaml@sim"
+    allow_dwell: bool = False  # [timing] allow_dwell: hold a row longer where its change needs it
+    inserter_readback: bool = True  # [inserter] position_readback: the position read before each row
 
     @property
     def devices(self) -> tuple[DeviceConfig, ...]:
@@ -100,6 +106,15 @@ class Row:
     currents_A: tuple[float, float, float]
     steps: int
     key: str = ""  # the solution key it was read from, e.g. "schedule[3]", for messages
+    start_s: float | None = None  # when it goes out, from the first row (None: index / rate_hz)
+    duration_s: float | None = None  # how long it holds (None: one period); longer where a dwell was added
+    dwell_s: float = 0.0  # the time added beyond one period (docs/rig.md, feasibility)
+
+    def start(self, rate_hz: float) -> float:
+        return self.index / rate_hz if self.start_s is None else self.start_s
+
+    def duration(self, rate_hz: float) -> float:
+        return 1.0 / rate_hz if self.duration_s is None else self.duration_s
 
 
 def _per_axis(sec: Section, name: str, default) -> np.ndarray:
@@ -197,7 +212,7 @@ def read_rig(path) -> RigConfig:
     sup_sec.finish()
 
     pol_sec = top.sub("polarity")
-    polarity = []
+    polarity, relay_times = [], [0.0, 0.0, 0.0]
     for axis, dev in zip(AXES, supplies):
         if dev.protocol.bipolar:
             if pol_sec.has(axis):
@@ -209,12 +224,16 @@ def read_rig(path) -> RigConfig:
                                 "its sign comes from a polarity relay")
         p = pol_sec.sub(axis)
         polarity.append(_device(p, f"polarity.{axis}", PolarityRelay, "relay-v1", 9600))
+        relay_times[AXES.index(axis)] = p.number("switch_time_s", DEFAULT_RELAY_TIME_S, min=0, max=10)
         p.finish()
     pol_sec.finish()
+    if electrics is not None:
+        electrics = electrics.resolved([d.protocol.bipolar for d in supplies], relay_times, max_current)
 
     ins = top.sub("inserter", required=True)
     inserter = _device(ins, "inserter", Inserter, "ustepper-gcode", 115200)
     steps_per_mm = ins.number("steps_per_mm", required=True, min=0, min_exclusive=True)
+    inserter_readback = ins.boolean("position_readback", True)
     max_inc = ins.raw("max_increment_mm", default=None)
     if max_inc is not None:
         max_inc = check_number(max_inc, path, ins.key("max_increment_mm"), min=0, min_exclusive=True)
@@ -223,6 +242,7 @@ def read_rig(path) -> RigConfig:
     timing = top.sub("timing")
     rate_hz = timing.number("rate_hz", 2.0, min=0, min_exclusive=True, max=1000)
     timeout = timing.number("reply_timeout_s", 1.0, min=0, min_exclusive=True, max=60)
+    allow_dwell = timing.boolean("allow_dwell", False)
     timing.finish()
 
     tracker, tracker_policy = None, TrackerPolicy()
@@ -252,7 +272,14 @@ def read_rig(path) -> RigConfig:
             check(dev.options, path, ts.key("").rstrip("."))
         position = tuple(ts.array("position_mm", (3,), required=True).tolist())
         tolerance = ts.number("tolerance_mT", required=True, min=0, min_exclusive=True)
-        teslameter = TeslameterConfig(dev, position, tolerance)
+        axes = ts.array("probe_axes", (3, 3), default=np.eye(3).tolist())
+        if not (np.allclose(axes @ axes.T, np.eye(3), atol=1e-3) and np.linalg.det(axes) > 0):
+            raise ts.error("probe_axes", "must be a rotation: rows the probe's x, y, z as orthonormal unit vectors "
+                                         "in the coil frame, right-handed (to 1e-3)")
+        field_model = read_coil_file(path.parent / ts.string("field_map")) if ts.has("field_map") else None
+        check_every_axis_seen(field_model or coil, axes, dev.protocol.measured_axes(dev.options), path,
+                              ts.key("probe_axes"))
+        teslameter = TeslameterConfig(dev, position, tolerance, axes, field_model)
         ts.finish()
 
     visa = top.sub("visa")
@@ -276,7 +303,8 @@ def read_rig(path) -> RigConfig:
                      tracker=tracker, max_correction_step_mT=max_step, correction_deadline=deadline,
                      electrics=electrics, current_range_A=np.array(ranges, dtype=float),
                      polarity=tuple(polarity), teslameter=teslameter, visa_backend=backend,
-                     tracker_policy=tracker_policy)
+                     tracker_policy=tracker_policy, allow_dwell=allow_dwell,
+                     inserter_readback=inserter_readback)
 
 
 def check_currents(currents, rig: RigConfig) -> str | None:
@@ -303,7 +331,9 @@ def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple
     an insertion that goes backwards; an increment beyond the problem's increment (or
     the rig's ``max_increment_mm``); a field or current beyond the coil limits (and the
     supplies' per-sign limits); with ``[coil.electrics]``, a current change beyond the
-    slew bound (:func:`mcr_opt.rig.slew.check_schedule_slew`).
+    feasibility of every row with the supplies' real behaviour (rise, L/R decay, relay
+    switches; :func:`mcr_opt.rig.slew.plan_row_times`), a row that needs more than its
+    period refused, or held longer with ``[timing] allow_dwell``.
     Steps are rounded on the cumulative insertion, so that rounding never accumulates
     (per row this is ``round(steps_per_mm * increment_mm)`` whenever that is whole).
 
@@ -320,9 +350,13 @@ def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple
                              "(docs/rig.md, Retraction)")
         rows += _checked_rows(sched.retraction, "retraction.schedule", file, rig, sched.increment_m,
                               after=rows[-1])
-    rows = tuple(rows)
     if rig.electrics is not None:
-        check_schedule_slew(rows, rig.electrics, rig.rate_hz, file, rig.file)
+        relays = [dev is not None for dev in rig.polarity]
+        timing = plan_row_times(rows, rig.electrics, rig.rate_hz, relays, rig.allow_dwell, file, rig.file)
+        period = 1.0 / rig.rate_hz
+        rows = [replace(r, start_s=t, duration_s=d, dwell_s=max(0.0, d - period))
+                for r, t, d in zip(rows, timing.start_s, timing.duration_s)]
+    rows = tuple(rows)
     return rows
 
 

@@ -11,11 +11,17 @@ Without ``[coil.electrics]`` this is the generic stream of docs/rig.md unchanged
   after one whole period, which the slew check guarantees is enough) and compared with
   what was sent; off by more than ``tolerance_A`` in two rows in a row is a fault; the
   teslameter, if any, compared with the coil model at the read-back currents;
-- each row: every step checked against the slew bound once more (the last guard
-  before the wire); a unipolar axis whose sign changes is zeroed, read back until below
-  1 % of its rating, its relay switched and confirmed (``POL?``), then set;
-- the way out: a ramp to zero within the slew bound, a read-back wait until every axis is
-  below 1 % of its rating (bounded), then output off; each command in its own try.
+- each row: every change checked once more against the time the row has (the last
+  guard before the wire: :meth:`~mcr_opt.rig.slew.Electrics.change_time_s`, the supply's
+  real behaviour); a unipolar axis whose sign changes is zeroed and held at zero for
+  5 L/R (its supply's shunt may not see the coil's freewheeling current, so a read-back
+  of zero proves nothing alone), read back below 1 % of its rating and, with a
+  teslameter, seen at zero by it; then its relay switched, given its switching time,
+  confirmed (``POL?``), and set;
+- the way out: a ramp to zero within the slew bound on a supply that sinks, zero at once
+  on one that cannot (the coil decays by itself), a read-back wait until every axis is
+  below 1 % of its rating (bounded), 5 L/R at zero on an axis that cannot sink, then
+  output off; each command in its own try.
 """
 
 from __future__ import annotations
@@ -24,7 +30,8 @@ from abc import abstractmethod
 
 import numpy as np
 
-from .protocols import Instrument, add_kind, format_current
+from .protocols import Instrument, add_kind
+from .slew import RELAY_WAIT_TAU, first_signs, sent_sign
 from .transport import BadReply, RigFault
 
 AXES = ("x", "y", "z")
@@ -65,11 +72,10 @@ def attempt(calls, arguments) -> str:
     return "; ".join(errors) or "ok"
 
 
-def _sign(amps: float, current: str) -> str:
-    """The polarity a current needs, as it will be sent (a current that goes out as
-    0.0000 keeps the present one: no relay switches for a rounding residue)."""
-    sent = float(format_current(amps))
-    return current if sent == 0 else ("+" if sent > 0 else "-")
+_sign = sent_sign
+# Slack of the runtime feasibility check over the planned one (the row's commands take
+# a few milliseconds; the plan already counts the relay's round trips).
+_BUDGET_SLACK_S = 1e-3
 
 
 class CoilDrive:
@@ -87,6 +93,7 @@ class CoilDrive:
         self.field_check = None
         self.started = False
         self._off_rows = np.zeros(3, dtype=int)
+        self._zero_at: list = [None, None, None]  # clock() when each axis's setpoint went to zero
         self.period = 1.0 / rig.rate_hz
         tol = rig.readback_tolerance_A
         self.tolerance_A = (np.asarray(rig.max_current_A) * READBACK_FRACTION if tol is None
@@ -111,17 +118,28 @@ class CoilDrive:
             links[t.device.name] = link_factory(t.device)
             meter = t.device.protocol(links[t.device.name], t.device.options)
             idn[t.device.name] = meter.start()
-            self.field_check = FieldCheck(meter, self.rig.coil, t.tolerance_mT, t.position_mm)
+            self.field_check = FieldCheck(meter, t.field_model or self.rig.coil, t.tolerance_mT, t.position_mm,
+                                          probe_axes=t.probe_axes)
         return idn
 
-    def start(self) -> None:
-        """Configure (with electrics), zero and switch on every supply."""
+    def start(self, rows=()) -> dict:
+        """Configure (with electrics), zero and switch on every supply; then set each
+        polarity relay to the sign of its axis's first non-zero current in ``rows`` (at
+        zero setpoint, after 5 L/R: the coil's current before the start is unknown), so
+        that no row switches a relay the schedule check did not count."""
         for k, supply in enumerate(self.supplies):
             if self.electrics is not None:
                 supply.configure(float(self.electrics.compliance_V[k]))
             supply.zero()
+            self._zero_at[k] = self.clock()
             supply.output(True)
         self.started = True
+        want = first_signs(rows) if rows else ("+", "+", "+")
+        flips = [k for k in self.relays if self.polarity[k] != want[k]]
+        if not flips:
+            return {}
+        return {"polarity": self._switch(flips, {k: 1.0 if want[k] == "+" else -1.0 for k in flips},
+                                         self.clock() + self._zero_wait_s(flips))}
 
     # ------------------------------------------------------------------ rows
     def before_row(self, index: int) -> dict:
@@ -142,26 +160,48 @@ class CoilDrive:
             entry.update(self.field_check.check(currents))
         return entry
 
-    def set(self, index: int, currents) -> dict:
-        """Send one row's currents (already checked against the limits)."""
+    def set(self, index: int, currents, budget_s: float | None = None) -> dict:
+        """Send one row's currents (already checked against the limits); ``budget_s``: the
+        time the row holds (default one period), in which every change must be reachable."""
         currents = np.asarray(currents, dtype=float)
         if self.electrics is None:
             for supply, amps in zip(self.supplies, currents):
                 supply.set_current(float(amps))
             self.sent = currents.copy()
             return {}
-        for k, axis in enumerate(AXES):
-            if not self.electrics.step_allowed(k, self.sent[k], currents[k], self.period):
-                raise RigFault(f"row {index}: refusing to send I_{axis} {self.sent[k]:.4f} -> {currents[k]:.4f} A: "
-                               f"beyond the slew bound {self.electrics.max_change_A(k, self.sent[k], currents[k], self.period):.4f} A")
-        entry = {}
+        budget = self.period if budget_s is None else float(budget_s)
+        now = self.clock()
         flips = [k for k in self.relays if _sign(currents[k], self.polarity[k]) != self.polarity[k]]
+        for k, axis in enumerate(AXES):
+            zero_for = now - self._zero_at[k] if self._zero_at[k] is not None else 0.0
+            need, how = self.electrics.change_time_s(k, self.sent[k], currents[k], flip=k in flips,
+                                                     zero_for_s=zero_for)
+            if need > budget + _BUDGET_SLACK_S:
+                raise RigFault(f"row {index}: refusing to send I_{axis} {self.sent[k]:.4f} -> {currents[k]:.4f} A: "
+                               f"it needs {need:.4g} s ({how}), the row holds {budget:.4g} s")
+        entry = {}
         if flips:
-            entry["polarity"] = self._switch(flips, currents)
+            entry["polarity"] = self._switch(flips, currents, now + self._zero_wait_s(flips))
         for k, supply in enumerate(self.supplies):
             self.sent[k] = currents[k]
             supply.set_current(abs(float(currents[k])) if k in self.relays else float(currents[k]))
+            self._note_zero(k)
         return entry
+
+    def _note_zero(self, k: int) -> None:
+        """Keep when axis ``k``'s setpoint went to zero (None while it is not at zero)."""
+        if float(f"{self.sent[k]:.4f}") != 0:
+            self._zero_at[k] = None
+        elif self._zero_at[k] is None:
+            self._zero_at[k] = self.clock()
+
+    def _zero_wait_s(self, axes) -> float:
+        """How long from now until every axis in ``axes`` has been at zero setpoint for 5 L/R."""
+        now, wait = self.clock(), 0.0
+        for k in axes:
+            since = self._zero_at[k] if self._zero_at[k] is not None else now
+            wait = max(wait, since + RELAY_WAIT_TAU * self.electrics.tau_s(k) - now)
+        return wait
 
     def _signed_readback(self, k: int) -> float:
         value = self.supplies[k].read_current()
@@ -193,25 +233,56 @@ class CoilDrive:
         worst = max(abs(self.sent[k]) * e.inductance_H[k] / e.compliance_V[k] for k in axes)
         return worst + POLL_S + self.rig.reply_timeout_s
 
-    def _switch(self, flips, currents) -> list[dict]:
-        """Zero the flipping axes, wait for their read-back below 1 % of the rating, then
-        switch and confirm each relay. Never switches with current flowing."""
+    def _field_zero(self, flips) -> dict:
+        """With a teslameter, each flipping axis's current as the field shows it (the other
+        axes at what they were sent); waits (bounded: one L/R and the reply timeout) until
+        each is below 1 % of its rating. Returns the estimates; RigFault if one stays."""
+        if self.field_check is None:
+            return {}
+        limit = max(self.electrics.tau_s(k) for k in flips) + self.rig.reply_timeout_s
+        end = self.clock() + limit
+        while True:
+            seen = self.field_check.axis_currents_A(flips, self.sent)
+            high = [k for k in flips if abs(seen[k]) >= SWITCH_FRACTION * self.rig.max_current_A[k]]
+            if not high:
+                return seen
+            if self.clock() > end:
+                k = high[0]
+                raise RigFault(f"polarity {AXES[k]}: the teslameter still sees {seen[k]:.4f} A in coil {AXES[k]} "
+                               f"(above 1 % of the rating {self.rig.max_current_A[k]:g} A) {limit:.3f} s after "
+                               "5 L/R at zero setpoint: the relay is not switched")
+            self.sleep(POLL_S)
+
+    def _switch(self, flips, currents, not_before: float) -> list[dict]:
+        """Zero the flipping axes, hold them at zero until ``not_before`` (5 L/R at zero
+        setpoint), wait for their read-back below 1 % of the rating and, with a
+        teslameter, its field at zero on those axes; then switch each relay, give it its
+        switching time and confirm it. Never switches with current flowing."""
         for k in flips:
-            self.supplies[k].zero()
-        limit = self._zero_time_s(flips)
-        for k in flips:
+            if float(f"{self.sent[k]:.4f}") != 0:
+                self.supplies[k].zero()
             self.sent[k] = 0.0
+            self._note_zero(k)
+        while self.clock() < not_before:
+            self.sleep(min(POLL_S * 10, not_before - self.clock()))
+        limit = self._zero_time_s(flips)
         readings = self._wait_below(flips, limit)
+        seen = self._field_zero(flips)
         log = []
         for k in flips:
             new = _sign(currents[k], self.polarity[k])
             self.relays[k].switch(new)
+            if self.electrics.relay_time_s[k] > 0:
+                self.sleep(float(self.electrics.relay_time_s[k]))
             got = self.relays[k].read()
             if got != new:
                 raise BadReply(f"polarity {AXES[k]}: POL? answered {got!r} after 'POL {new}'")
             self.polarity[k] = new
-            log.append({"axis": AXES[k], "to": new, "readback_A": round(readings[k], 6),
-                        "rating_A": float(self.rig.max_current_A[k])})
+            item = {"axis": AXES[k], "to": new, "readback_A": round(readings[k], 6),
+                    "rating_A": float(self.rig.max_current_A[k])}
+            if k in seen:
+                item["field_current_A"] = round(float(seen[k]), 6)
+            log.append(item)
         return log
 
     # ------------------------------------------------------------------ shutdown
@@ -225,8 +296,16 @@ class CoilDrive:
                 result[AXES[k]] = attempt((supply.zero, supply.output), ((), (False,)))
         else:
             errors = {k: [] for k, _ in opened}
+            e = self.electrics
             dt = min(self.period, RAMP_STEP_S)
-            steps = self.electrics.ramp_to_zero(self.sent, dt) if self.started else []
+            # a supply that cannot sink gets zero at once: lowering it stepwise would not
+            # make its coil fall any faster (the L/R decay does, whatever is set)
+            free = [k for k, _ in opened if not e.can_sink(k)]
+            for k in free:
+                errors[k] += _errors(attempt((self.supplies[k].zero,), ((),)))
+                self.sent[k] = 0.0
+                self._note_zero(k)
+            steps = e.ramp_to_zero(self.sent, dt) if self.started else []
             for step in steps[:-1]:  # the last step is zero: sent by zero() below
                 for k, supply in opened:
                     if not errors[k] and step[k] != self.sent[k]:
@@ -235,11 +314,19 @@ class CoilDrive:
                         errors[k] += _errors(attempt((supply.set_current,), ((float(amps),),)))
                 self.sleep(dt)
             for k, supply in opened:
-                errors[k] += _errors(attempt((supply.zero,), ((),)))
-                self.sent[k] = 0.0
+                if k not in free:
+                    errors[k] += _errors(attempt((supply.zero,), ((),)))
+                    self.sent[k] = 0.0
+                    self._note_zero(k)
             alive = [k for k, _ in opened if not errors[k]]
             if self.started and alive:
                 errors[alive[0]] += _errors(attempt((self._wait_below,), ((alive, self._zero_time_s(alive)),)))
+            if self.started:  # the freewheeling current its shunt may not see: 5 L/R at zero
+                waiting = [k for k in free if not errors[k]]
+                if waiting:
+                    wait = self._zero_wait_s(waiting)
+                    if wait > 0:
+                        attempt((self.sleep,), ((wait,),))
             for k, supply in opened:
                 errors[k] += _errors(attempt((supply.output,), ((False,),)))
                 result[AXES[k]] = "; ".join(errors[k]) or "ok"

@@ -31,21 +31,37 @@ class CoilCircuit:
     (an ideal current loop); with the output off the coil discharges through R. With
     ``inductance_H = 0`` the current is the setpoint at once (a dry run's ideal coil).
     ``compliance_V`` is what the supply was told (``VOLT``/``PV``), capped by ``max_V``.
+
+    ``can_sink = False`` (a unipolar supply): the supply cannot drive -V_c; a current
+    above the setpoint freewheels (through the freewheel diode across the output) and
+    decays as ``exp(-t R / L)`` until it reaches the setpoint, where the supply takes
+    over. ``shunt_sees_freewheel = False``: the supply's own read-back (:meth:`shunt_A`)
+    does not see that current (it flows outside the shunt), reading 0 while it lasts.
     """
 
     def __init__(self, inductance_H: float = 0.0, resistance_ohm: float = 1.0, max_V: float = 20.0,
-                 clock=time.monotonic):
+                 clock=time.monotonic, can_sink: bool = True, shunt_sees_freewheel: bool = True):
         self.L = float(inductance_H)
         self.R = float(resistance_ohm)
         self.max_V = float(max_V)
         self.compliance_V = float(max_V)
         self.clock = clock
+        self.can_sink = bool(can_sink)
+        self.shunt_sees_freewheel = bool(shunt_sees_freewheel)
         self.setpoint = 0.0
         self.driving = False
         self._I = 0.0
         self._t = clock()
         self._lock = threading.Lock()
         self.off_under_current: list[float] = []  # |I| at every output-off with current flowing
+
+    def _freewheeling(self) -> bool:
+        """The coil carries more than the supply can hold it to: decaying on its own."""
+        if not self.driving:
+            return self._I != 0.0
+        if self.can_sink:
+            return False
+        return abs(self._I) > abs(self.setpoint) or self._I * self.setpoint < 0
 
     def _advance(self) -> None:
         now = self.clock()
@@ -55,8 +71,12 @@ class CoilCircuit:
         if self.L == 0:
             self._I = self.setpoint if self.driving else 0.0
             return
-        if not self.driving:
-            self._I *= math.exp(-dt * self.R / self.L)
+        if self._freewheeling():
+            decayed = self._I * math.exp(-dt * self.R / self.L)
+            # a decay that reaches the setpoint (same sign) stops there: the supply holds it
+            if self.driving and self._I * self.setpoint > 0 and abs(decayed) <= abs(self.setpoint):
+                decayed = self.setpoint
+            self._I = decayed
             return
         target = self.setpoint
         if self._I == target:
@@ -81,8 +101,20 @@ class CoilCircuit:
             self.driving = bool(on)
 
     def current(self) -> float:
+        """The current really flowing in the coil."""
         with self._lock:
             self._advance()
+            return self._I
+
+    def shunt_A(self) -> float:
+        """What the supply's own read-back measures: the coil's current, except a
+        freewheeling one its shunt does not see (and nothing with the output off)."""
+        with self._lock:
+            self._advance()
+            if not self.driving:
+                return self._I if self.shunt_sees_freewheel else 0.0
+            if self._freewheeling() and not self.shunt_sees_freewheel:
+                return 0.0
             return self._I
 
 
@@ -125,7 +157,7 @@ class KepcoBopSim(ScpiSupplySim):
             self._changed()
             return None
         if cmd == "MEAS:CURR?":
-            return f"{self.circuit.current():.4f}"
+            return f"{self.circuit.shunt_A():.4f}"
         head, _, arg = cmd.partition(" ")
         value = _number(arg)
         if head in ("CURR", "VOLT") and value is None:
@@ -159,10 +191,10 @@ class GenesysUnitSim:
 
     def respond(self, cmd: str) -> str:
         if cmd == "MC?":
-            return f"{abs(self.circuit.current()):.3f}"
+            return f"{abs(self.circuit.shunt_A()):.3f}"
         if cmd == "STT?":
             return (f"MV({min(self.pv, self.circuit.R * abs(self.circuit.current())):.3f}),PV({self.pv:.3f}),"
-                    f"MC({abs(self.circuit.current()):.3f}),PC({self.current_A:.3f}),SR(00),FR(00)")
+                    f"MC({abs(self.circuit.shunt_A()):.3f}),PC({self.current_A:.3f}),SR(00),FR(00)")
         head, _, arg = cmd.partition(" ")
         value = _number(arg)
         if head in ("PC", "PV", "OVP", "OUT", "FLD") and value is None:
@@ -287,12 +319,15 @@ class PolarityRelaySim:
 
 
 class TeslameterSim:
-    """The field at the probe: ``mT_per_A @ I + offset_mT`` from the coil currents that
-    really flow (``currents()``), plus an injected coil fault (``fault_mT``, e.g. a
-    shorted turn on one axis) from the moment it is armed."""
+    """The field at the probe: ``mT_per_A @ I + offset_mT`` (the coil's field at the
+    probe's position, coil frame) from the coil currents that really flow
+    (``currents()``), plus an injected coil fault (``fault_mT``, coil frame, e.g. a
+    shorted turn on one axis) from the moment it is armed, read in the probe's axes
+    (``probe_axes``: rows the probe's x, y, z in the coil frame)."""
 
-    def __init__(self, currents, mT_per_A=None, offset_mT=(0.0, 0.0, 0.0)):
+    def __init__(self, currents, mT_per_A=None, offset_mT=(0.0, 0.0, 0.0), probe_axes=None):
         self.currents = currents
+        self.P = np.eye(3) if probe_axes is None else np.asarray(probe_axes, dtype=float)
         self.M = np.eye(3) * 2.0 if mT_per_A is None else np.asarray(mT_per_A, dtype=float)
         self.offset_mT = np.asarray(offset_mT, dtype=float)
         self.fault_mT = np.zeros(3)
@@ -314,7 +349,7 @@ class TeslameterSim:
         if faulty and self.fault_since is None:
             self.fault_since = time.monotonic()
         fault = self.fault_mT if faulty else 0.0
-        return (self.M @ np.asarray(self.currents(), dtype=float) + self.offset_mT + fault) * 1e-3
+        return self.P @ (self.M @ np.asarray(self.currents(), dtype=float) + self.offset_mT + fault) * 1e-3
 
 
 class LakeShoreF71Sim(TeslameterSim):

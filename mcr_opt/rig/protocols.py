@@ -102,6 +102,11 @@ class Inserter(Instrument):
     def stop(self) -> None:
         """Stop any motion (last step of every shutdown)."""
 
+    def position(self) -> int | None:
+        """The position the inserter reports, in steps (None: this protocol cannot say;
+        the runner then takes an acknowledged move as done)."""
+        return None
+
 
 class Tracker(Instrument):
     """A shape tracker (camera or EM): the robot's centreline in the base frame."""
@@ -212,7 +217,9 @@ class ScpiSupply(Supply):
 
 @register
 class UStepperGcode(Inserter):
-    """uStepper S with G-code firmware: ``G0 A<steps>`` answers ``OK``; ``M0`` stops."""
+    """uStepper S with G-code firmware: ``G0 A<steps>`` answers ``OK`` (the command is
+    received, the move is not yet made); ``M114`` answers the position ``A<steps>``;
+    ``M0`` stops."""
 
     protocol = "ustepper-gcode"
     responder = UStepperSim
@@ -228,6 +235,12 @@ class UStepperGcode(Inserter):
 
     def stop(self) -> None:
         self.link.send("M0")
+
+    def position(self) -> int:
+        reply = self.link.query("M114").strip()
+        if not (reply.startswith("A") and reply[1:].lstrip("-").isdigit()):
+            raise BadReply(f"{self.link.name}: 'M114' answered {reply[:80]!r}, expected 'A<steps>'")
+        return int(reply[1:])
 
 
 # A centreline longer than this is not a 5-link robot at 1 mm (nor any robot of ours): a

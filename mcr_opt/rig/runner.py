@@ -214,6 +214,7 @@ class Runner:
         self.readings: TrackerReadings | None = None  # the tracker's reads, checked (readings.py)
         self.missing = MissingReadings(rig.tracker_policy) if controller is not None else None
         self._inserted_steps = 0
+        self._position_origin: int | None = None  # the inserter's reported position at the probe
         self.rows = rows
         self.link_factory = link_factory
         self.log = log
@@ -296,10 +297,12 @@ class Runner:
             out.idn[axis] = supply.identify()
         out.idn.update(self.drive.open_extras(self.link_factory, self.links))
         self.inserter.probe()
+        if rig.inserter_readback:
+            self._position_origin = self.inserter.position()
         if self.readings is not None:
             self.readings.probe()  # a dead or implausible tracker is found before any current flows
-        self.drive.start()
-        self._write("ready", idn=out.idn)
+        started = self.drive.start(self.rows)
+        self._write("ready", idn=out.idn, **started)
 
     def _stream(self, out: Outcome) -> None:
         rig = self.rig
@@ -308,7 +311,7 @@ class Runner:
         for row in self.rows:
             out.row_in_progress = row.index
             # Absolute deadlines: a late row never delays the ones after it.
-            deadline = self._t0 + row.index * period
+            deadline = self._t0 + row.start(rig.rate_hz)
             self._wait(deadline)
             late = self.clock() - deadline
             if late > period:
@@ -319,6 +322,9 @@ class Runner:
                                "instead of sending overdue rows")
             t_s, wall = self._elapsed(), time.time()
             entry = dict(row=row.index, time=wall, t_s=t_s, insertion_m=row.insertion_m)
+            if row.dwell_s:
+                entry["dwell_s"] = row.dwell_s  # held longer: its change needs it (docs/rig.md, feasibility)
+            self._check_position(entry)  # the inserter really where the last row sent it
             field_T, currents = row.field_T, row.currents_A
             if self.readings is not None:
                 # points-v1 (docs/file-formats.md): read before the row's currents are set,
@@ -336,7 +342,7 @@ class Runner:
             why = check_currents(currents, rig)  # last guard before the wire
             if why:
                 raise RigFault(f"row {row.index}: refusing to send: {why}")
-            entry.update(self.drive.set(row.index, currents))
+            entry.update(self.drive.set(row.index, currents, row.duration(rig.rate_hz)))
             if self.controller is not None:
                 self.controller.sent(row.index, field_T)
             entry.update(field_T=list(field_T), currents_A=list(currents), steps=row.steps)
@@ -348,7 +354,10 @@ class Runner:
                 self._write("row", **entry)
                 out.rows_done += 1
         out.row_in_progress = None
-        self._wait(self._t0 + len(self.rows) * period)  # the last field holds one period too
+        if self.rows:  # the last field holds its time too
+            last = self.rows[-1]
+            self._wait(self._t0 + last.start(rig.rate_hz) + last.duration(rig.rate_hz))
+        self._check_position({})
 
     def _correct(self, row: Row, reading, compute_deadline: float):
         """The closed-loop field of a row, checked against every coil limit. A row
@@ -403,6 +412,26 @@ class Runner:
         bad = None if np.all(np.isfinite(field_T)) else (0, "not finite")
         bad = bad or check_field(field_T * 1e3, self.rig)
         return bad[1] if bad else check_currents(self.rig.coil.currents_A(field_T * 1e3), self.rig)
+
+    def _check_position(self, entry: dict) -> None:
+        """The inserter's reported position against every step sent so far (from where it
+        was at the probe), polled for at most ``reply_timeout_s``: an ``OK`` confirms a
+        move's receipt, not its end, and a move that did not complete is a fault before
+        the next row's field goes out."""
+        if self._position_origin is None:
+            return
+        want = self._position_origin + self._inserted_steps
+        end = self.clock() + self.rig.reply_timeout_s
+        while True:
+            got = self.inserter.position()
+            if got == want:
+                entry["inserter_steps"] = got - self._position_origin
+                return
+            if self.clock() > end:
+                raise RigFault(f"inserter: reports {got - self._position_origin} steps, "
+                               f"{self._inserted_steps} were sent: the move did not complete "
+                               f"within reply_timeout_s {self.rig.reply_timeout_s:g} s")
+            self.sleep(0.005)
 
     def _read_back(self, currents) -> list[float]:
         values = [supply.read_current() for supply in self.supplies]
@@ -459,6 +488,9 @@ def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
     robot = StraightPlant(rig.steps_per_mm)  # what the simulated tracker sees
     responders = {dev.name: dev.protocol.responder(dev.name) for dev in rig.devices if dev.protocol.responder}
     wire_responders(responders)
+    if rig.teslameter is not None and hasattr(responders.get("teslameter"), "P"):
+        meter, model = responders["teslameter"], rig.teslameter.field_model or rig.coil
+        meter.P, meter.M, meter.offset_mT = rig.teslameter.probe_axes, model.mT_per_A, model.offset_mT
 
     def links(dev):
         if dev.name not in responders:

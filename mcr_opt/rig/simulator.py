@@ -31,25 +31,47 @@ from .scpi_sim import ScpiSupplySim  # noqa: F401 - the instruments of a simulat
 
 
 class UStepperSim:
-    """A uStepper S with G-code firmware: counts its position in steps.
-    ``on_move(position_steps)`` (optional) is called before the ``OK``: the move is
-    done when it answers, as with the real firmware (a plant advances the robot there)."""
+    """A uStepper S with G-code firmware: counts its position in steps, ``M114`` reports
+    it (``A<steps>``). ``on_move(position_steps)`` (optional) is called before the ``OK``
+    with where the motor really gets (a plant advances the robot there).
 
-    def __init__(self, name: str = "inserter", on_move=None):
+    ``stall_at_steps``: the motor stalls there (a jammed robot, a lost step count): a
+    move beyond it acknowledges ``OK`` all the same and ends at the stall, as a real
+    firmware's ``OK`` only confirms receipt. ``speed_steps_s``: moves take
+    ``|steps| / speed`` after the ``OK`` (None: at once)."""
+
+    def __init__(self, name: str = "inserter", on_move=None, stall_at_steps: int | None = None,
+                 speed_steps_s: float | None = None):
         self.name = name
-        self.position_steps = 0
+        self.position_steps = 0  # where the motor is commanded to (or stalled at)
         self.stopped = False
         self.errors: list[str] = []
         self.on_move = on_move
+        self.stall_at_steps = stall_at_steps
+        self.speed_steps_s = speed_steps_s
+        self._move = (0.0, 0, 0)  # (time.monotonic() at the OK, from, to)
+
+    def reported(self) -> int:
+        t0, start, end = self._move
+        if not self.speed_steps_s or start == end:
+            return end
+        done = (time.monotonic() - t0) * self.speed_steps_s
+        return end if done >= abs(end - start) else start + int(np.sign(end - start) * int(done))
 
     def respond(self, line: str) -> str | None:
         cmd = line.strip()
+        if cmd == "M114":
+            return f"A{self.reported()}"
         if cmd.startswith("G0 A"):
             try:
-                self.position_steps += int(cmd[4:])
+                target = self.position_steps + int(cmd[4:])
             except ValueError:
                 self.errors.append(cmd)
                 return "ERR"
+            if self.stall_at_steps is not None:
+                target = min(target, self.stall_at_steps)
+            self._move = (time.monotonic(), self.reported(), target)
+            self.position_steps = target
             self.stopped = False
             if self.on_move is not None:
                 self.on_move(self.position_steps)
@@ -334,6 +356,10 @@ class PtyInstrument(threading.Thread):
 # Coil electrics of a simulated rig with a lab driver (per axis): a Helmholtz pair of
 # tens of turns, on a 20 V supply.
 SIM_ELECTRICS = {"inductance_mH": 12.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
+# A one-axis probe turned so that each coil axis has a third of its measured axis: rows
+# the probe's x, y, z in the coil frame, its z along (1, 1, 1) / sqrt 3.
+TILTED_PROBE_AXES = (np.array([[1.0, -1.0, 0.0], [1.0, 1.0, -2.0], [1.0, 1.0, 1.0]])
+                     / np.array([[np.sqrt(2.0)], [np.sqrt(6.0)], [np.sqrt(3.0)]]))
 SUPPLY_KINDS = ("scpi", "kepco-bop", "tdk-genesys")
 TESLAMETER_KINDS = ("lakeshore-f71", "lakeshore-475")
 GENESYS_ADDRESS = {"x": 1, "y": 2, "z": 3}
@@ -353,9 +379,15 @@ class SimulatedRig:
 
     def __init__(self, on_command=None, plant=None, tracker=False, tracker_noise_mm: float = 0.2,
                  tracker_seed: int = 0, supply: str = "scpi", electrics: dict | None = None,
-                 teslameter: str | None = None, rating_A: float = 15.0, true_coil=None, camera=None):
+                 teslameter: str | None = None, rating_A: float = 15.0, true_coil=None, camera=None,
+                 shunt_sees_freewheel: bool = False, probe_axes=None, inserter_stall_at_steps: int | None = None):
         """``camera``: a simulated camera (:class:`mcr_opt.camera.rigsim.CameraSim`) that
-        renders the plant into frames; it replaces the points-v1 tracker."""
+        renders the plant into frames; it replaces the points-v1 tracker.
+        The Genesys units cannot sink (a lowered current decays with L/R) and, unless
+        ``shunt_sees_freewheel``, their read-back does not see the freewheeling current;
+        the Kepco BOPs sink. ``probe_axes``: the teslameter probe's axes (default: the
+        coil's for the F71, :data:`TILTED_PROBE_AXES` for the one-axis 475).
+        ``inserter_stall_at_steps``: the inserter's motor stalls there."""
         from .lab_sims import (CoilCircuit, GenesysBusSim, GenesysUnitSim, KepcoBopSim, LakeShore475Sim,
                                LakeShoreF71Sim, PolarityRelaySim)
 
@@ -372,8 +404,10 @@ class SimulatedRig:
             else None
         e = self.electrics or {}
         # The supplies' own voltage ceiling, above the compliance the runner asks for.
+        sinks = supply != "tdk-genesys"
         self.circuits = {a: CoilCircuit(e.get("inductance_mH", 0.0) * 1e-3, e.get("resistance_ohm", 1.0),
-                                        2 * e.get("compliance_V", 20.0)) for a in "xyz"}
+                                        2 * e.get("compliance_V", 20.0), can_sink=sinks,
+                                        shunt_sees_freewheel=shunt_sees_freewheel) for a in "xyz"}
         self.relays: dict[str, PtyInstrument] = {}
         if supply == "scpi":
             sims = {a: ScpiSupplySim(a, on_change) for a in "xyz"}
@@ -392,10 +426,14 @@ class SimulatedRig:
             # ``true_coil`` (mT_per_A, offset_mT): the coil the probe really sees (default: the
             # rig file's 2 mT/A), e.g. for coil-fit --measure to find.
             coil = {} if true_coil is None else {"mT_per_A": true_coil[0], "offset_mT": true_coil[1]}
-            meter = (LakeShoreF71Sim if teslameter == "lakeshore-f71" else LakeShore475Sim)("teslameter",
-                                                                                          self.coil_currents, **coil)
+            if probe_axes is None:
+                probe_axes = np.eye(3) if teslameter == "lakeshore-f71" else TILTED_PROBE_AXES
+            self.probe_axes = np.asarray(probe_axes, dtype=float)
+            meter = (LakeShoreF71Sim if teslameter == "lakeshore-f71" else LakeShore475Sim)(
+                "teslameter", self.coil_currents, probe_axes=self.probe_axes, **coil)
             self.teslameter = PtyInstrument("teslameter", meter, on_command)
-        self.inserter = PtyInstrument("inserter", UStepperSim(on_move=on_move), on_command)
+        self.inserter = PtyInstrument("inserter", UStepperSim(on_move=on_move, stall_at_steps=inserter_stall_at_steps),
+                                      on_command)
         if plant is not None:
             plant.before_move = self._supplies_drained
         self.tracker = None
@@ -464,7 +502,7 @@ class SimulatedRig:
     def rig_toml(self, *, mT_per_A=None, offset_mT=(0.0, 0.0, 0.0), max_current_A=15.0,
                  max_field_mT=30.0, steps_per_mm=200, rate_hz=2.0, reply_timeout_s=1.0,
                  readback=False, readback_tolerance_A=None, tracker_keys=None, visa=False,
-                 tolerance_mT=1.0) -> str:
+                 tolerance_mT=1.0, timing_keys=None) -> str:
         """A ready rig file naming this rig's ports (inline coil, default 2 mT/A), or with
         ``visa`` the same terminals as VISA resources (``ASRL/dev/pts/N::INSTR``);
         ``tracker_keys``: more keys of the ``[tracker]`` table (docs/closed_loop.md)."""
@@ -491,11 +529,13 @@ class SimulatedRig:
             lines += ["", f"[polarity.{axis}]", where(inst), 'protocol = "relay-v1"']
         if self.teslameter is not None:
             lines += ["", "[teslameter]", where(self.teslameter), f"protocol = {toml_value(self.teslameter_kind)}",
-                      "position_mm = [0.0, 0.0, 0.0]", f"tolerance_mT = {toml_value(tolerance_mT)}"]
+                      "position_mm = [0.0, 0.0, 0.0]", f"tolerance_mT = {toml_value(tolerance_mT)}",
+                      f"probe_axes = {toml_value(self.probe_axes)}"]
         lines += ["", "[inserter]", where(self.inserter), "baudrate = 115200",
                   'protocol = "ustepper-gcode"', f"steps_per_mm = {toml_value(steps_per_mm)}",
                   "", "[timing]", f"rate_hz = {toml_value(rate_hz)}",
                   f"reply_timeout_s = {toml_value(reply_timeout_s)}"]
+        lines += [f"{k} = {toml_value(v)}" for k, v in (timing_keys or {}).items()]
         if self.tracker is not None:
             lines += ["", "[tracker]", where(self.tracker), "baudrate = 115200",
                       'protocol = "points-v1"']

@@ -15,9 +15,11 @@ import signal
 import threading
 import time
 
+import numpy as np
+
 from ..errors import InputError
 from ..fileio import atomic_write_text
-from .simulator import SUPPLY_KINDS, TESLAMETER_KINDS, Plant, SimulatedRig
+from .simulator import SIM_ELECTRICS, SUPPLY_KINDS, TESLAMETER_KINDS, Plant, SimulatedRig
 
 
 def add_arguments(parser) -> None:
@@ -32,6 +34,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("--supply", choices=SUPPLY_KINDS, default="scpi",
                         help="supply driver to simulate (default scpi; kepco-bop and tdk-genesys drive RL coils "
                              "of 12 mH, 1.5 ohm, 20 V compliance; tdk-genesys adds relay-v1 polarity relays)")
+    parser.add_argument("--inductance-mH", type=float, default=None, metavar="MH",
+                        help="each coil's inductance (default 12; with --supply kepco-bop or tdk-genesys)")
+    parser.add_argument("--resistance-ohm", type=float, default=None, metavar="OHM",
+                        help="each coil's resistance (default 1.5)")
+    parser.add_argument("--shunt-sees-freewheel", action="store_true",
+                        help="the Genesys read-back sees the coil's freewheeling current (default: it does "
+                             "not, as on a supply whose freewheel diode sits outside its shunt)")
+    parser.add_argument("--allow-dwell", action="store_true",
+                        help="write [timing] allow_dwell = true: rows whose change needs more than a period "
+                             "are held longer instead of refused (docs/rig.md, feasibility)")
     parser.add_argument("--teslameter", choices=TESLAMETER_KINDS, default=None,
                         help="add a teslameter at the workspace centre that sees the coil currents")
     parser.add_argument("--teslameter-fault", nargs=3, default=None, metavar=("AXIS", "MT", "AFTER_S"),
@@ -108,14 +120,23 @@ def run(args) -> int:
     camera = make_camera(args, plant)
     done = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
+    electrics = None
+    if args.inductance_mH is not None or args.resistance_ohm is not None:
+        electrics = dict(SIM_ELECTRICS)
+        for key, value in (("inductance_mH", args.inductance_mH), ("resistance_ohm", args.resistance_ohm)):
+            if value is not None:
+                if not (value > 0 and np.isfinite(value)):
+                    raise InputError("command line", f"--{key.replace('_', '-')}", "must be a number > 0")
+                electrics[key] = value
     rig = SimulatedRig(on_command=echo if args.echo else None, plant=plant, tracker_noise_mm=args.tracker_noise_mm,
                        tracker_seed=args.tracker_seed, supply=args.supply, teslameter=args.teslameter,
-                       camera=camera)
+                       camera=camera, electrics=electrics, shunt_sees_freewheel=args.shunt_sees_freewheel)
     try:
         start = time.monotonic()
         rig.start()
         write_checked_rig(args.out, rig.rig_toml(rate_hz=args.rate_hz, reply_timeout_s=args.reply_timeout_s,
-                                                 visa=args.visa))
+                                                 visa=args.visa,
+                                                 timing_keys={"allow_dwell": True} if args.allow_dwell else None))
         for name, inst in rig.instruments.items():
             print(f"{name:<11}{inst.resource if args.visa else inst.path}")
         print(f"rig file: {args.out}  (mcr-opt run SOLUTION.json --rig {args.out})", flush=True)

@@ -133,18 +133,34 @@ def test_slew_limit_holds_across_the_retraction(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("supply, meter, axis", [("kepco-bop", "lakeshore-f71", "y"), ("kepco-bop", "lakeshore-475", "z"),
-                                                  ("scpi", "lakeshore-f71", "x"), ("tdk-genesys", "lakeshore-f71", "z")])
+                                                  ("kepco-bop", "lakeshore-475", "x"), ("kepco-bop", "lakeshore-475", "y"),
+                                                  ("scpi", "lakeshore-f71", "x"), ("tdk-genesys", "lakeshore-f71", "y")])
 def test_teslameter_coil_fault_stops_within_two_rows(tmp_path, supply, meter, axis):
+    """A coil fault on any axis stops the run, the one-axis 475 included: its probe is
+    turned (probe_axes) so that each coil axis has a share of its one reading. (On the
+    Genesys, y carries no current: the relays' zero checks of x and z do not see it.)"""
     sol = write_solution(tmp_path / "sol.json", turning(20))
-    with SimulatedRig(supply=supply, teslameter=meter) as sim:
+    moves = {"n": 0}
+
+    def arm(name, t, line):  # from row 6's reading on: after the probe's and rows 0-5's moves
+        if name == "inserter" and line.startswith("G0"):
+            moves["n"] += 1
+            if moves["n"] == 7:
+                sim.teslameter.responder.inject_fault(axis, mT)
+
+    with SimulatedRig(supply=supply, teslameter=meter, on_command=arm) as sim:
         rig = tmp_path / "rig.toml"
         rig.write_text(sim.rig_toml(rate_hz=FAST_HZ, reply_timeout_s=TIMEOUT_S, tolerance_mT=1.0))
-        sim.teslameter.responder.inject_fault(axis, 1.5, after_reads=6)  # from row 6's reading on
+        # the fault, coil frame, that the probe's measured axes see as 1.5 mT
+        seen = np.abs(sim.probe_axes[:, "xyz".index(axis)])
+        mT = 1.5 / (seen[2] if meter == "lakeshore-475" else 1.0)
         log = tmp_path / "run.jsonl"
         assert run_cli(sol, "--rig", rig, "--log", log, sim=sim) == 1
         entries = read_log(log)
         end = entries[-1]
-        assert "teslameter" in end["reason"] and "1.500 mT" in end["reason"] and axis in end["reason"]
+        probe_axis = axis if meter == "lakeshore-f71" else "z"  # the 475 measures its probe's z
+        assert "teslameter" in end["reason"] and "1.500 mT" in end["reason"]
+        assert f"on probe {probe_axis}" in end["reason"], end["reason"]
         assert end["row_in_progress"] == 7 and end["rows_done"] == 7  # row 6 off once, row 7 twice: stop
         rows = [e for e in entries if e["event"] == "row"]
         # Before the fault only the read-back's resolution (the Genesys answers in mA: 1 uT at 2 mT/A).
@@ -176,15 +192,16 @@ SIGNALS = [n for n in _STOP_SIGNAL_NAMES if hasattr(signal, n)] + ["SIGRTMIN", "
 
 @pytest.mark.parametrize("name", SIGNALS)
 def test_genesys_signal_mid_ramp_ends_at_zero_without_switching_under_current(tmp_path, name):
-    """1 H coils at 5 Hz: a sign change of x (+-1.5 A) takes ~70 ms to decay before the relay
-    may switch; the signal arrives right after the zero went out, while the drive waits."""
+    """1 H coils at 5 Hz on supplies that cannot sink: a sign change of x (+-1.5 A) waits
+    5 L/R = 3.3 s at zero before the relay may switch (the rows held longer: allow_dwell);
+    the signal arrives right after the zero went out, while the drive waits."""
     signum = getattr(signal, name)
     rows = [(0.001 * (r + 1), (0.003 * (-1) ** r, 0.0, 0.001)) for r in range(20)]
     sol = write_solution(tmp_path / "sol.json", rows)
     electrics = {"inductance_mH": 1000.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
     with SimulatedRig(supply="tdk-genesys", electrics=electrics) as sim:
         rig = tmp_path / "rig.toml"
-        rig.write_text(sim.rig_toml(rate_hz=5.0, reply_timeout_s=1.0, visa=True))
+        rig.write_text(sim.rig_toml(rate_hz=5.0, reply_timeout_s=1.0, visa=True, timing_keys={"allow_dwell": True}))
         log = tmp_path / "run.jsonl"
         proc = subprocess.Popen([sys.executable, "-m", "mcr_opt", "run", str(sol), "--rig", str(rig), "--log",
                                  str(log)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -318,7 +335,7 @@ def test_rig_sim_command_with_lab_instruments(tmp_path):
     """`mcr-opt rig-sim --supply tdk-genesys --teslameter lakeshore-f71 --visa` in a
     subprocess: a usable rig file of VISA resources; on exit the relays' report."""
     header, out = rig_sim_rehearsal(tmp_path, turning(6), "--supply", "tdk-genesys", "--teslameter", "lakeshore-f71",
-                                    "--visa", header_lines=9)
+                                    "--visa", "--allow-dwell", header_lines=9)
     assert "::INSTR" in header[0]
     assert "polarity.x: 1 switches, largest current at a switch 0.0000 A (0 at or above 1 % of 15 A)" in out, out
     assert "x: " in out and "output off" in out

@@ -1,8 +1,9 @@
 """``lakeshore-475``: a Lake Shore 475 DSP gaussmeter, one axis.
 
 ``*IDN?``; ``UNIT 2`` at start (tesla; not answered); ``RDGFIELD?`` answers the field
-in tesla. Its single-axis probe measures the coil frame's ``options.axis`` (x, y or
-z; default z); the other two axes are not checked.
+in tesla. Its single-axis probe measures the probe's ``options.axis`` (x, y or z;
+default z), turned by ``[teslameter] probe_axes`` so that every coil axis has a share
+of it (the rig file is refused otherwise: a fault on any coil must show).
 """
 
 from __future__ import annotations
@@ -25,6 +26,10 @@ class LakeShore475(Teslameter):
     def check_options(cls, options: dict, file, key) -> None:
         if options.get("axis", "z") not in ("x", "y", "z"):
             raise InputError(file, f"{key}.options.axis", f"must be x, y or z, got {options['axis']!r}")
+
+    @classmethod
+    def measured_axes(cls, options: dict) -> tuple[int, ...]:
+        return ("xyz".index(options.get("axis", "z")),)
 
     def start(self) -> str:
         reply = query_identity(self.link)
