@@ -182,8 +182,12 @@ class ClosedLoopController:
                  margin_weight_m: float = 5e-3, base_offset_prior_m: float = 2e-3,
                  base_rotation_prior_rad: float = float(np.radians(5.0)), path_points_m=None,
                  replan_mode: str = "thread", replan_every_rows: int = 5, replan_sigma_m: float = 0.3e-3,
-                 replan_sigma_rad: float = float(np.radians(1.5)), pose_first_m: float | None = None):
+                 replan_sigma_rad: float = float(np.radians(1.5)), pose_first_m: float | None = None,
+                 frame_check=None):
+        """``frame_check``: a :class:`~mcr_opt.rig.frame_judge.RobotFrameCheck` the runner
+        judges every plausible frame with against :meth:`predicted_points_mm`."""
         self.design = design
+        self.frame_check = frame_check
         self.schedule = [(float(s), np.asarray(B, dtype=float)) for s, B in schedule]
         self.max_field_T = np.broadcast_to(np.asarray(max_field_T, dtype=float), (3,)).copy()
         self.allowed = allowed or (lambda B: True)
@@ -342,6 +346,15 @@ class ClosedLoopController:
             self.theta, self.info, self.q, self.last_eig, self.pose = saved
             self._pending = None
             raise
+
+    def predicted_points_mm(self) -> np.ndarray | None:
+        """The shape the twin predicts now (after the field sent last, at the insertion
+        made), every 1 mm of arc, nominal base frame [mm]; None before the robot is out."""
+        if not len(self.q):
+            return None
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            _, pts = self._points(self.q, self.insertion)
+        return pts / MM if np.all(np.isfinite(pts)) else None
 
     def fallback(self, r: int) -> Correction:
         """Row r without a measurement (a missing or implausible reading, a correction

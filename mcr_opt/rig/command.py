@@ -121,7 +121,19 @@ def closed_loop_controller(solution_path, rig, rows):
 
     return ClosedLoopController(design, [(r.insertion_m, r.field_T) for r in rows],
                                 max_field_T=rig.max_field_mT * 1e-3, allowed=allowed,
-                                max_step_T=rig.max_correction_step_mT * 1e-3, path_points_m=sol.path_points_m)
+                                max_step_T=rig.max_correction_step_mT * 1e-3, path_points_m=sol.path_points_m,
+                                frame_check=robot_frame_check(design, rig))
+
+
+def robot_frame_check(design, rig):
+    """The closed loop's judge of frames against the robot (docs/closed_loop.md): the
+    strongest field is the coil limits' (their vector's magnitude)."""
+    from .frame_judge import RobotFrameCheck, max_curvature_per_mm
+
+    p = rig.tracker_policy
+    kappa = max_curvature_per_mm(design, float(np.linalg.norm(rig.max_field_mT)) * 1e-3)
+    return RobotFrameCheck(kappa, trust_radius_mm=p.trust_radius_mm, frozen_motion_mm=p.frozen_motion_mm,
+                           curvature_margin=p.curvature_margin)
 
 
 def shutdown_summary(shutdown: dict) -> str:

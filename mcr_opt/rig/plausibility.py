@@ -36,8 +36,11 @@ class FramePlausibility:
     ``insertion_mm``: what the inserter has really pushed out when the frame was taken
     (the runner's step count / steps_per_mm). The frame is plausible when all hold:
 
-    1. **count**: n equals the inserted millimetres rounded down (a stale frame, an
-       occluded tip, ``OK 0`` with the robot out all fail here);
+    1. **count**: n equals the inserted millimetres rounded down, or the count of a
+       length measured up to ``length_slack_mm`` short (a tracker's count is its measured
+       length rounded down: at a whole millimetre a hair short is one point fewer); an
+       occluded tip, ``OK 0`` with the robot out fail here (a repeated frame is the
+       closed loop's :class:`~mcr_opt.rig.frame_judge.RobotFrameCheck`'s to find);
     2. **finite**: every coordinate is a finite number;
     3. **first point**: the first point is within ``first_point_mm`` of the insertion
        point (it lies 1 mm of arc from it; a frame listed tip first fails here);
@@ -58,7 +61,7 @@ class FramePlausibility:
     """
 
     def __init__(self, first_point_mm: float = 3.0, spacing_tolerance_mm: float = 2.0,
-                 reach_tolerance_mm: float = 3.0):
+                 reach_tolerance_mm: float = 3.0, length_slack_mm: float = 0.05):
         for name, value in (("first_point_mm", first_point_mm), ("spacing_tolerance_mm", spacing_tolerance_mm),
                             ("reach_tolerance_mm", reach_tolerance_mm)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -66,6 +69,9 @@ class FramePlausibility:
         self.first_point_mm = float(first_point_mm)
         self.spacing_tolerance_mm = float(spacing_tolerance_mm)
         self.reach_tolerance_mm = float(reach_tolerance_mm)
+        if not (math.isfinite(length_slack_mm) and 0 <= length_slack_mm < SPACING_MM):
+            raise ValueError(f"length_slack_mm must be in [0, 1) mm, got {length_slack_mm!r}")
+        self.length_slack_mm = float(length_slack_mm)
 
     @staticmethod
     def expected_count(insertion_mm: float) -> int:
@@ -76,7 +82,8 @@ class FramePlausibility:
         """None when the frame is plausible, else why not (one sentence, for the log)."""
         pts = np.asarray(points_mm, dtype=float).reshape(-1, 3)
         n, want = len(pts), self.expected_count(insertion_mm)
-        if n != want:
+        short = self.expected_count(insertion_mm - self.length_slack_mm)
+        if not short <= n <= want:
             return f"{n} points with {insertion_mm:.3f} mm inserted (expected {want}: one per whole mm)"
         if n == 0:
             return None

@@ -39,6 +39,10 @@ class TrackerPolicy:
     first_point_mm: float = 3.0  # FramePlausibility's bounds
     spacing_tolerance_mm: float = 2.0
     reach_tolerance_mm: float = 3.0
+    length_slack_mm: float = 0.05  # a frame measured this much short keeps its whole count
+    trust_radius_mm: float = 5.0  # RobotFrameCheck's bounds (closed loop)
+    frozen_motion_mm: float = 0.05
+    curvature_margin: float = 1.5
 
     answer_budget_fraction = 0.3  # of the period, when answer_budget_s is not given
 
@@ -51,7 +55,8 @@ class TrackerPolicy:
         return int(np.floor(self.max_missing_fraction * self.missing_window_rows + 1e-9))
 
     def plausibility(self) -> FramePlausibility:
-        return FramePlausibility(self.first_point_mm, self.spacing_tolerance_mm, self.reach_tolerance_mm)
+        return FramePlausibility(self.first_point_mm, self.spacing_tolerance_mm, self.reach_tolerance_mm,
+                                 self.length_slack_mm)
 
 
 def read_tracker_policy(sec, period_s: float) -> TrackerPolicy:
@@ -76,7 +81,11 @@ def read_tracker_policy(sec, period_s: float) -> TrackerPolicy:
         spacing_tolerance_mm=sec.number("spacing_tolerance_mm", d.spacing_tolerance_mm, min=0,
                                         min_exclusive=True, max=1000),
         reach_tolerance_mm=sec.number("reach_tolerance_mm", d.reach_tolerance_mm, min=0, min_exclusive=True,
-                                      max=1000))
+                                      max=1000),
+        length_slack_mm=sec.number("length_slack_mm", d.length_slack_mm, min=0, max=0.5),
+        trust_radius_mm=sec.number("trust_radius_mm", d.trust_radius_mm, min=0, min_exclusive=True, max=1000),
+        frozen_motion_mm=sec.number("frozen_motion_mm", d.frozen_motion_mm, min=0, max=100),
+        curvature_margin=sec.number("curvature_margin", d.curvature_margin, min=1, max=100))
 
 
 @dataclass

@@ -47,6 +47,11 @@ class Outcome:
     closed_loop: dict | None = None  # closed-loop runs: rows really closed loop, open ones by kind
 
 
+class FrameRefused(RigFault):
+    """A tracker frame the closed loop judged not to be the robot (frozen, mirrored, a
+    fold-back or a bend it cannot make): the run stops before the row goes out."""
+
+
 class LogFailed(RigFault):
     """The run log could not be written (full disk, lost mount, unwritable file): the
     run must not go on without a record, so it stops like any other rig fault."""
@@ -367,9 +372,17 @@ class Runner:
         missing-reading policy (readings.py), which ends the run before the row goes out."""
         t_start = self.clock()
         proposal, status = None, None
-        if reading.points is None:
+        judge = getattr(self.controller, "frame_check", None)
+        if reading.points is not None and judge is not None:
+            verdict = judge.judge(reading.points, self.controller.predicted_points_mm())
+            if verdict is not None and verdict.policy == "stop":
+                raise FrameRefused(f"row {row.index}: tracker frame refused, {verdict.reason} (policy: stop; "
+                                   "docs/closed_loop.md)")
+            if verdict is not None:
+                status = f"refused frame: {verdict.reason}"
+        if status is None and reading.points is None:
             status = reading.reason
-        else:
+        elif status is None:
             try:
                 proposal = self.controller.step(row.index, reading.points)
             except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
@@ -404,6 +417,8 @@ class Runner:
             self.missing.note(row.index, None)
             info["status"] = "corrected"
         info["compute_s"] = self.clock() - t_start
+        if judge is not None:
+            info.update(judge.measures)
         currents = self.rig.coil.currents_A(field_T * 1e3)
         return tuple(float(b) for b in field_T), tuple(float(c) for c in currents), info
 

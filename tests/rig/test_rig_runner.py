@@ -107,7 +107,9 @@ def test_exact_command_stream(sim, tmp_path):
     assert sim.supplies["x"].commands() == start + ["CURR 5.0000", "CURR 0.0000", "CURR 0.0000"] + end
     assert sim.supplies["y"].commands() == start + ["CURR 0.0000", "CURR 2.0000", "CURR 0.0000"] + end
     assert sim.supplies["z"].commands() == start + ["CURR -2.5000", "CURR 0.0000", "CURR 15.0000"] + end
-    assert sim.inserter.commands() == ["G0 A0", "G0 A200", "G0 A0", "G0 A100", "M0"]
+    # M114: the position read back after the probe, before each row and after the last
+    assert sim.inserter.commands() == ["G0 A0", "M114", "M114", "G0 A200", "M114", "G0 A0", "M114", "G0 A100",
+                                       "M114", "M0"]
     assert sim.inserter.responder.position_steps == 300
     assert_switched_off(sim)
     entries = read_log(log)
@@ -380,7 +382,7 @@ def test_rig_sim_command_writes_a_usable_rig(tmp_path):
     """`mcr-opt rig-sim` in a subprocess, rehearsed against with `mcr-opt run`."""
     _, out = rig_sim_rehearsal(tmp_path, ramp(3))
     assert "x: 8 commands, CURR 0 A, output off" in out
-    assert "inserter: 5 commands, position 600 steps, stopped" in out
+    assert "inserter: 10 commands, position 600 steps, stopped" in out  # 5 moves, 5 M114
 
 
 # ----------------------------------------------------------------------------- retraction
@@ -400,7 +402,8 @@ def test_retraction_streams_after_the_schedule(sim, tmp_path):
     sol = with_retraction(write_solution(tmp_path / "sol.json", ramp(3)), BACK)
     log = tmp_path / "run.jsonl"
     assert run_cli(sol, "--rig", write_rig(sim, tmp_path), "--log", log, "--retract", sim=sim) == 0
-    assert sim.inserter.commands() == ["G0 A0"] + ["G0 A200"] * 3 + ["G0 A-200"] * 3 + ["M0"]
+    moves = [c for c in sim.inserter.commands() if c != "M114"]  # M114: the position read back
+    assert moves == ["G0 A0"] + ["G0 A200"] * 3 + ["G0 A-200"] * 3 + ["M0"]
     assert sim.inserter.responder.position_steps == 0
     fields = [b for _, b in ramp(3)] + [b for _, b in BACK]
     sent = np.array([[float(c.split()[1]) for c in sim.supplies[a].commands()[3:9]] for a in "xyz"]).T

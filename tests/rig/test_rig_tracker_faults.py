@@ -86,7 +86,6 @@ def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, fro
 FAULTS = {
     "huge coordinates": (lambda reply, row, prev: fmt(parse(reply) * 1e154), "implausible frame: first point"),
     "tip first": (lambda reply, row, prev: fmt(parse(reply)[::-1]), "implausible frame: first point"),
-    "stale frame": (lambda reply, row, prev: prev, "implausible frame: 11 points with 12.000 mm"),
     "blind, OK 0": (lambda reply, row, prev: "OK 0", "implausible frame: 0 points with 12.000 mm"),
     "a metre away": (lambda reply, row, prev: fmt(parse(reply) + 1e6), "implausible frame: first point"),
     "a second object": (lambda reply, row, prev: fmt(np.vstack([parse(reply)[:-2], [[30.0, 0, 40.0]] * 2])),

@@ -1,0 +1,160 @@
+"""Is a tracker frame this robot, where the closed loop predicts it? (docs/closed_loop.md,
+"Frames judged against the robot")
+
+:class:`~mcr_opt.rig.plausibility.FramePlausibility` checks a frame against geometry alone;
+a frame can pass it and still be wrong: a frozen camera (the same frame again, or the
+last one with a point added), a mirrored image, a body folded back on itself, a bend
+the robot cannot make. :class:`RobotFrameCheck` judges each plausible frame of a
+closed-loop run against the robot and the controller's predicted shape for that row
+(its twin after the field sent last, at the insertion made), and names the kind of
+refusal; :data:`POLICY` says what the run does with each kind.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# What a closed-loop run does with a refused frame (docs/closed_loop.md states why):
+# "stop" ends the run before the row goes out (coils to zero); "open loop" sends the row
+# without a correction, and the missing-reading policy (readings.MissingReadings) ends
+# the run after max_missing_in_row such rows in a row.
+POLICY = {"frozen": "stop", "mirrored": "stop", "fold-back": "stop", "curvature": "stop",
+          "trust radius": "open loop"}
+# Chords this long (in points, 1 mm apart) measure the frame's bending: long enough that
+# tracker noise barely turns them, short enough to see a fold.
+BASELINE_POINTS = 5
+# Reflections through planes that hold the insertion axis, and the one across the
+# insertion plane: what a mirrored camera image gives (x -> -x, y -> -y, z -> -z).
+_REFLECTIONS = {"x": np.diag([-1.0, 1.0, 1.0]), "y": np.diag([1.0, -1.0, 1.0]), "z": np.diag([1.0, 1.0, -1.0])}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    kind: str  # a key of POLICY
+    reason: str
+
+    @property
+    def policy(self) -> str:
+        return POLICY[self.kind]
+
+
+def max_curvature_per_mm(design, max_field_T: float) -> float:
+    """The largest curvature [1/mm] the robot can take in a uniform field of magnitude
+    ``max_field_T``: at each joint the bending moment is at most the sum of the distal
+    links' |m| B (a uniform field makes no force), and the chain bends by moment /
+    (k L) per unit length (joint stiffness k, link length L; the replay's segments keep
+    that ratio)."""
+    m = np.linalg.norm(np.asarray(design.moments_body_Am2, dtype=float), axis=1)
+    k = np.asarray(design.joint_stiffness, dtype=float)[:, :2].min(axis=1)  # the softer bending axis
+    distal = np.cumsum(m[::-1])[::-1]  # sum over links j..n-1
+    return float(np.max(distal * max_field_T / (k * design.link_length_m))) * 1e-3
+
+
+class RobotFrameCheck:
+    """The closed loop's judgement of one plausible frame (points every 1 mm of arc, mm,
+    nominal base frame). Public API::
+
+        check = RobotFrameCheck(max_curvature_per_mm, noise_mm=0.2, trust_radius_mm=5.0)
+        verdict = check.judge(points_mm, predicted_mm)   # None: accepted; else Verdict(kind, reason)
+
+    ``predicted_mm``: the controller's predicted shape at the frame's insertion (None
+    before the robot is out: only the robot checks run). In order:
+
+    1. **frozen**: the frame's points equal the last frame's (over the points they share,
+       to 1e-9 mm: a frame repeated, or extended by a point) while the prediction moved
+       by at least ``frozen_motion_mm`` between the two;
+    2. **fold-back** / **curvature**: the turn between two chords of BASELINE_POINTS mm
+       exceeds what the strongest field can bend the robot over that arc
+       (``max_curvature_per_mm`` x ``curvature_margin``) plus what the tracker noise can
+       turn a chord (8 noise / baseline); a turn beyond 90 degrees is named fold-back;
+    3. **mirrored**: farther than ``mirror_min_mm`` (rms) from the prediction, and less
+       than half as far from the prediction reflected through a plane of the base frame;
+    4. **trust radius**: a point farther than ``trust_radius_mm`` from the prediction.
+
+    Frames shorter than the prediction by a point (a length measured a hair short: the
+    count comes from the measured length rounded down) compare over the points they share.
+    """
+
+    def __init__(self, max_curvature_per_mm: float, noise_mm: float = 0.2, trust_radius_mm: float = 5.0,
+                 frozen_motion_mm: float = 0.05, curvature_margin: float = 1.5, mirror_min_mm: float = 1.0):
+        for name, value in (("max_curvature_per_mm", max_curvature_per_mm), ("noise_mm", noise_mm),
+                            ("trust_radius_mm", trust_radius_mm), ("frozen_motion_mm", frozen_motion_mm),
+                            ("curvature_margin", curvature_margin), ("mirror_min_mm", mirror_min_mm)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        self.max_turn_rad = min(math.pi, max_curvature_per_mm * curvature_margin * BASELINE_POINTS
+                                + 8.0 * noise_mm / BASELINE_POINTS)
+        self.trust_radius_mm = float(trust_radius_mm)
+        self.frozen_motion_mm = float(frozen_motion_mm)
+        self.mirror_min_mm = float(mirror_min_mm)
+        self._last: tuple[np.ndarray, np.ndarray | None] | None = None  # (frame, its prediction)
+        self.measures: dict = {}  # the last frame's numbers, for the row's log
+
+    def judge(self, points_mm, predicted_mm=None) -> Verdict | None:
+        pts = np.asarray(points_mm, dtype=float).reshape(-1, 3)
+        pred = None if predicted_mm is None else np.asarray(predicted_mm, dtype=float).reshape(-1, 3)
+        last, self._last = self._last, (pts.copy(), None if pred is None else pred.copy())
+        self.measures = {}
+        if last is not None:
+            verdict = self._frozen(pts, pred, *last)
+            if verdict:
+                return verdict
+        verdict = self._bend(pts)
+        if verdict or pred is None:
+            return verdict
+        n = min(len(pts), len(pred))
+        if n == 0:
+            return None
+        diff = pts[:n] - pred[:n]
+        rms = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
+        if rms > self.mirror_min_mm:
+            for plane, S in _REFLECTIONS.items():
+                mirrored = float(np.sqrt(np.mean(np.sum((pts[:n] - pred[:n] @ S) ** 2, axis=1))))
+                if mirrored < 0.5 * rms:
+                    return Verdict("mirrored", f"mirrored: {rms:.3g} mm rms from the predicted shape, {mirrored:.3g} mm "
+                                               f"from it reflected ({plane} -> -{plane})")
+        far = np.linalg.norm(diff, axis=1)
+        i = int(np.argmax(far))
+        self.measures["predicted_distance_mm"] = round(float(far[i]), 4)
+        if far[i] > self.trust_radius_mm:
+            return Verdict("trust radius", f"point {i + 1} is {far[i]:.3g} mm from the predicted shape "
+                                           f"(trust_radius_mm {self.trust_radius_mm:g})")
+        return None
+
+    def _frozen(self, pts, pred, last_pts, last_pred) -> Verdict | None:
+        n = min(len(pts), len(last_pts))
+        if n == 0 or np.max(np.abs(pts[:n] - last_pts[:n])) > 1e-9:
+            return None
+        if pred is None or last_pred is None:
+            return None
+        m = min(n, len(pred), len(last_pred))
+        moved = float(np.max(np.linalg.norm(pred[:m] - last_pred[:m], axis=1))) if m else 0.0
+        advanced = len(pred) != len(last_pred)  # the prediction has another point: the robot went out
+        if moved < self.frozen_motion_mm and not advanced:
+            return None
+        why = "the robot advanced" if advanced and moved < self.frozen_motion_mm else \
+            f"the robot was predicted to move {moved:.3g} mm (frozen_motion_mm {self.frozen_motion_mm:g})"
+        return Verdict("frozen", f"frozen: the frame repeats the last one's {n} points while {why}")
+
+    def _bend(self, pts) -> Verdict | None:
+        b = BASELINE_POINTS
+        if len(pts) < 2 * b + 1:
+            return None
+        u = pts[b:-b] - pts[:-2 * b]
+        v = pts[2 * b:] - pts[b:-b]
+        nu, nv = np.linalg.norm(u, axis=1), np.linalg.norm(v, axis=1)
+        ok = (nu > 0) & (nv > 0)
+        cos = np.ones(len(u))
+        cos[ok] = np.sum(u[ok] * v[ok], axis=1) / (nu[ok] * nv[ok])
+        turn = np.arccos(np.clip(cos, -1.0, 1.0))
+        i = int(np.argmax(turn))
+        self.measures["turn_deg"] = round(math.degrees(float(turn[i])), 3)
+        if turn[i] <= self.max_turn_rad:
+            return None
+        kind = "fold-back" if turn[i] > math.pi / 2 else "curvature"
+        what = "folds back on itself" if kind == "fold-back" else "bends more than the strongest field can make it"
+        return Verdict(kind, f"{kind}: the body {what}: {math.degrees(turn[i]):.0f} deg over {2 * b} mm at point "
+                             f"{i + b + 1} (at most {math.degrees(self.max_turn_rad):.0f} deg)")
