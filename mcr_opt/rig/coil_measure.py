@@ -91,6 +91,9 @@ def measure(rig, points, settle_s: float, link_factory=None, clock=time.monotoni
                     raise RigFault("teslameter: coil-fit --measure needs all three field components "
                                    f"(protocol {rig.teslameter.device.protocol.protocol!r} measures "
                                    f"{', '.join(a for a, v in zip(AXES, field) if np.isfinite(v))} only)")
+                # the probe's axes back to the coil frame: the fit is of the coil's field
+                # at the probe (a field map for [teslameter] field_map, or the coil model)
+                field = drive.field_check.P.T @ field
                 currents.append(read)
                 fields.append(field)
                 if progress is not None:

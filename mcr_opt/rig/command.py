@@ -19,7 +19,7 @@ import numpy as np
 from ..errors import InputError
 from ..fileio import refuse_overwrite
 from .config import read_rig, read_schedule
-from .runner import Runner, RunLog, dry_run, serial_links
+from .runner import Runner, RunLog, dry_run, dwell_rows, serial_links
 
 
 def add_arguments(parser) -> None:
@@ -56,6 +56,9 @@ def run(args) -> int:
     summary = (f"{len(rows)} rows{f' ({len(rows) - back} in, {back} out)' if back else ''} at {rig.rate_hz:g} Hz ({len(rows) / rig.rate_hz:.1f} s); limits OK: "
                f"max |B| {np.round(fields, 3).tolist()} mT of {rig.max_field_mT.tolist()}, "
                f"max |I| {np.round(currents, 3).tolist()} A of {rig.max_current_A.tolist()}")
+    dwell = dwell_rows(rows)
+    if dwell:  # [timing] allow_dwell: rows held longer than a period, because their change needs it
+        summary += "; dwell added at rows " + ", ".join(f"{d['row']} (+{d['dwell_s']:g} s, {d['why']})" for d in dwell)
     controller = closed_loop_controller(args.solution, rig, rows) if args.closed_loop else None
     if args.dry_run:
         print(f"# mcr-opt run --dry-run {args.solution} --rig {args.rig}")

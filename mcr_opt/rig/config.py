@@ -109,6 +109,7 @@ class Row:
     start_s: float | None = None  # when it goes out, from the first row (None: index / rate_hz)
     duration_s: float | None = None  # how long it holds (None: one period); longer where a dwell was added
     dwell_s: float = 0.0  # the time added beyond one period (docs/rig.md, feasibility)
+    dwell_why: str = ""  # what needs it (axis, the time, the physics)
 
     def start(self, rate_hz: float) -> float:
         return self.index / rate_hz if self.start_s is None else self.start_s
@@ -354,7 +355,8 @@ def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple
         relays = [dev is not None for dev in rig.polarity]
         timing = plan_row_times(rows, rig.electrics, rig.rate_hz, relays, rig.allow_dwell, file, rig.file)
         period = 1.0 / rig.rate_hz
-        rows = [replace(r, start_s=t, duration_s=d, dwell_s=max(0.0, d - period))
+        why = {d["row"]: f"{d['axis']}: needs {d['needs_s']:.4g} s, {d['why']}" for d in timing.dwell}
+        rows = [replace(r, start_s=t, duration_s=d, dwell_s=round(max(0.0, d - period), 9), dwell_why=why.get(r.index, ""))
                 for r, t, d in zip(rows, timing.start_s, timing.duration_s)]
     rows = tuple(rows)
     return rows

@@ -247,7 +247,8 @@ class Runner:
                                 reply_timeout_s=self.rig.reply_timeout_s,
                                 coil_mT_per_A=self.rig.coil.mT_per_A.tolist(),
                                 coil_offset_mT=self.rig.coil.offset_mT.tolist(),
-                                ports={d.name: d.location for d in self.rig.devices}, **self.meta)
+                                ports={d.name: d.location for d in self.rig.devices},
+                                **({"dwell": dwell} if (dwell := dwell_rows(self.rows)) else {}), **self.meta)
                     self._open_and_start(out)
                     self._stream(out)
                     out.status, out.exit_code = "completed", 0
@@ -479,6 +480,11 @@ class Runner:
         result = self.drive.shutdown()
         result["inserter"] = "not opened" if self.inserter is None else _attempt((self.inserter.stop,), ((),))
         return result
+
+
+def dwell_rows(rows) -> list[dict]:
+    """The rows held longer than a period (docs/rig.md, feasibility), for the log and the user."""
+    return [{"row": r.index, "dwell_s": r.dwell_s, "why": r.dwell_why} for r in rows if r.dwell_s]
 
 
 class VirtualClock:
