@@ -190,3 +190,61 @@ def test_a_slow_move_is_waited_for(tmp_path):
         rig.write_text(sim.rig_toml(rate_hz=5.0, reply_timeout_s=0.5))
         assert run_cli(sol, "--rig", rig, "--log", tmp_path / "run.jsonl", sim=sim) == 0
         assert sim.inserter.commands().count("M114") > 1 + 4 + 1  # polled until each move was done
+
+
+# ----------------------------------------------------------------------------- the teslameter's pose
+RIG = """
+[coil]
+mT_per_A = [[2.0,0,0],[0,2.0,0],[0,0,2.0]]
+max_current_A = 15
+max_field_mT = 30
+[supplies.x]
+port = "loop://"
+[supplies.y]
+port = "loop://"
+[supplies.z]
+port = "loop://"
+[inserter]
+port = "loop://"
+steps_per_mm = 200
+[teslameter]
+port = "loop://"
+position_mm = [10, 0, 5]
+tolerance_mT = 1.0
+{extra}
+"""
+
+
+def test_prediction_at_the_probes_pose(tmp_path):
+    """A probe turned 90 degrees about z (its x along the coil's y) with its own field map
+    (3 mT/A on x there): 1 A in coil x reads (0, -3, 0) in the probe's axes."""
+    from mcr_opt.rig.config import read_rig
+    from mcr_opt.rig.teslameter import FieldCheck
+
+    (tmp_path / "probe.toml").write_text("[coil]\nmT_per_A = [[3.0,0,0],[0,2.0,0],[0,0,2.0]]\n")
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(RIG.format(extra='probe_axes = [[0,1,0],[-1,0,0],[0,0,1]]\nfield_map = "probe.toml"'))
+    t = read_rig(rig_file).teslameter
+    check = FieldCheck(None, t.field_model, t.tolerance_mT, t.position_mm, probe_axes=t.probe_axes)
+    np.testing.assert_allclose(check.predicted_mT([1.0, 0.0, 0.0]), [0.0, -3.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(check.predicted_mT([0.0, 1.0, 0.0]), [2.0, 0.0, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("extra, ok", [
+    ('protocol = "lakeshore-475"', False),  # its one axis along the coil's z: x and y unseen
+    ('protocol = "lakeshore-475"\nprobe_axes = [[0.70710678,-0.70710678,0],[0.40824829,0.40824829,-0.81649658],'
+     '[0.57735027,0.57735027,0.57735027]]', True),
+    ('probe_axes = [[1,0,0],[0,1,0],[0,0,-1]]', False),  # not right-handed
+])
+def test_a_one_axis_probe_must_see_every_coil(tmp_path, capsys, extra, ok):
+    from mcr_opt.cli import main
+
+    rig_file = tmp_path / "rig.toml"
+    rig_file.write_text(RIG.format(extra=extra))
+    sol = write_solution(tmp_path / "sol.json", ramp(2))
+    code = main(["run", str(sol), "--rig", str(rig_file), "--dry-run"])
+    err = capsys.readouterr().err
+    if ok:
+        assert code == 0, err
+    else:
+        assert code == 2 and "teslameter.probe_axes" in err and len(err.strip().splitlines()) == 1, err
