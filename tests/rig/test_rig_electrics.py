@@ -140,6 +140,24 @@ def test_slow_coils_refused_up_front_or_run_with_their_dwell(tmp_path, capsys):
     assert assert_log_complete(entries, 4)["outcome"] == "completed"
 
 
+def test_a_fault_with_slow_coils_ends_at_zero(tmp_path):
+    """The inserter lost during row 1 with 2 A in an L/R = 0.5 s coil on a supply that
+    cannot sink: the shutdown zeroes it and waits 5 L/R (its read-back says 0 at once)
+    before the output goes off; every coil ends below 1 % of the rating."""
+    sol = write_solution(tmp_path / "sol.json", FLIP)
+    with SimulatedRig(supply="tdk-genesys", electrics=SLOW) as sim:
+        sim.inserter.inject("vanish", match="G0", after=2)  # the probe's and row 0's moves answered
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=2.0, reply_timeout_s=0.5, timing_keys={"allow_dwell": True}))
+        log = tmp_path / "run.jsonl"
+        assert run_cli(sol, "--rig", rig, "--log", log, sim=sim) == 1
+        assert_coils_off(sim)
+        x = sim.supplies["x"]
+        assert x.times("OUT 0")[-1] - x.times("PC 0.0000")[-1] >= 5 * TAU - 0.01
+    end = read_log(log)[-1]
+    assert end["outcome"] == "fault" and end["row_in_progress"] == 1
+
+
 def test_the_relay_waits_for_the_teslameters_zero(tmp_path):
     """A field that stays on x after its 5 L/R at zero (the meter sees 1 mT = 0.5 A in
     coil x): the relay is not switched and the run stops, at zero."""
