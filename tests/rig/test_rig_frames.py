@@ -14,43 +14,21 @@ import pytest
 from mcr_opt.rig.frame_judge import POLICY, RobotFrameCheck, max_curvature_per_mm
 from mcr_opt.rig.plausibility import FramePlausibility
 from small_solutions import design_of, small_solution
-from test_rig_closed_loop import plant_rig, run, write_rig
-from test_rig_runner import assert_log_complete, assert_switched_off
-from test_rig_tracker_faults import STEP_T, assert_row_limit, fmt, parse, strict_log
+from test_rig_runner import assert_log_complete
+from test_rig_tracker_faults import TRACKER_KEYS, faulty_run, fmt, parse
 
 # 10 mT per axis: the strongest field bends this floppy robot by at most 96 degrees over
 # 10 mm (so a fold is beyond it); the schedule needs at most 7.8 mT.
 MAX_FIELD_MT = 10.0
-FROM_ROW = 12
-RATE_HZ = 5.0  # a loaded machine may make a correction late at 10 Hz (an open-loop row, not a refusal)
+FROM_ROW = 12  # at 5 Hz (test_rig_tracker_faults: a loaded machine may make a correction late at 10 Hz)
 
 
-def judged_run(tmp_path, corrupt, from_row=FROM_ROW):
+def judged_run(tmp_path, corrupt, from_row=FROM_ROW, tracker_keys=TRACKER_KEYS):
     """A closed-loop run whose tracker's frames from ``from_row`` on pass through
-    ``corrupt(points, previous_points)``; the coils must end safe whatever it does."""
-    sol = small_solution(tmp_path)
-    sim, plant = plant_rig(sol)
-    with sim:
-        real = sim.tracker.responder.respond
-        state = {"calls": 0, "previous": None}
-
-        def respond(line):
-            state["calls"] += 1
-            row = state["calls"] - 2  # the first POINTS? is the probe before any current
-            reply = real(line)
-            out = reply
-            if row >= from_row:
-                out = fmt(corrupt(parse(reply), state["previous"]))
-            state["previous"] = parse(out)
-            return out
-
-        sim.tracker.responder.respond = respond
-        log = tmp_path / "run.jsonl"
-        code = run(sol, write_rig(sim, tmp_path, max_field_mT=MAX_FIELD_MT, rate_hz=RATE_HZ), log, "--closed-loop",
-                   sim=sim)
-        assert_switched_off(sim)
-    entries = strict_log(log)
-    assert_row_limit(entries, sol)
+    ``corrupt(points, previous_points)`` (the real previous frame); the coils must end
+    safe and no row's correction change beyond the row limit, whatever it does."""
+    code, entries, _ = faulty_run(tmp_path, lambda reply, row, prev: fmt(corrupt(parse(reply), parse(prev))),
+                                  from_row=from_row, tracker_keys=tracker_keys, max_field_mT=MAX_FIELD_MT)
     return code, entries
 
 
@@ -102,7 +80,10 @@ def test_wrong_frames_stop_the_run_with_the_reason(tmp_path, name):
 def test_clean_and_hair_short_runs_complete(tmp_path, short):
     """Lengths measured 0.01 mm short: at every whole millimetre the frame has one point
     fewer (its count is the measured length rounded down) and is still accepted."""
-    code, entries = judged_run(tmp_path, (lambda p, prev: p[:-1]) if short else (lambda p, prev: p), from_row=1)
+    # a loaded machine may make corrections late (open-loop rows, not refusals): no limit on those here
+    lenient = {**TRACKER_KEYS, "max_missing_in_row": 20, "max_missing_fraction": 1.0}
+    code, entries = judged_run(tmp_path, (lambda p, prev: p[:-1]) if short else (lambda p, prev: p), from_row=1,
+                               tracker_keys=lenient)
     assert code == 0
     rows = [e for e in entries if e["event"] == "row"]
     assert len(rows) == 20

@@ -54,9 +54,10 @@ def assert_row_limit(entries, sol):
     assert np.max(jumps, initial=0.0) <= STEP_T + 1e-12, np.max(jumps)
 
 
-def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, from_row=5):
+def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, from_row=5, **rig_keys):
     """A closed-loop run whose tracker's replies from ``from_row`` on pass through
-    ``corrupt(reply, row, previous_reply)``; the coils must end safe whatever it does."""
+    ``corrupt(reply, row, previous_reply)``; the coils must end safe whatever it does.
+    ``rig_keys``: more keys of the rig file (SimulatedRig.rig_toml)."""
     sol = small_solution(tmp_path)
     sim, plant = plant_rig(sol, condition)
     with sim:
@@ -73,8 +74,8 @@ def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, fro
 
         sim.tracker.responder.respond = respond
         log = tmp_path / "run.jsonl"
-        code = run(sol, write_rig(sim, tmp_path, tracker_keys=tracker_keys, rate_hz=RATE_HZ), log, "--closed-loop",
-                   sim=sim)
+        code = run(sol, write_rig(sim, tmp_path, tracker_keys=tracker_keys, rate_hz=RATE_HZ, **rig_keys), log,
+                   "--closed-loop", sim=sim)
         assert_switched_off(sim)
         commands = {axis: inst.commands() for axis, inst in sim.supplies.items()}
     entries = strict_log(log)
