@@ -7,9 +7,11 @@ coordinate), and counts the runs that did not complete and the frames refused (b
 geometry checks, or judged not the robot: frozen, mirrored, fold-back, curvature, trust
 radius). Goal: no run and no frame refused at 0.2 mm. Also the largest distance of a
 frame from the predicted shape and the largest bend measured (what the trust radius and
-the curvature bound must leave room for). Writes benchmarks/results/closed_loop_refusals.json.
+the curvature bound must leave room for), and the runs a loaded machine stopped with
+late corrections (not a refusal: the missing-reading policy). Writes
+benchmarks/results/closed_loop_refusals{--tag}.json.
 
-    python benchmarks/closed_loop_refusals.py --solution out/pancreatic_duct/solution.json [--runs 20] [--rate-hz 10]
+    python benchmarks/closed_loop_refusals.py --solution out/pancreatic_duct/solution.json [--runs 20] [--rate-hz 5] [--tag _x]
 """
 
 from __future__ import annotations
@@ -67,7 +69,8 @@ def main_(argv=None):
     p.add_argument("--solution", required=True)
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--noise-mm", type=float, default=0.2)
-    p.add_argument("--rate-hz", type=float, default=10.0)
+    p.add_argument("--rate-hz", type=float, default=5.0)
+    p.add_argument("--tag", default="", help="suffix of the results file (e.g. _10hz)")
     args = p.parse_args(argv)
     load = os.getloadavg()
     runs = []
@@ -79,15 +82,21 @@ def main_(argv=None):
                   f"refused frames {r['frames_refused']} late {r['late_rows']} "
                   f"max distance {r['max_predicted_distance_mm']:.3f} mm max turn {r['max_turn_deg']:.1f} deg"
                   + (f"\n    {r['reason'][:160]}" if r["reason"] else ""), flush=True)
-    refused_runs = sum(r["outcome"] != "completed" for r in runs)
-    summary = {"runs": len(runs), "runs_not_completed": refused_runs,
+    def refused(r):  # stopped by a frame refused, at once or through the missing-reading policy
+        return r["stopped_by_frame_judge"] or ("TrackerBlind" in r["reason"] and
+                                               ("refused frame" in r["reason"] or "implausible" in r["reason"]))
+
+    summary = {"runs": len(runs), "runs_not_completed": sum(r["outcome"] != "completed" for r in runs),
+               "runs_refused": sum(refused(r) for r in runs),
+               "runs_stopped_by_late_corrections": sum("TrackerBlind" in r["reason"] and "late:" in r["reason"]
+                                                       for r in runs),
                "runs_stopped_by_frame_judge": sum(r["stopped_by_frame_judge"] for r in runs),
                "frames_refused": sum(r["frames_refused"] for r in runs),
                "late_rows": sum(r["late_rows"] for r in runs),
                "max_predicted_distance_mm": max(r["max_predicted_distance_mm"] for r in runs),
                "max_turn_deg": max(r["max_turn_deg"] for r in runs)}
     print(json.dumps(summary))
-    write_result("closed_loop_refusals", {"solution": recorded_path(args.solution, "FOLDER"),
+    write_result(f"closed_loop_refusals{args.tag}", {"solution": recorded_path(args.solution, "FOLDER"),
                                           "noise_mm": args.noise_mm, "rate_hz": args.rate_hz, "plant": "nominal",
                                           "summary": summary, "per_run": runs}, load)
 

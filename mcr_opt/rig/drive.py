@@ -74,8 +74,8 @@ def attempt(calls, arguments) -> str:
 
 _sign = sent_sign
 # Slack of the runtime feasibility check over the planned one (the row's commands take
-# a few milliseconds; the plan already counts the relay's round trips).
-_BUDGET_SLACK_S = 1e-3
+# a few milliseconds after the row's deadline, from which the plan counts the time at zero).
+_BUDGET_SLACK_S = 0.02
 
 
 class CoilDrive:

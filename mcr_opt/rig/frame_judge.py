@@ -26,6 +26,11 @@ POLICY = {"frozen": "stop", "mirrored": "stop", "fold-back": "stop", "curvature"
 # Chords this long (in points, 1 mm apart) measure the frame's bending: long enough that
 # tracker noise barely turns them, short enough to see a fold.
 BASELINE_POINTS = 5
+# The body cannot pass through itself: two of its points at least SELF_GAP_POINTS mm of
+# arc apart are farther apart than this (half the 2 mm body of the paper's robots; at 0.2
+# mm of noise a true frame never comes near it: its radius of curvature is above 1 mm).
+SELF_CONTACT_MM = 1.0
+SELF_GAP_POINTS = 3
 # Reflections through planes that hold the insertion axis, and the one across the
 # insertion plane: what a mirrored camera image gives (x -> -x, y -> -y, z -> -z).
 _REFLECTIONS = {"x": np.diag([-1.0, 1.0, 1.0]), "y": np.diag([1.0, -1.0, 1.0]), "z": np.diag([1.0, 1.0, -1.0])}
@@ -66,10 +71,12 @@ class RobotFrameCheck:
     1. **frozen**: the frame's points equal the last frame's (over the points they share,
        to 1e-9 mm: a frame repeated, or extended by a point) while the prediction moved
        by at least ``frozen_motion_mm`` between the two;
-    2. **fold-back** / **curvature**: the turn between two chords of BASELINE_POINTS mm
-       exceeds what the strongest field can bend the robot over that arc
-       (``max_curvature_per_mm`` x ``curvature_margin``) plus what the tracker noise can
-       turn a chord (8 noise / baseline); a turn beyond 90 degrees is named fold-back;
+    2. **fold-back**: two points SELF_GAP_POINTS mm of arc apart or more are closer than
+       SELF_CONTACT_MM (the body would pass through itself), or **fold-back** /
+       **curvature**: the turn between two chords of BASELINE_POINTS mm exceeds what the
+       strongest field can bend the robot over that arc (``max_curvature_per_mm`` x
+       ``curvature_margin``) plus what the tracker noise can turn a chord (8 noise /
+       baseline); such a turn beyond 90 degrees is named fold-back;
     3. **mirrored**: farther than ``mirror_min_mm`` (rms) from the prediction, and less
        than half as far from the prediction reflected through a plane of the base frame;
     4. **trust radius**: a point farther than ``trust_radius_mm`` from the prediction.
@@ -140,6 +147,23 @@ class RobotFrameCheck:
         return Verdict("frozen", f"frozen: the frame repeats the last one's {n} points while {why}")
 
     def _bend(self, pts) -> Verdict | None:
+        return self._self_contact(pts) or self._turn(pts)
+
+    @staticmethod
+    def _self_contact(pts) -> Verdict | None:
+        g = SELF_GAP_POINTS
+        if len(pts) <= g:
+            return None
+        d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+        d[np.triu_indices(len(pts), -g + 1)] = np.inf  # pairs closer than g points in arc, and each pair once
+        i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        if d[i, j] >= SELF_CONTACT_MM:
+            return None
+        return Verdict("fold-back", f"fold-back: the body folds back on itself: points {j + 1} and {i + 1} "
+                                    f"({i - j} mm of arc apart) are {d[i, j]:.3g} mm apart (at least "
+                                    f"{SELF_CONTACT_MM:g} mm: it cannot pass through itself)")
+
+    def _turn(self, pts) -> Verdict | None:
         b = BASELINE_POINTS
         if len(pts) < 2 * b + 1:
             return None
