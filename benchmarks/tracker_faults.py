@@ -1,9 +1,10 @@
 """Closed-loop runs against a tracker that answers wrong from a given row on (docs/closed_loop.md,
 "Untrusted frames").
 
-For each fault class (huge coordinates, tip first, stale frames, ``OK 0`` with the robot
-out, points 1e6 mm away, a second object, ``ERR`` every other row, a tracker slower than
-its budget, and isolated wrong frames below the threshold), runs the real ``mcr-opt run
+For each fault class (huge coordinates, tip first, stale frames, frozen frames extended by
+a point, mirrored and folded frames, ``OK 0`` with the robot out, points 1e6 mm away, a
+second object, ``ERR`` every other row, a tracker slower than its budget, and isolated
+wrong frames below the threshold), runs the real ``mcr-opt run
 --closed-loop`` on the simulated rig (real pyserial on pseudo-terminals) and reports: the
 exit code and named fault, the rows closed / open loop, whether the coils ended safe
 (every supply ``CURR 0`` then ``OUTP OFF``, inserter ``M0``), whether the log is valid
@@ -46,10 +47,21 @@ def _fmt(points) -> str:
     return f"OK {len(points)}" + "".join(f" {x!r},{y!r},{z!r}" for x, y, z in np.asarray(points, float).tolist())
 
 
+def _fold(points):
+    j = len(points) // 2
+    out = points.copy()
+    out[j:] = points[j] - (points[j:] - points[j]) + np.array([0.3, 0.0, 0.0])
+    return out
+
+
 FAULTS = {
     "huge coordinates (x 1e154)": lambda reply, row, prev, start: _fmt(_parse(reply) * 1e154),
     "tip first": lambda reply, row, prev, start: _fmt(_parse(reply)[::-1]),
-    "stale frame": lambda reply, row, prev, start: prev,
+    "stale frame (the last one again)": lambda reply, row, prev, start: prev,
+    "frozen, extended (the last frame plus a point)": lambda reply, row, prev, start: _fmt(
+        np.vstack([_parse(prev), 2 * _parse(prev)[-1] - _parse(prev)[-2]])),
+    "mirrored (x -> -x)": lambda reply, row, prev, start: _fmt(_parse(reply) * np.array([-1.0, 1.0, 1.0])),
+    "folded back (the distal half along the proximal)": lambda reply, row, prev, start: _fmt(_fold(_parse(reply))),
     "OK 0 with the robot out": lambda reply, row, prev, start: "OK 0",
     "points 1e6 mm away": lambda reply, row, prev, start: _fmt(_parse(reply) + 1e6),
     "a second object (last 3 points)": lambda reply, row, prev, start: _fmt(
