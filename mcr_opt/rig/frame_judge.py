@@ -33,6 +33,10 @@ SELF_CONTACT_MM = 1.0
 SELF_GAP_POINTS = 3
 # Reflections through planes that hold the insertion axis, and the one across the
 # insertion plane: what a mirrored camera image gives (x -> -x, y -> -y, z -> -z).
+# A frame is mirrored when it fits the reflected prediction this much better than the
+# prediction itself (a true frame never does: the reflection only adds distance, unless
+# the prediction itself is the mirror image).
+MIRROR_RATIO = 0.7
 _REFLECTIONS = {"x": np.diag([-1.0, 1.0, 1.0]), "y": np.diag([1.0, -1.0, 1.0]), "z": np.diag([1.0, 1.0, -1.0])}
 
 
@@ -77,8 +81,8 @@ class RobotFrameCheck:
        strongest field can bend the robot over that arc (``max_curvature_per_mm`` x
        ``curvature_margin``) plus what the tracker noise can turn a chord (8 noise /
        baseline); such a turn beyond 90 degrees is named fold-back;
-    3. **mirrored**: farther than ``mirror_min_mm`` (rms) from the prediction, and less
-       than half as far from the prediction reflected through a plane of the base frame;
+    3. **mirrored**: farther than ``mirror_min_mm`` (rms) from the prediction, and nearer
+       than MIRROR_RATIO of that to the prediction reflected through a plane of the base frame;
     4. **trust radius**: a point farther than ``trust_radius_mm`` from the prediction.
 
     Frames shorter than the prediction by a point (a length measured a hair short: the
@@ -86,7 +90,7 @@ class RobotFrameCheck:
     """
 
     def __init__(self, max_curvature_per_mm: float, noise_mm: float = 0.2, trust_radius_mm: float = 5.0,
-                 frozen_motion_mm: float = 0.05, curvature_margin: float = 1.5, mirror_min_mm: float = 1.0):
+                 frozen_motion_mm: float = 0.05, curvature_margin: float = 1.5, mirror_min_mm: float = 0.6):
         for name, value in (("max_curvature_per_mm", max_curvature_per_mm), ("noise_mm", noise_mm),
                             ("trust_radius_mm", trust_radius_mm), ("frozen_motion_mm", frozen_motion_mm),
                             ("curvature_margin", curvature_margin), ("mirror_min_mm", mirror_min_mm)):
@@ -120,7 +124,7 @@ class RobotFrameCheck:
         if rms > self.mirror_min_mm:
             for plane, S in _REFLECTIONS.items():
                 mirrored = float(np.sqrt(np.mean(np.sum((pts[:n] - pred[:n] @ S) ** 2, axis=1))))
-                if mirrored < 0.5 * rms:
+                if mirrored < MIRROR_RATIO * rms:
                     return Verdict("mirrored", f"mirrored: {rms:.3g} mm rms from the predicted shape, {mirrored:.3g} mm "
                                                f"from it reflected ({plane} -> -{plane})")
         far = np.linalg.norm(diff, axis=1)
