@@ -37,6 +37,10 @@ SELF_GAP_POINTS = 3
 # prediction itself (a true frame never does: the reflection only adds distance, unless
 # the prediction itself is the mirror image).
 MIRROR_RATIO = 0.7
+# ... over this many points at least: in fewer dimensions the tracker noise alone may
+# point toward the reflection (a false refusal at 2 mm inserted, measured: seed 3 of
+# benchmarks/closed_loop_refusals.py); over 10 points it is a 4-sigma coincidence.
+MIRROR_MIN_POINTS = 10
 _REFLECTIONS = {"x": np.diag([-1.0, 1.0, 1.0]), "y": np.diag([1.0, -1.0, 1.0]), "z": np.diag([1.0, 1.0, -1.0])}
 
 
@@ -81,8 +85,9 @@ class RobotFrameCheck:
        strongest field can bend the robot over that arc (``max_curvature_per_mm`` x
        ``curvature_margin``) plus what the tracker noise can turn a chord (8 noise /
        baseline); such a turn beyond 90 degrees is named fold-back;
-    3. **mirrored**: farther than ``mirror_min_mm`` (rms) from the prediction, and nearer
-       than MIRROR_RATIO of that to the prediction reflected through a plane of the base frame;
+    3. **mirrored**: over MIRROR_MIN_POINTS points or more, farther than ``mirror_min_mm``
+       (rms) from the prediction, and nearer than MIRROR_RATIO of that to the prediction
+       reflected through a plane of the base frame;
     4. **trust radius**: a point farther than ``trust_radius_mm`` from the prediction.
 
     Frames shorter than the prediction by a point (a length measured a hair short: the
@@ -121,7 +126,7 @@ class RobotFrameCheck:
             return None
         diff = pts[:n] - pred[:n]
         rms = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
-        if rms > self.mirror_min_mm:
+        if rms > self.mirror_min_mm and n >= MIRROR_MIN_POINTS:
             for plane, S in _REFLECTIONS.items():
                 mirrored = float(np.sqrt(np.mean(np.sum((pts[:n] - pred[:n] @ S) ** 2, axis=1))))
                 if mirrored < MIRROR_RATIO * rms:
