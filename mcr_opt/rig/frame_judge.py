@@ -78,7 +78,7 @@ class RobotFrameCheck:
 
     1. **frozen**: the frame's points equal the last frame's (over the points they share,
        to 1e-9 mm: a frame repeated, or extended by a point) while the prediction moved
-       by at least ``frozen_motion_mm`` between the two;
+       by at least ``frozen_motion_mm`` between the two over those points;
     2. **fold-back**: two points SELF_GAP_POINTS mm of arc apart or more are closer than
        SELF_CONTACT_MM (the body would pass through itself), or **fold-back** /
        **curvature**: the turn between two chords of BASELINE_POINTS mm exceeds what the
@@ -147,13 +147,12 @@ class RobotFrameCheck:
         if pred is None or last_pred is None:
             return None
         m = min(n, len(pred), len(last_pred))
+        # (a straight robot that advances keeps its points where they were: no motion)
         moved = float(np.max(np.linalg.norm(pred[:m] - last_pred[:m], axis=1))) if m else 0.0
-        advanced = len(pred) != len(last_pred)  # the prediction has another point: the robot went out
-        if moved < self.frozen_motion_mm and not advanced:
+        if moved < self.frozen_motion_mm:
             return None
-        why = "the robot advanced" if advanced and moved < self.frozen_motion_mm else \
-            f"the robot was predicted to move {moved:.3g} mm (frozen_motion_mm {self.frozen_motion_mm:g})"
-        return Verdict("frozen", f"frozen: the frame repeats the last one's {n} points while {why}")
+        return Verdict("frozen", f"frozen: the frame repeats the last one's {n} points while the robot was predicted "
+                                 f"to move {moved:.3g} mm (frozen_motion_mm {self.frozen_motion_mm:g})")
 
     def _bend(self, pts) -> Verdict | None:
         return self._self_contact(pts) or self._turn(pts)

@@ -524,5 +524,9 @@ def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
             sim.plant = robot
         return DryLink(dev.name, sim, clock, out)
 
+    if controller is not None:
+        # the dry run's robot is straight whatever the field: judged against the
+        # controller's predicted shape it would be refused; the stream is what is shown
+        controller.frame_check = None
     print(f"# {'t_s':>7}  {'device':<9}command", file=out)
     return Runner(rig, rows, links, clock=clock, sleep=clock.sleep, controller=controller).run()

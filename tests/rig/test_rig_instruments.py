@@ -337,5 +337,7 @@ def test_rig_sim_command_with_lab_instruments(tmp_path):
     header, out = rig_sim_rehearsal(tmp_path, turning(6), "--supply", "tdk-genesys", "--teslameter", "lakeshore-f71",
                                     "--visa", "--allow-dwell", header_lines=9)
     assert "::INSTR" in header[0]
-    assert "polarity.x: 1 switches, largest current at a switch 0.0000 A (0 at or above 1 % of 15 A)" in out, out
+    # the Genesys cannot sink: after 5 L/R at zero the coil keeps a residue below 1 % (e^-5 of where it was)
+    line = next(l for l in out.splitlines() if l.startswith("polarity.x:"))
+    assert line.startswith("polarity.x: 1 switches") and line.endswith("(0 at or above 1 % of 15 A)"), out
     assert "x: " in out and "output off" in out
