@@ -1,5 +1,4 @@
-"""Every-row follow-the-leader error of solved designs, replayed (docs/design.md, the
-formulation `transcription`'s table).
+"""Every-row follow-the-leader error of solved designs, replayed (docs/design.md).
 
 For each solution of the problem, the replay (10 segments per link, the problem's rows)
 and, at every row, the distance of each point one link length apart back from the tip

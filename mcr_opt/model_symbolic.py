@@ -145,8 +145,8 @@ def symbolic_pivots(a, b, k, mu):
 def pivot_function(n: int, gravity: bool = False) -> ca.Function:
     """pivots(q, m, k, B, mu) -> the n*3 LDL^T pivots of the energy Hessian minus mu I
     (``gravity``: two more inputs n, w, as :func:`chain_functions`)."""
-    q, m, k, B, mu = _pivot_args(n)
-    grav = _gravity_args(n) if gravity else None
+    q, m, k, B, mu = pivot_args(n)
+    grav = gravity_args(n) if gravity else None
     a, b = symbolic_generators(q, m, B, grav)
     extra, names = (list(grav), ["n", "w"]) if gravity else ([], [])
     return ca.Function("pivots", [q, m, k, B, mu, *extra], [symbolic_pivots(a, b, k, mu)],
@@ -160,12 +160,12 @@ def lifted_pivot_function(n: int, gravity: bool = False) -> ca.Function:
     c (12n) the multipliers (4 per joint), P (10 (3n - 1)) the packed symmetric 4x4
     states after every joint but the last. ``gravity``: inputs (..., P, n, w) and rank 5:
     c (15n), P (15 (3n - 1)) (:func:`lifted_sizes`)."""
-    q, m, k, B, mu = _pivot_args(n)
+    q, m, k, B, mu = pivot_args(n)
     ne = 3 * n
     r = 5 if gravity else 4
     _, n_c, n_P = lifted_sizes(n, r)
     d, c, P = ca.SX.sym("d", ne), ca.SX.sym("c", n_c), ca.SX.sym("P", n_P)
-    grav = _gravity_args(n) if gravity else None
+    grav = gravity_args(n) if gravity else None
     a, b = symbolic_generators(q, m, B, grav)
     extra, names = (list(grav), ["n", "w"]) if gravity else ([], [])
     return ca.Function("lifted_pivots", [q, m, k, B, mu, d, c, P, *extra],
@@ -229,54 +229,12 @@ def lifted_pivot_residuals(a, b, k, mu, d, c, P_packed):
     return ca.vertcat(*out)
 
 
-def _gravity_args(n: int):
+def gravity_args(n: int):
+    """The gravity inputs (n (3n), w (3)) as CasADi symbols."""
     return ca.SX.sym("n", 3 * n), ca.SX.sym("w", 3)
 
 
-def _pivot_args(n: int):
+def pivot_args(n: int):
+    """The chain inputs (q, m, k (3n each), B (3), mu) as CasADi symbols."""
     return (ca.SX.sym("q", 3 * n), ca.SX.sym("m", 3 * n), ca.SX.sym("k", 3 * n), ca.SX.sym("B", 3),
             ca.SX.sym("mu"))
-
-
-
-
-def lifted_segment_residuals(q, R_prev, R, M, M_next, m_body, k, B, mu, d, c, P_in, P_out):
-    """One segment of the chain with its world frame, distal moment sum and LDL^T pivot
-    recursion as unknowns (lifted like a multiple shooting): every residual involves this
-    segment and its neighbours only, so an NLP of many segments has banded Jacobians and
-    Hessians where the closed forms of :func:`symbolic_chain` and :func:`symbolic_pivots`
-    couple every joint to every other.
-
-    ``q`` (3) the segment's joint angles; ``R_prev``, ``R`` (9, column-major) the world
-    rotation of the previous segment (I at the base) and its own; ``M``, ``M_next`` (3)
-    the world moments distal to it (its own included) and to the next (0 at the tip);
-    ``m_body``, ``k`` (3), ``B`` (3) as :func:`symbolic_chain`; ``mu`` the pivot shift;
-    ``d`` (3), ``c`` (12), the pivots and multipliers of its three joints, ``P_in`` (10)
-    the packed recursion state before its first joint (0 at the base), ``P_out`` (30)
-    after each of them. Returns the 60 residuals: the energy gradient
-    g_e = k_e q_e - w_e . (M x B) (3, :func:`mcr_opt.model.energy_derivatives`), the
-    kinematics R = R_prev Rx Ry Rz(q) (9) and M = M_next + R m (3), and per joint the
-    lifted pivot residuals of :func:`lifted_pivot_residuals` (15). Where they vanish the
-    gradient is the chain's and the d are the pivots of its Hessian minus mu I.
-    """
-    Rp, Ri = ca.reshape(R_prev, 3, 3), ca.reshape(R, 3, 3)
-    rx = Rp @ _ca_rot(0, q[0])
-    rxy = rx @ _ca_rot(1, q[1])
-    out = [None, ca.reshape(Ri - rxy @ _ca_rot(2, q[2]), 9, 1), M - M_next - Ri @ m_body]
-    C = ca.cross(M, B)
-    grad, pivots = [], []
-    P = unpack_symmetric(P_in)
-    for e, w in enumerate((Rp[:, 0], rx[:, 1], rxy[:, 2])):
-        grad.append(k[e] * q[e] - ca.dot(w, C))
-        wb, wm = ca.dot(w, B), ca.dot(w, M)
-        ae = ca.vertcat(wm * B + ca.dot(M, B) * w - M * wb, -wm)  # :func:`symbolic_generators`' rows
-        be = ca.vertcat(w, wb)
-        ce = c[4 * e:4 * e + 4]
-        Pa = P @ ae
-        nxt = unpack_symmetric(P_out[10 * e:10 * e + 10])
-        update = P + d[e] * (ce @ ce.T)
-        pivots += [d[e] - (k[e] - mu + ca.dot(ae, be) - ca.dot(ae, Pa)), d[e] * ce - (be - Pa),
-                   ca.vertcat(*[nxt[i, j] - update[i, j] for i, j in PACKED])]
-        P = nxt
-    out[0] = ca.vertcat(*grad)
-    return ca.vertcat(*out, *pivots)

@@ -139,7 +139,7 @@ class Problem:
     planning_report: dict | None = None  # set when the path came from a centerline
     field_parametrization: str | None = None  # None: the design's default (docs/file-formats.md, design)
     max_field_change_T: float = DEFAULT_MAX_CHANGE_MT_PER_ROW * 1e-3  # per component, per row
-    robust: Any = None  # rig_errors.RobustSpec, or None without a [robust] table
+    robust: Any = None  # rig_errors.RobustSpec (the default table without [robust]), None: nominal
     environment: Environment = NO_ENVIRONMENT  # gravity and buoyancy; default: left out
 
     @property
@@ -387,13 +387,16 @@ def _report(top: Section, path: Path, robot: Robot, fixed_field_T) -> dict:
 
 
 def _robust(top: Section) -> dict:
-    """[robust]: field-error scenarios to design against (read by :mod:`mcr_opt.rig_errors`)."""
-    if not top.has("robust"):
-        return {"robust": None}
-    sec = top.sub("robust")
+    """[robust]: field-error scenarios to design against (read by :mod:`mcr_opt.rig_errors`).
+    Without the table, the default rig-error table (``rig_errors.DEFAULT_ROBUST``): a new
+    path is designed against the rig's errors unless ``solve --no-robust`` says otherwise."""
     # rig_errors sits beside problem in the core (it knows coil errors, not planning or
     # calibration); imported here so that problems without the table never need it
-    from .rig_errors import robust_spec_from_section
+    from .rig_errors import default_robust_spec, robust_spec_from_section
+
+    if not top.has("robust"):
+        return {"robust": default_robust_spec()}
+    sec = top.sub("robust")
 
     return {"robust": robust_spec_from_section(sec, present=True)}  # an empty table is an error
 

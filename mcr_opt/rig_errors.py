@@ -345,6 +345,8 @@ class RobustSpec:
     quantile: float = 0.9
     monte_carlo: int = 200  # draws of the robustness report
     seed: int = 0
+    # False for the default table a problem without [robust] is designed against
+    declared: bool = True
 
     def scenarios(self, include_nominal: bool = True) -> list[RigCondition]:
         """Nominal, then every class's corner scenarios (one error at a time)."""
@@ -370,7 +372,8 @@ class RobustSpec:
 
     def to_json(self) -> dict:
         return {"classes": {c.key: c.size for c in self.classes}, "objective": self.objective,
-                "quantile": self.quantile, "monte_carlo": self.monte_carlo, "seed": self.seed}
+                "quantile": self.quantile, "monte_carlo": self.monte_carlo, "seed": self.seed,
+                "declared": self.declared}
 
 
 def robust_spec_from_section(sec, present: bool | None = None) -> RobustSpec | None:
@@ -433,8 +436,8 @@ def robust_spec_from_sizes(sizes: dict, file="<robust>", key: str = "robust", **
 
 
 def default_robust_spec() -> RobustSpec:
-    """:data:`DEFAULT_ROBUST` as a spec."""
-    return robust_spec_from_sizes(DEFAULT_ROBUST, "<default>")
+    """:data:`DEFAULT_ROBUST` as a spec (``declared`` False: nobody wrote it down)."""
+    return replace(robust_spec_from_sizes(DEFAULT_ROBUST, "<default>"), declared=False)
 
 
 def _sizes_of_scenarios(conditions: list[RigCondition]) -> dict:
@@ -480,12 +483,15 @@ def robust_spec_from_json(obj, file="<json>", key: str = "design.robust"):
         # say what to run, since the classes make the same corner scenarios
         scenarios = [_condition_from_json(c, file, f"{key}.scenarios[{i}]") for i, c in enumerate(raw)]
     options = {k: obj[k] for k in ("objective", "quantile", "monte_carlo", "seed") if obj.get(k) is not None}
+    declared = obj.get("declared", True)
+    if not isinstance(declared, bool):
+        raise InputError(file, f"{key}.declared", f"must be true or false, got {declared!r}")
     if classes:
         sizes = {k: (bool(v) if k == RowOrder.key and isinstance(v, (int, float)) else v) for k, v in classes.items()}
-        return _spec_renaming_keys(sizes, options, file, key), scenarios
+        return replace(_spec_renaming_keys(sizes, options, file, key), declared=declared), scenarios
     if scenarios is not None:
         sizes = _sizes_of_scenarios(scenarios) or dict(DEFAULT_ROBUST)  # only the nominal listed
-        return _spec_renaming_keys(sizes, options, file, key), scenarios
+        return replace(_spec_renaming_keys(sizes, options, file, key), declared=declared), scenarios
     raise InputError(file, key, "names neither classes nor scenarios")
 
 

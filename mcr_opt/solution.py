@@ -55,6 +55,8 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
             "solve_time_s": solve_time_s,
             "starts": len(results),
             "starts_converged": int(sum(r.converged for r in results)),
+            "starts_dropped": int(sum(r.dropped for r in results)),
+            "starts_capped": int(sum(r.capped for r in results)),
             "chosen_start": best.index,
             "seed": problem.seed,
         },

@@ -5,7 +5,7 @@ and solved from many starts:
 
     form = formulation_for(problem, conditions)  # the problem's [solver] formulation
     start = form.start(unit_sample)              # a point in [0, 1)^form.sample_dim
-    result = form.solve(start)                   # a nominal DesignResult
+    result = form.solve(start)                   # a nominal DesignResult (= form.resume(form.probe(start)))
     result = form.robustify(result)              # designed against the rig conditions
 
 ``DesignResult.converged`` is the solver's own success flag (a bool, never a parsed
@@ -20,6 +20,9 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+DROPPED = "Dropped_Behind_Best"  # the status of a start the multistart dropped after its probe
 
 
 @dataclass
@@ -43,8 +46,10 @@ class Formulation(ABC):
     solver: str = ""  # which solver produced the schedule (solution.json ``design.solver``)
     default_starts: int = 8
     default_budget: int = 0  # [solver] max_evaluations when unset: iterations or evaluations per start
+    # a probed start whose objective is more than this times the best probe's is dropped
+    # (None: never; a formulation whose probe is its whole solve has nothing to save)
+    drop_ratio: float | None = None
     field_parametrizations: tuple[str, ...] | None = None  # the ones it can design (None: every selectable one)
-    models_gravity = True  # its model includes an [environment]'s weight (docs/conventions.md, "Gravity")
 
     def __init__(self, problem):
         self.problem = problem
@@ -61,6 +66,16 @@ class Formulation(ABC):
     @abstractmethod
     def solve(self, start) -> DesignResult:
         """Solve from one start."""
+
+    def probe(self, start) -> DesignResult:
+        """The first part of a solve from one start, enough to compare it with the others
+        (the multistart drops those far behind the best, :meth:`resume` finishes the rest).
+        Default: the whole solve."""
+        return self.solve(start)
+
+    def resume(self, result: DesignResult) -> DesignResult:
+        """Finish a probed start. Default: a probe is the whole solve."""
+        return result
 
     def robustify(self, result: DesignResult) -> DesignResult:
         """Continue a nominal design against the rig conditions it was built with.

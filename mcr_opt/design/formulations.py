@@ -18,11 +18,9 @@ from .magnetization import profile_class
 from .insertion import InsertionFormulation
 from .least_squares import LeastSquaresFormulation
 from .residual import ResidualFormulation
-from .transcription import TranscriptionFormulation
 
 FORMULATIONS: dict[str, type[Formulation]] = {
-    c.name: c for c in (InsertionFormulation, ResidualFormulation, LeastSquaresFormulation,
-                        TranscriptionFormulation)}
+    c.name: c for c in (InsertionFormulation, ResidualFormulation, LeastSquaresFormulation)}
 DEFAULT_FORMULATION = InsertionFormulation.name
 
 
@@ -39,10 +37,6 @@ def settle(problem, flags: dict | None = None):
         raise InputError(*_where(problem, flags, "formulation", "solver.formulation"),
                          f"must be one of {', '.join(FORMULATIONS)}; got {name!r}")
     cls = FORMULATIONS[name]
-    if problem.environment.active and not cls.models_gravity:
-        raise InputError(*_where(problem, flags, "formulation", "solver.formulation"),
-                         f"{name!r} does not model the [environment]'s gravity; use "
-                         + " or ".join(repr(n) for n, c in FORMULATIONS.items() if c.models_gravity))
     field = problem.field_parametrization or DEFAULT_FIELD_PARAMETRIZATION
     choices = cls.field_parametrizations or SELECTABLE
     if field not in choices:

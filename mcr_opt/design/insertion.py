@@ -9,11 +9,11 @@
                  the worst, mean or CVaR of E over the conditions,
                  :class:`mcr_opt.rig_errors.RobustObjective`), plus, with a field per
                  row, a smoothness term (1.5 mT of change costs as much as 1 mm);
-    constraints  unit magnetization directions; at every row and under every condition
-                 the smallest Hessian eigenvalue >= ``margin`` (stable, away from the
-                 folds where the robot snaps) and the mean squared joint-angle change
-                 from the previous row <= ``jump_limit`` (branch continuity: a snap is a
-                 jump); with a ``[lumen]`` designed for, the room every row's segment
+    constraints  at every row and under every condition the soft minimum of the
+                 energy Hessian's LDL^T pivots >= ``margin`` (stable, away from the folds
+                 where the robot snaps; :mod:`.pivots`) and a soft maximum over the
+                 joints of the angle change from the previous row <= ``jump_limit``
+                 (branch continuity per joint: a snap is a jump); with a ``[lumen]`` designed for, the room every row's segment
                  ends have left in it (a soft minimum, :mod:`.insertion_model`) >= 0,
                  which keeps the lumen's margin (elastic: a slack per row at an exact
                  L1 penalty, ``CLEARANCE_WEIGHT``); the coil limit per axis (bounds); the
@@ -23,7 +23,11 @@ The model enters the NLP as one CasADi Function with an exact Jacobian (implicit
 sensitivities of each row's equilibrium). Its own second derivative is declared zero, so
 the Hessian of the Lagrangian that CasADi hands IPOPT is the Gauss-Newton one,
 sum J^T J over the least-squares terms: positive semidefinite, cheap, and exact to first
-order where the residuals are small, which is where a good design is. Why not every
+order where the residuals are small, which is where a good design is. A trial point
+whose replay leaves its branch (a joint jumps by more than ``SNAP_LIMIT_RAD`` in a row,
+or a row is unstable) under a condition that stayed on it at the solve's start is an
+evaluation error: the model returns NaN and IPOPT cuts the step back, instead of
+extrapolating across a discontinuity of the model. Why not every
 row's joint angles as NLP unknowns with the equilibrium as equality constraints: the
 solver is then free to move the rows onto other roots of the same equations (unstable
 ones, or other branches), which the robot cannot follow; see docs/design.md.
@@ -46,7 +50,11 @@ from .solver_options import ipopt_options
 # stiffness it has without a field, in every row. (Stated in units of k_bar it would be
 # 1 % of that eigenvalue, a margin that never binds.)
 MARGIN_FRACTION = 0.1
-JUMP_LIMIT_RAD = np.radians(6.0)  # RMS joint-angle change per row that counts as a snap
+# Branch continuity per joint and row. The shipped designs' replays move no joint by more
+# than 2.2 deg in a row (docs/design.md, "Continuity"): the bound leaves them twice that,
+# and a change past the snap limit is another branch, never a step IPOPT may take.
+JUMP_LIMIT_RAD = np.radians(4.0)
+SNAP_LIMIT_RAD = np.radians(8.0)
 FIELD_STEP_MT_PER_MM = 1.5  # rows parametrization: field change that costs like 1 mm
 TIKHONOV = 1e-3
 # The planar rotation gauge's tie-break [mm^2 per unit^2]. Along the gauge the path cost is
@@ -69,10 +77,19 @@ LUMEN_MAX_ITER = 60
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first pass
 ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
 ROBUST_MAX_ITER = 15  # IPOPT iterations per pass (from a good nominal design)
+# IPOPT's iteration cap per start: a guard, not the budget. Measured on the ducts' 8 seeded
+# starts (docs/design.md, "Convergence"): the starts that converge do so in 16-31
+# iterations; those that do not are still not converged at 100.
+INSERTION_MAX_ITER = 40
+# A start is first probed for this many iterations; the multistart then drops the starts
+# whose objective is more than DROP_RATIO times the best probe's (docs/design.md,
+# "Convergence"), and the others go on to IPOPT's tolerances.
+PROBE_ITER = 10
+DROP_RATIO = 3.0
 # From a start near a design (stage 1's) a small, monotone barrier: the adaptive strategy
 # raised it to ~2 on starts whose replay snaps, and the path cost (a few mm^2) then
 # drowned in the barrier terms (measured: 2 more of 8 bile-duct starts converge).
-INSERTION_IPOPT = {"max_iter": 60, "tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3,
+INSERTION_IPOPT = {"tol": 1e-6, "acceptable_tol": 1e-2, "acceptable_iter": 3,
                    "acceptable_obj_change_tol": 1e-3,
                    "mu_strategy": "monotone", "mu_init": 1e-3, "bound_push": 1e-6, "bound_frac": 1e-6}
 
@@ -215,6 +232,7 @@ class InsertionNLP:
         m = self.model
         K = len(self.conditions)
         self.block = m.n_res + m.rows + m.n_jump + m.n_clear  # outputs per condition
+        self._on_branch = np.ones(len(self.conditions), dtype=bool)  # conditions held to their branch
         self.n_out = K * self.block
         self._fn = _ModelFunction("insertion_model", self)
 
@@ -232,9 +250,9 @@ class InsertionNLP:
         cons = []
         for s in range(K):
             o = s * self.block
-            eig = y[o + m.n_res:o + m.n_res + m.rows]
+            pivot = y[o + m.n_res:o + m.n_res + m.rows]
             jump = y[o + m.n_res + m.rows:o + m.n_res + m.rows + m.n_jump]
-            cons += [(eig, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
+            cons += [(pivot, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
         # the lumen: every row's soft-min room + its slack >= 0 (insertion_model), the slacks
         # (how far a row is out, mm) at an exact L1 penalty in the objective: an elastic
         # constraint, so that a start far out of the lumen is not a restoration problem
@@ -263,7 +281,7 @@ class InsertionNLP:
         self.ubx = np.concatenate([np.full(m.n_theta, 1.0)] + [np.full(v.numel(), hi) for v, _, hi, _ in extra_vars]
                                   + [np.full(v.numel(), np.inf) for v in slacks])
         self._extra_start = [(v.numel(), x0) for v, _, _, x0 in extra_vars]
-        ours = {**INSERTION_IPOPT, "max_iter": max_iter or problem.max_evaluations or INSERTION_IPOPT["max_iter"]}
+        ours = {**INSERTION_IPOPT, "max_iter": max_iter or problem.max_evaluations or INSERTION_MAX_ITER}
         self.solver = ca.nlpsol("insertion", "ipopt", {"x": x, "f": f, "g": g, "p": gauge_start},
                                 ipopt_options(problem, **ours))
 
@@ -272,19 +290,23 @@ class InsertionNLP:
         out = []
         for s in range(len(self.conditions)):
             ev = self.model.evaluate(theta, s)
-            out += [ev.residuals, ev.eig, ev.jump] + ([ev.clear] if self.model.n_clear else [])
+            if self._on_branch[s] and not on_branch(ev):
+                return np.full(self.n_out, np.nan)  # an evaluation error: IPOPT cuts the step
+            out += [ev.residuals, ev.pivot, ev.jump] + ([ev.clear] if self.model.n_clear else [])
         return np.concatenate(out)
 
     def jacobian(self, theta) -> np.ndarray:
         out = []
         for s in range(len(self.conditions)):
             ev = self.model.evaluate(theta, s, jacobian=True)
-            out += [ev.J_residuals, ev.J_eig, ev.J_jump] + ([ev.J_clear] if self.model.n_clear else [])
+            out += [ev.J_residuals, ev.J_pivot, ev.J_jump] + ([ev.J_clear] if self.model.n_clear else [])
         return np.vstack(out)
 
     def solve(self, theta0: np.ndarray):
         """(theta, objective, success, iterations, status) from one start."""
         theta0 = np.clip(np.asarray(theta0, dtype=float), -1.0, 1.0)
+        # the conditions whose replay is on one branch at the start are held to it
+        self._on_branch = np.array([on_branch(self.model.evaluate(theta0, s)) for s in range(len(self.conditions))])
         x0 = [theta0]
         for n, start in self._extra_start:
             x0.append(np.full(n, start))
@@ -303,6 +325,12 @@ class InsertionNLP:
                 int(stats.get("iter_count", -1)), str(stats["return_status"]))
 
 
+def on_branch(ev) -> bool:
+    """Whether a replay stays on one branch: every row stable, no joint moving more than
+    ``SNAP_LIMIT_RAD`` from one row to the next."""
+    return ev.replay.stable_throughout and ev.max_jump_rad <= SNAP_LIMIT_RAD
+
+
 class InsertionFormulation(TwoStageFormulation):
     """Stage 1: the paper's residual with a link-level stability margin (IPOPT);
     stage 2: the whole insertion (IPOPT), from stage 1's design; with ``[robust]``,
@@ -317,14 +345,16 @@ class InsertionFormulation(TwoStageFormulation):
     problem over *all* conditions at a fraction of the cost of carrying them all.
     """
 
-    name, solver, default_starts, default_budget = "insertion", "ipopt", 8, 30
+    name, solver, default_starts, default_budget = "insertion", "ipopt", 8, INSERTION_MAX_ITER
+    drop_ratio = DROP_RATIO
 
     def __init__(self, problem, conditions=None):
         super().__init__(problem, conditions)
         self.objective = problem.robust.robust_objective if problem.robust is not None else None
         # stage 2 leaves the lumen out: from stage 1's design (often far off the path in
         # the replay) the path alone converges far faster; the lumen enters from its design
-        self.nlp = InsertionNLP(problem, self.fields, self.profile, self.conditions[:1], lumen=False)
+        self._probe_nlp = None
+        self._rest_nlps: dict = {}  # stage 2 after a probe, by its remaining iteration budget
         self.checker = InsertionModel(problem, self.profile, self.fields, self.conditions, margin=row_margin(problem))
         self._robust_nlps: dict = {}
         self._lumen_nlp = None
@@ -354,7 +384,7 @@ class InsertionFormulation(TwoStageFormulation):
         return self._robust_nlps[active, lumen]
 
     def _result(self, theta, f, ok, iters, status, info=None) -> DesignResult:
-        m = self.nlp.model
+        m = self.checker
         return DesignResult(m.directions(theta), m.schedule(theta), ok, status, f, iters, info or {}, theta)
 
     @property
@@ -364,11 +394,32 @@ class InsertionFormulation(TwoStageFormulation):
     def solve(self, start) -> DesignResult:
         """Stages 1 and 2: the nominal design; with a lumen designed for and no robust
         stage to take it in, the lumen pass from stage 2's design."""
-        theta, f, ok, iters, status = self.nlp.solve(self.stage1_theta(start))
-        result = self._result(theta, f, ok, iters, status)
+        return self.resume(self.probe(start))
+
+    def probe(self, start) -> DesignResult:
+        """Stage 1, then the first ``PROBE_ITER`` IPOPT iterations of stage 2."""
+        if self._probe_nlp is None:
+            self._probe_nlp = InsertionNLP(self.problem, self.fields, self.profile, self.conditions[:1], lumen=False,
+                                           max_iter=min(PROBE_ITER, self.problem.max_evaluations or PROBE_ITER))
+        return self._result(*self._probe_nlp.solve(self.stage1_theta(start)))
+
+    def resume(self, result: DesignResult) -> DesignResult:
+        """Stage 2 on to IPOPT's tolerances (the rest of the iteration guard) from a probe,
+        then the lumen pass where a lumen is designed for and no robust stage takes it in."""
+        budget = (self.problem.max_evaluations or INSERTION_MAX_ITER) - result.iterations
+        if not result.converged and budget > 0:
+            nlp = self._rest_nlp(budget)
+            theta, f, ok, iters, status = nlp.solve(result.variables)
+            result = self._result(theta, f, ok, result.iterations + iters, status)
         if self.lumen_designed and len(self.conditions) == 1:
             result = self._lumen_pass(result)
         return result
+
+    def _rest_nlp(self, max_iter: int) -> "InsertionNLP":
+        if max_iter not in self._rest_nlps:
+            self._rest_nlps[max_iter] = InsertionNLP(self.problem, self.fields, self.profile, self.conditions[:1],
+                                                     lumen=False, max_iter=max_iter)
+        return self._rest_nlps[max_iter]
 
     def _lumen_pass(self, result: DesignResult) -> DesignResult:
         """The nominal NLP with the lumen in, ``LUMEN_MAX_ITER`` iterations from a design

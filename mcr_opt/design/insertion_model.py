@@ -14,11 +14,13 @@ What it returns, per condition:
   between design steps, the points one link length apart back from the tip on the path
   polyline (weight ``w_between``: follow-the-leader, the body should slide along the
   duct), in mm;
-- ``eig``: every row's smallest energy-Hessian eigenvalue / k_bar (stability margin);
-- ``jump``: per row and per link that is out, the mean squared joint-angle change of
-  that link's segments from the previous row, with a new segment emerging at zero
-  [rad^2]: a snap onto another branch is a jump. Per link, so that one link's snap is
-  not averaged away over the whole chain;
+- ``pivot``: every row's stability, the soft minimum of its energy Hessian's LDL^T
+  pivots / k_bar (:mod:`.pivots`: smooth where the smallest eigenvalue is not, and never
+  above any pivot, so ``pivot >= margin`` keeps every pivot above the margin);
+- ``jump``: per row, the soft maximum over its joints of the squared joint-angle change
+  from the previous row, with a new segment emerging at zero [rad^2]: never below the
+  largest, so a bound on it bounds every joint's change (a max-norm, not an average over
+  a link, which a snap of one segment could pass); a snap onto another branch is a jump;
 - ``clear`` (with a designed ``[lumen]``): per row, a soft minimum over the free chain's
   segment ends of the room each has left, ``A - d`` [mm]: d its distance from the
   lumen's centerline (:mod:`mcr_opt.lumen`),
@@ -29,14 +31,14 @@ What it returns, per condition:
 
 Derivatives are exact, by the implicit-function theorem at each row's equilibrium
 g(q*, theta) = 0: dq*/dtheta = -H^-1 dg/dtheta, with H the (positive definite) Hessian.
-The derivative of an eigenvalue is v^T (dH/dtheta) v along its unit eigenvector v
-(:func:`.eigen.eigen_directional`). The rig condition enters as the
+The pivots' soft minimum is differentiated by CasADi (one reverse sweep per row,
+:func:`.pivots.pivot_softmin`) and chained through dq*/dtheta like the points. The rig condition enters as the
 applied field A B + offset, scaled stiffness and the order of a row's two operations;
 the sensitivities hold at each row's final equilibrium whatever the order was.
 
 Gravity (the problem's ``[environment]``, docs/conventions.md "Gravity") is part of the
-replayed equilibria and of every Hessian (H, its eigenvalue and that eigenvalue's
-derivative along q); the load depends on no design variable, so dg/dtheta is unchanged.
+replayed equilibria and of every Hessian (H and its pivots); the load depends on no
+design variable, so dg/dtheta is unchanged.
 """
 
 from __future__ import annotations
@@ -49,12 +51,21 @@ from .. import model
 from ..rig_errors import NOMINAL, base_pose_matrix
 from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
-from .eigen import eigen_directional
+from .pivots import pivot_softmin
 from ..model import polyline_point
 from .paths import path_points_base, path_points_world
 
 MM = 1e-3
 CLEAR_TAU_MM = 0.02  # the clearance soft minimum's temperature: at most tau ln(n) (0.08 mm at 50) below the minimum
+# The pivots' soft-minimum temperature as a fraction of the stability margin: the pivots
+# near the smallest (in a row of 150 joints, a few) pull the soft minimum at most
+# tau ln(their number) below it, so the margin holds with room to spare, and the soft
+# minimum's curvature (~1/tau) stays moderate.
+PIVOT_TAU_FRACTION = 0.25
+K_PAD = 1.0  # joint stiffness past a row's free chain [N m/rad]: ~10^4 k_bar, far out of the soft minimum
+# The jumps' soft-maximum temperature [rad^2]: 1/20 of the square of a 4 deg change, so the
+# soft maximum is within tau ln(joints) of the largest squared change and smooth.
+JUMP_TAU_RAD2 = np.radians(4.0) ** 2 / 20
 
 
 @dataclass
@@ -62,11 +73,13 @@ class ConditionEval:
     """The model's values (and Jacobians, when asked) under one rig condition."""
 
     residuals: np.ndarray  # (n_res,) [mm]
-    eig: np.ndarray  # (rows,) min Hessian eigenvalue / k_bar
-    jump: np.ndarray  # (n_jump,) per (row, link out) mean squared joint-angle change [rad^2]
+    pivot: np.ndarray  # (rows,) soft minimum of the Hessian's LDL^T pivots / k_bar
+    jump: np.ndarray  # (n_jump,) per row 2.., soft maximum over its joints of the squared change from the previous row [rad^2]
     replay: ReplayResult
+    max_jump_rad: float = 0.0  # the largest change of any joint from one row to the next
+    linearisation: tuple = ()  # what the Jacobians are computed from, kept so that they can follow the values
     J_residuals: np.ndarray | None = None  # (n_res, n_theta)
-    J_eig: np.ndarray | None = None  # (rows, n_theta)
+    J_pivot: np.ndarray | None = None  # (rows, n_theta)
     J_jump: np.ndarray | None = None  # (n_jump, n_theta)
     clear: np.ndarray | None = None  # (rows,) soft-min room left in the lumen [mm], with a designed lumen
     J_clear: np.ndarray | None = None  # (rows, n_theta)
@@ -92,9 +105,9 @@ class InsertionModel:
             problem, "environment") else np.zeros(3)
         self.gravity = bool(np.any(self.weight_world))
         self.targets = self._targets(w_between)
-        # the (row, free-chain segment slice) of every per-link jump, rows 2.. (1-based)
-        self.jump_slices = [(r, sl) for r in range(2, self.rows + 1) for sl in self._link_slices(r)]
-        self.n_jump = len(self.jump_slices)
+        # every row's soft maximum of its joints' squared changes from the previous row, rows 2..
+        self.n_jump = max(self.rows - 1, 0)
+        self.pivot_tau = PIVOT_TAU_FRACTION * margin * self.k_bar  # [N m/rad]
         self.n_res = sum(3 * len(t) for t in self.targets)
         # the tube of allowed centerline offsets (world frame), with a lumen designed for
         self.allowed = (problem.lumen.allowed_tube(self.path_world, robot.diameter_m / 2)
@@ -110,10 +123,6 @@ class InsertionModel:
         final_only = pr.design_steps == "final"
         return [row_targets(pr, P, r, self.S, 1.0 if r in design_rows else (0.0 if final_only else w_between))
                 for r in range(1, self.rows + 1)]
-
-    def _link_slices(self, r: int) -> list[slice]:
-        """Free-chain segment slices (base first) of each link that is out at row r."""
-        return link_slices(r, self.S, self.problem.robot.n_links)
 
     # ----------------------------------------------------------------- pieces of theta
     def split(self, theta):
@@ -134,6 +143,9 @@ class InsertionModel:
         hit = self._cache.get(key)
         if hit is not None and (hit.J_residuals is not None or not jacobian):
             return hit
+        if hit is not None:  # the values are there (a line search's accepted point): add the Jacobians only
+            self._jacobians(hit, *hit.linearisation)
+            return hit
         if len(self._cache) > 4 * len(self.conditions):
             self._cache.clear()
         ev = self._evaluate(np.asarray(theta, dtype=float), self.conditions[condition_index], jacobian)
@@ -147,40 +159,80 @@ class InsertionModel:
         result = replay(chain_design(pr, u), self.fields.schedule(b), self.S, self.path_world, condition=cond)
         frames = result.frames
         res = path_residuals(frames, self.targets, self.n_res)
-        eig = np.array([f.min_hessian_eig for f in frames])
-        deltas = {r: frames[r - 1].joint_angles_rad - _emerged(frames[r - 2].joint_angles_rad, r)
-                  for r in range(2, self.rows + 1)}
-        jump = np.array([np.mean(deltas[r][sl] ** 2) for r, sl in self.jump_slices])
-        ev = ConditionEval(res, eig, jump, result)
+        deltas = [(frames[r - 1].joint_angles_rad - _emerged(frames[r - 2].joint_angles_rad, r)).reshape(-1)
+                  for r in range(2, self.rows + 1)]
+        jump_soft = [_soft_max(d ** 2, JUMP_TAU_RAD2) for d in deltas]
+        rows = self._row_inputs(frames, u, cond)
+        chain = new_evaluator()
+        hessians = [chain.derivatives(q, k, m, B, *self._gravity_extra(len(q), cond))[2]
+                    for (_, k, m, B, q) in rows]
+        pivot = np.array([_soft_min(np.array(H.pivots), self.pivot_tau)[0] for H in hessians]) / self.k_bar
+        ev = ConditionEval(res, pivot, np.array([v for v, _ in jump_soft]), result,
+                           max_jump_rad=max((float(np.max(np.abs(d))) for d in deltas), default=0.0))
         if self.allowed is not None:
             ev.clear = np.array([_soft_min(self._room(f.points_m[1:])[0])[0] for f in frames])
+        ev.linearisation = (u, du_dp, cond, rows, hessians, [(d, w) for d, (_, w) in zip(deltas, jump_soft)])
         if jacobian:
-            self._jacobians(ev, u, du_dp, cond)
+            self._jacobians(ev, *ev.linearisation)
         return ev
 
-    def _jacobians(self, ev: ConditionEval, u, du_dp, cond):
-        pr, robot = self.problem, self.problem.robot
-        S, n_total, n_theta = self.S, self.n_total, self.n_theta
-        R0 = pr.base_rotation @ base_pose_matrix(cond.base_rotation_rad)  # where the robot really sits
+    def _base_rotation(self, cond) -> np.ndarray:
+        """World <- base of the robot as it really sits under a condition (its base-pose error)."""
+        return self.problem.base_rotation @ base_pose_matrix(cond.base_rotation_rad)
+
+    def _row_inputs(self, frames, u, cond) -> list:
+        """Per row, as the replay had it: (links out, joint stiffness k (r, 3), moments m (r, 3),
+        base-frame field B, joint angles q (r, 3))."""
+        robot = self.problem.robot
+        R0 = self._base_rotation(cond)
+        m_mag = robot.link_moment_Am2 / self.S
+        out = []
+        for r, frame in enumerate(frames, start=1):
+            links = np.arange(self.n_total - r, self.n_total) // self.S
+            k = robot.joint_stiffness_table[links] * self.S * cond.stiffness_scale
+            out.append((links, k, m_mag * u[links], R0.T @ cond.applied_field(frame.field_T),
+                        np.asarray(frame.joint_angles_rad, dtype=float).reshape(-1, 3)))
+        return out
+
+    def _gravity_extra(self, r: int, cond) -> tuple:
+        """``()``, or the gravity terms ``((n (r, 3), w (3)),)`` (base frame) of a row with r segments out."""
+        if not self.gravity:
+            return ()
+        seg = self.problem.robot.link_length_m / self.S
+        return ((model.gravity_moments(np.full(r, seg)), self._base_rotation(cond).T @ self.weight_world),)
+
+    def _pivot_gradients(self, rows, cond) -> list:
+        """Per row, (ds/dq, ds/dm, ds/dB) of the pivots' soft minimum s [N m/rad]: one mapped
+        call of :func:`.pivots.pivot_softmin` over the rows, each padded to the whole robot."""
+        n, R = self.n_total, len(rows)
+        Q, M, N = np.zeros((3 * n, R)), np.zeros((3 * n, R)), np.zeros((3 * n, R))
+        K, B, W = np.full((3 * n, R), K_PAD), np.zeros((3, R)), np.zeros((3, R))
+        for j, (_, k, m, B_base, q) in enumerate(rows):
+            e = q.size
+            Q[:e, j], M[:e, j], K[:e, j], B[:, j] = q.reshape(-1), m.reshape(-1), k.reshape(-1), B_base
+            for n_body, w in self._gravity_extra(len(q), cond):
+                N[:e, j], W[:, j] = np.asarray(n_body).reshape(-1), w
+        extra = (N, W) if self.gravity else ()
+        _, ds_dq, ds_dm, ds_dB = (np.array(o) for o in pivot_softmin(n, self.gravity).map(R)(
+            Q, M, K, B, self.pivot_tau, *extra))
+        return [(ds_dq[:q.size, j], ds_dm[:q.size, j], ds_dB[:, j]) for j, (*_, q) in enumerate(rows)]
+
+    def _jacobians(self, ev: ConditionEval, u, du_dp, cond, rows, hessians, jumps):
+        robot = self.problem.robot
+        S, n_theta = self.S, self.n_theta
+        R0 = self._base_rotation(cond)
         seg = robot.link_length_m / S
         m_mag = robot.link_moment_Am2 / S
         A = cond.field_matrix
         J_res = np.zeros((self.n_res, n_theta))
-        J_eig = np.zeros((self.rows, n_theta))
+        J_pivot = np.zeros((self.rows, n_theta))
         J_jump = np.zeros((self.n_jump, n_theta))
         J_clear = np.zeros((self.n_clear, n_theta)) if self.allowed is not None else None
         i = 0
         dq_prev = None
-        chain = new_evaluator()
-        jumps = {}  # row -> [(index into jump, slice)]
-        for j, (r, sl) in enumerate(self.jump_slices):
-            jumps.setdefault(r, []).append((j, sl))
-        for r, (frame, targets) in enumerate(zip(ev.replay.frames, self.targets), start=1):
-            links = np.arange(n_total - r, n_total) // S
-            k = robot.joint_stiffness_table[links] * S * cond.stiffness_scale
-            m = m_mag * u[links]
-            B_base = R0.T @ cond.applied_field(frame.field_T)
-            q = frame.joint_angles_rad
+        pivot_grads = self._pivot_gradients(rows, cond)
+        for r, (frame, targets, (links, k, m, B_base, q), H, (ds_dq, ds_dm, ds_dB)) in enumerate(
+                zip(ev.replay.frames, self.targets, rows, hessians, pivot_grads), start=1):
             dm_dtheta = np.zeros((3 * r, n_theta))
             if self.n_p:
                 dm_dtheta[:, :self.n_p] = m_mag * du_dp[links].reshape(-1, self.n_p)
@@ -188,9 +240,6 @@ class InsertionModel:
             if self.n_b:
                 dB_dtheta[:, self.n_p:] = R0.T @ A @ self.fields.T[3 * (r - 1):3 * r]
             axes, rots = model.elementary_frames(q)
-            grav = (model.gravity_moments(np.full(r, seg)), R0.T @ self.weight_world) if self.gravity else None
-            extra = () if grav is None else (grav,)
-            _, _, H = chain.derivatives(q, k, m, B_base, *extra)  # structured O(n) where the kernel is there
             M = model._moment_terms(q, m, B_base, frames=(axes, rots))[1]
             rhs = _gradient_sensitivity(axes, rots, M, B_base, dm_dtheta, dB_dtheta)
             dq = -np.column_stack([H.solve(rhs[:, c]) for c in range(n_theta)]) if n_theta else rhs
@@ -198,40 +247,31 @@ class InsertionModel:
             for col, world, w in targets:
                 J_res[i:i + 3] = w * (R0 @ _point_sensitivity(axes, points, col, dq)) / MM
                 i += 3
-            J_eig[r - 1] = self._eigen_gradient(r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta, grav)
+            J_pivot[r - 1] = (ds_dq @ dq + ds_dm @ dm_dtheta + ds_dB @ dB_dtheta) / self.k_bar
             if J_clear is not None:
                 room, grad_world = self._room(frame.points_m[1:])
                 weights = _soft_min(room)[1]
                 J_clear[r - 1] = _weighted_point_gradient(axes, points, (weights[:, None] * grad_world) @ R0, dq) / MM
-            if dq_prev is not None:
-                delta = q - _emerged(ev.replay.frames[r - 2].joint_angles_rad, r)
-                shifted = np.vstack([np.zeros((3 * (r - len(dq_prev) // 3), n_theta)), dq_prev])
-                d_delta = (dq - shifted).reshape(r, 3, n_theta)
-                for j, sl in jumps[r]:
-                    part = delta[sl]
-                    J_jump[j] = 2.0 / part.size * np.einsum("sa,sat->t", part, d_delta[sl])
+            if dq_prev is not None:  # d(soft max of delta^2): 2 delta . (this row's dq - the previous row's, shifted)
+                delta, weights = jumps[r - 2]
+                d_delta = dq - np.vstack([np.zeros((3 * r - len(dq_prev), n_theta)), dq_prev])
+                J_jump[r - 2] = (2.0 * weights * delta) @ d_delta
             dq_prev = dq
-        ev.J_residuals, ev.J_eig, ev.J_jump = J_res, J_eig, J_jump
+        ev.J_residuals, ev.J_pivot, ev.J_jump = J_res, J_pivot, J_jump
         ev.J_clear = J_clear
-
-    def _eigen_gradient(self, r, q, k, m, B_base, H, dq, dm_dtheta, dB_dtheta, gravity=None):
-        """Gradient of (lambda_min / k_bar) at row r's equilibrium w.r.t. theta."""
-        _, v, _ = H.min_eigenpair()
-        v = v / np.linalg.norm(v)
-        n_total = self.n_total
-        pad = lambda a, fill: np.vstack([np.asarray(a).reshape(-1, 3), np.full((n_total - r, 3), fill)]).reshape(-1)
-        fn = eigen_directional(n_total, gravity is not None)
-        extra = () if gravity is None else (pad(gravity[0], 0.0), gravity[1])
-        _, dc_dq, dc_dm, dc_dB = (np.array(o).reshape(-1) for o in fn(
-            pad(q, 0.0), pad(m, 0.0), pad(k, 1.0), B_base, pad(v, 0.0), *extra))
-        grad = dc_dq[:3 * r] @ dq + dc_dm[:3 * r] @ dm_dtheta + dc_dB @ dB_dtheta
-        return grad / self.k_bar
 
 
     def _room(self, points_world):
         """(room A - d per point [mm], its gradient in the point [per m], world frame)."""
         pr = self.allowed.project(points_world)
         return (pr.radius - pr.distance) / MM, pr.radius_gradient - pr.normal
+
+
+def _soft_max(c, tau: float):
+    """(the soft maximum of c, its weights d/dc_j): ``m + tau log sum exp((c - m) / tau)``,
+    never below the maximum."""
+    m, w = _soft_min(-np.asarray(c), tau)
+    return -m, w
 
 
 def _soft_min(c, tau: float = CLEAR_TAU_MM):

@@ -14,6 +14,7 @@ die with their parent, so none is left orphaned (:mod:`mcr_opt.workers`).
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import signal
@@ -28,7 +29,7 @@ from ..rig_errors import NOMINAL
 from ..simulate.replay import ReplayResult, replay
 from ..workers import init_worker, terminate
 from .chain import chain_design
-from .formulation import DesignResult
+from .formulation import DROPPED, DesignResult
 from .formulations import formulation_for
 from .paths import path_points_world
 
@@ -55,6 +56,16 @@ class StartResult:
     @property
     def converged(self) -> bool:
         return self.design.converged
+
+    @property
+    def dropped(self) -> bool:
+        """Left after its probe, far behind the best start."""
+        return self.design.status == DROPPED
+
+    @property
+    def capped(self) -> bool:
+        """Stopped by the iteration guard, neither converged nor dropped."""
+        return self.design.status == "Maximum_Iterations_Exceeded"
 
     @property
     def stable_in_all(self) -> bool:
@@ -97,14 +108,55 @@ def _formulation(problem):
     return _CACHE[key]
 
 
-ROBUST_STARTS_PER_WORKER = 1  # best nominal starts carried on to the robust stage, per process
+# The best nominal starts carried on to the robust stage: a fixed number, so that a seed
+# gives the same design on any number of workers (2: what one start per process gave on
+# the 2-core machine the shipped designs were made on).
+ROBUST_STARTS = 2
 
 
-def run_start(problem, index: int, sample: np.ndarray) -> StartResult:
-    """One start: the formulation's nominal design, then its replay under every condition."""
+@dataclass
+class Probe:
+    """A start's first iterations (:meth:`Formulation.probe`), to be resumed or dropped."""
+
+    index: int
+    design: DesignResult
+    seconds: float
+
+
+def probe_start(problem, index: int, sample: np.ndarray) -> Probe:
     t0 = time.perf_counter()
     form = _formulation(problem)
-    return _checked(problem, index, form.solve(form.start(sample)), t0)
+    return Probe(index, form.probe(form.start(sample)), time.perf_counter() - t0)
+
+
+def resume_start(problem, probe: Probe) -> StartResult:
+    """A probed start carried on to the solver's tolerances, then checked by replay."""
+    t0 = time.perf_counter()
+    result = _checked(problem, probe.index, _formulation(problem).resume(probe.design), t0)
+    result.seconds += probe.seconds
+    return result
+
+
+def drop_start(problem, probe: Probe) -> StartResult:
+    """A probed start left where it is (far behind the best), checked by replay like the rest."""
+    t0 = time.perf_counter()
+    design = dataclasses.replace(probe.design, converged=False, status=DROPPED,
+                                 info={**(probe.design.info or {}), "dropped": True})
+    result = _checked(problem, probe.index, design, t0)
+    result.seconds += probe.seconds
+    return result
+
+
+def kept_probes(probes: list, drop_ratio: float | None) -> tuple[list, list]:
+    """(resumed, dropped): a probe is dropped when its objective is more than ``drop_ratio``
+    times the best probe's (never, with None). Decided on all probes, in index order: the
+    same on any number of workers."""
+    finite = [p.design.objective for p in probes if np.isfinite(p.design.objective)]
+    best = min(finite, default=np.inf)
+    keep = [p for p in probes if drop_ratio is None or p.design.converged
+            or p.design.objective <= drop_ratio * best]
+    kept = {p.index for p in keep}
+    return keep, [p for p in probes if p.index not in kept]
 
 
 def robustify_start(problem, start: StartResult) -> StartResult:
@@ -135,9 +187,14 @@ def _worker_init():
     _CACHE.clear()
 
 
-def _run_indexed(args):
+def _probe_indexed(args):
     problem, index, sample = args
-    return run_start(problem, index, sample)
+    return probe_start(problem, index, sample)
+
+
+def _finish_indexed(args):
+    problem, probe, dropped = args
+    return drop_start(problem, probe) if dropped else resume_start(problem, probe)
 
 
 def _robustify_indexed(args):
@@ -171,11 +228,18 @@ def multistart(problem, progress: bool = True):
         bar = tqdm(total=len(jobs), desc=f"{problem.name} [{problem.formulation}]", unit="start",
                    dynamic_ncols=True, leave=False)
     try:
-        _run(_run_indexed, jobs, workers, results, bar)
+        # every start is probed; those far behind the best probe are dropped, the rest
+        # resumed to the solver's tolerances (both decided on all probes at once)
+        probes: list[Probe] = []
+        _run(_probe_indexed, jobs, workers, probes, None)
+        probes.sort(key=lambda p: p.index)
+        keep, drop = kept_probes(probes, _formulation(problem).drop_ratio)
+        dropped = {p.index for p in drop}
+        _run(_finish_indexed, [(problem, p, p.index in dropped) for p in probes], workers, results, bar)
         if problem.robust is not None:
             # the robust stage costs several nominal solves: only the best nominal
             # starts (by their replay under every condition) are carried on to it
-            chosen = sorted(results, key=lambda r: r.rank_key)[:max(1, workers * ROBUST_STARTS_PER_WORKER)]
+            chosen = sorted(results, key=lambda r: r.rank_key)[:ROBUST_STARTS]
             if bar is not None:
                 bar.total += len(chosen)
                 bar.set_description(f"{problem.name} [{problem.formulation}, robust]")

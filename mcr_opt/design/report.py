@@ -62,9 +62,21 @@ def table(problem: Problem, steps: list[dict], best, results, solve_time_s: floa
         f"stable throughout: {'yes' if rep.stable_throughout else 'NO'} "
         f"(smallest eigenvalue {min(f.min_hessian_eig for f in rep.frames):.3f}); "
         f"max twist {rep.max_twist_deg:.2f} deg",
-        f"solve time {solve_time_s:.1f} s; starts converged {sum(r.converged for r in results)}/{len(results)}",
+        f"solve time {solve_time_s:.1f} s; starts converged {sum(r.converged for r in results)}/{len(results)} "
+        f"({sum(r.dropped for r in results)} dropped behind the best, {sum(r.capped for r in results)} "
+        f"stopped at the iteration guard)",
+        f"designed {designed_against(problem)}",
     ]
     return "\n".join(lines)
+
+
+def designed_against(problem: Problem) -> str:
+    """What the design was made for, in words: nominal, the declared [robust] table, or the default one."""
+    if problem.robust is None:
+        return "nominal (--no-robust): not against the rig's errors"
+    which = "the problem's [robust] table" if problem.robust.declared else \
+        "the default rig-error table (no [robust] in the problem; --no-robust for a nominal design)"
+    return f"against {which}: {len(problem.robust.scenarios()) - 1} scenarios"
 
 
 def tip_angles(frame) -> tuple[float, float]:

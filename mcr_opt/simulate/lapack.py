@@ -104,6 +104,20 @@ class DenseHessian:
     def solve(self, g: np.ndarray) -> np.ndarray:
         return cholesky_solve(self.factor, g)
 
+    @property
+    def pivots(self) -> np.ndarray:
+        """The LDL^T pivots (base first): the squared diagonal of the Cholesky factor, or,
+        where H is not positive definite, the unpivoted elimination's."""
+        if self.factor is not None:
+            return np.diag(self.factor) ** 2
+        H = self.H_lower + np.tril(self.H_lower, -1).T
+        D = np.empty(self.ne)
+        for e in range(self.ne):
+            D[e] = H[e, e]
+            if D[e] != 0.0:
+                H[e + 1:, e + 1:] -= np.outer(H[e + 1:, e], H[e, e + 1:]) / D[e]
+        return D
+
     def min_eigenvalue(self) -> float:
         return min_eigenvalue(self.H_lower)
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mcr_opt.design.formulations import settle
-from mcr_opt.design.insertion import InsertionFormulation
+from mcr_opt.design.insertion import InsertionFormulation, InsertionNLP
 from mcr_opt.design.residual import ResidualNLP
 from mcr_opt.problem_files import load_problem
 from problem_text import braided_problem
@@ -57,7 +57,7 @@ def test_insertion_nlp_jacobian_passes_ipopts_check(tmp_path, capfd):
                                                           "derivative_test": "first-order",
                                                           "derivative_test_perturbation": 1e-6,
                                                           "derivative_test_tol": 2e-3})
-    nlp = type(form.nlp)(checked, form.fields, form.profile)
+    nlp = InsertionNLP(checked, form.fields, form.profile)
     capfd.readouterr()
     nlp.solve(theta0)
     out = capfd.readouterr().out

@@ -157,16 +157,3 @@ def test_robust_objective_epigraphs_solve_a_known_min_max(name, expected):
     assert xs == pytest.approx(expected, abs=1e-5)
     assert float(sol["f"]) == pytest.approx(obj.value([(xs - 1) ** 2 + 1, (xs + 1) ** 2 + 1]), abs=1e-5)
 
-
-def test_a_formulation_without_gravity_refuses_an_environment(tmp_path):
-    """transcription's equilibrium has no weight term: with gravity it is refused by key,
-    and the formulations that model it are named."""
-    from mcr_opt.environment import Environment
-    from mcr_opt.errors import InputError
-
-    problem = replace(small(tmp_path, "free", "transcription", starts=1),
-                      environment=Environment((0.0, 0.0, -9.81)))
-    with pytest.raises(InputError) as err:
-        settle(problem)
-    assert err.value.key == "solver.formulation" and "'insertion'" in str(err.value)
-    settle(replace(problem, formulation="insertion"))  # the default models it

@@ -21,12 +21,12 @@ CONDITIONS = [RigCondition(), RigCondition(label="errors", field_offset_T=(2e-4,
 @pytest.mark.parametrize("field", ["steps", "rows"])
 @pytest.mark.parametrize("profile", ["free", "planar"])
 def test_insertion_model_jacobians_match_finite_differences(tmp_path, profile, field):
-    """Residuals, row eigenvalues and row jumps: implicit-function derivatives against
+    """Residuals, row pivot soft minima and per-joint row jumps: implicit-function derivatives against
     central differences of the replay itself, under nominal and erring rigs."""
     problem = small(tmp_path, profile, field=field)
     prof = profile_for(problem)
     fields = Steps(problem) if field == "steps" else Rows(problem)
-    model = InsertionModel(problem, prof, fields, CONDITIONS, margin=10.0)  # every eigenvalue active
+    model = InsertionModel(problem, prof, fields, CONDITIONS, margin=10.0)
     rng = np.random.default_rng(3)
     dirs = rng.normal(size=(2, 3))
     if profile == "planar":
@@ -42,7 +42,7 @@ def _check_jacobians(model, theta, conditions):
     for s in range(len(conditions)):
         ev = model.evaluate(theta, s, jacobian=True)
         assert ev.replay.stable_throughout
-        for name in ("residuals", "eig", "jump"):
+        for name in ("residuals", "pivot", "jump"):
             J = getattr(ev, "J_" + name)
             J_fd = np.zeros_like(J)
             for j in range(len(theta)):
