@@ -32,6 +32,8 @@ COMMANDS = {
     "camera-calibrate": ("mcr_opt.camera.calibrate_command", "camera intrinsics, distortion and phantom plane"),
     "track": ("mcr_opt.camera.track_command", "the robot's centerline from top-view frames"),
     "measure": ("mcr_opt.camera.measure_command", "the Fig. 8 error of a run from its frames"),
+    "centerline": ("mcr_opt.anatomy.centerline_command", "a duct surface's centerline and radius between two points"),
+    "phantom": ("mcr_opt.anatomy.phantom_command", "a printable mold (STL) of a problem's lumen"),
 }
 
 

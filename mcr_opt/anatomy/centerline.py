@@ -1,5 +1,7 @@
 """A duct's centerline and radius from its closed surface (docs/anatomy.md).
 
+0. **Smoothing.** Taubin smoothing of the surface (20 iterations by default), against a
+   segmentation's vertex noise.
 1. **Inside.** The voxel centres inside the surface on a grid of pitch ~R/8 (R = 2 V / A,
    the radius of a tube of the surface's volume and area), by ray parity
    (:mod:`.voxels`), and their Euclidean distance to the outside
@@ -30,6 +32,8 @@ from .voxels import grid_for, inside_mask
 
 MAX_VOXELS = 40_000_000  # ~0.5 GB of grids; a duct needs far fewer at R/8
 DEFAULT_STEP_MM = 0.25
+MAX_STEP_MM = 0.5  # the rows' arc step is at most this (docs/file-formats.md)
+DEFAULT_SMOOTHING = 20  # Taubin iterations: a segmentation's vertex noise would bias the inscribed spheres low
 REFINE_PASSES = 2
 
 
@@ -54,11 +58,19 @@ class Centerline:
 
 
 def extract_centerline(mesh, start, end, *, step_mm: float = DEFAULT_STEP_MM, pitch_mm: float | None = None,
-                       source="<mesh>") -> Centerline:
-    """The centerline of the closed ``mesh`` between the points nearest ``start`` and ``end`` (mm)."""
+                       smoothing: int = DEFAULT_SMOOTHING, source="<mesh>") -> Centerline:
+    """The centerline of the closed ``mesh`` between the points nearest ``start`` and ``end`` (mm).
+
+    ``smoothing`` Taubin iterations (lambda 0.5, mu -0.53: no shrinking) are applied to a
+    copy of the surface first: vertex noise of 0.05 mm, a segmentation's, would otherwise
+    make every inscribed sphere ~0.1 mm too small (it touches the most inward vertices)."""
+    import trimesh
     from scipy import ndimage
 
     t0 = time.perf_counter()
+    if smoothing:
+        mesh = mesh.copy()
+        trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=int(smoothing))
     start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
     r_scale = 2.0 * mesh.volume / mesh.area
     pitch = float(pitch_mm) if pitch_mm else min(max(r_scale / 8.0, 0.02), 0.5)
@@ -92,14 +104,19 @@ def extract_centerline(mesh, start, end, *, step_mm: float = DEFAULT_STEP_MM, pi
     for _ in range(REFINE_PASSES):
         moved = _recentre(curve, surface)
         curve = _resample(_smooth(moved), step_mm)
-    radius, _ = surface.exact(curve)
+    radius, nearest = surface.exact(curve)
+    curve, radius, capped = _capped_ends(curve, radius, nearest, r_scale)
+    arc = _arc(curve)
+    curve = _resample(curve, step_mm)  # the continued ends changed the arc a little
+    radius = np.interp(_arc(curve), arc, radius)
     line = Centerline(curve, radius)
     arc, r_min = line.narrowest(skip_mm=min(2 * r_scale, 0.25 * line.arc_mm[-1]))
     line.report = {"source": str(source), "points": len(curve), "length_mm": float(line.arc_mm[-1]),
                    "step_mm": float(np.max(np.diff(line.arc_mm))), "pitch_mm": pitch,
                    "start_offset_mm": off0, "end_offset_mm": off1,
                    "radius_min_mm": r_min, "radius_min_arc_mm": arc,
-                   "radius_max_mm": float(radius.max()), "time_s": time.perf_counter() - t0}
+                   "radius_max_mm": float(radius.max()), "capped_end_mm": capped,
+                   "time_s": time.perf_counter() - t0}
     return line
 
 
@@ -153,6 +170,39 @@ def _smooth(p) -> np.ndarray:
     if len(s) < 6:
         return p
     return np.stack([make_smoothing_spline(s, p[:, k])(s) for k in range(3)], axis=1)
+
+
+def _capped_ends(curve, radius, nearest, r_scale):
+    """Near a capped end (a segmentation's cut, not a narrowing of the duct) the largest
+    sphere touches the cap: where the nearest wall lies more ahead or behind than across,
+    in the first and last runs of points, the duct is continued from the points whose
+    spheres touch the side wall only (a quadratic by arc through the next two radii of
+    them), with the radius of the first of them. Returns the curve, the radius and the arc so replaced at
+    each end [mm]."""
+    from .tube import tangents
+
+    t = tangents(curve)
+    capped = np.abs(np.sum((curve - nearest) * t, axis=1)) > 0.5 * radius
+    n = len(curve)
+    lead = int(np.argmin(capped)) if not capped.all() else n
+    trail = int(np.argmin(capped[::-1])) if not capped.all() else n
+    s = _arc(curve)
+    if lead + trail >= n - 2:
+        return curve, radius, [0.0, 0.0]
+    curve, radius = curve.copy(), radius.copy()
+    for i0, idx, sign in ((lead, np.arange(lead), 1), (n - 1 - trail, np.arange(n - trail, n), -1)):
+        if not len(idx):
+            continue
+        # a quadratic by arc through the side-wall points of the next two radii: carries the bend on
+        window = np.flatnonzero((sign * (s - s[i0]) >= 0) & (np.abs(s - s[i0]) <= 2 * r_scale)
+                                & (np.arange(n) >= lead) & (np.arange(n) <= n - 1 - trail))
+        if len(window) < 4:
+            continue
+        for c in range(3):
+            coef = np.polyfit(s[window] - s[i0], curve[window, c], 2)
+            curve[idx, c] = np.polyval(coef, s[idx] - s[i0])
+        radius[idx] = radius[i0]
+    return curve, radius, [float(s[lead]), float(s[-1] - s[n - 1 - trail])]
 
 
 def _recentre(curve, surface: SurfaceDistance, tol_mm: float = 0.002, iterations: int = 60) -> np.ndarray:
