@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
-from .mesh import SurfaceDistance
+from .mesh import SurfaceDistance, smooth_surface
 from .voxels import grid_for, inside_mask
 
 MAX_VOXELS = 40_000_000  # ~0.5 GB of grids; a duct needs far fewer at R/8
@@ -61,16 +61,14 @@ def extract_centerline(mesh, start, end, *, step_mm: float = DEFAULT_STEP_MM, pi
                        smoothing: int = DEFAULT_SMOOTHING, source="<mesh>") -> Centerline:
     """The centerline of the closed ``mesh`` between the points nearest ``start`` and ``end`` (mm).
 
-    ``smoothing`` Taubin iterations (lambda 0.5, mu -0.53: no shrinking) are applied to a
-    copy of the surface first: vertex noise of 0.05 mm, a segmentation's, would otherwise
+    ``smoothing`` Taubin iterations (:func:`.mesh.smooth_surface`) are applied to a copy
+    of the surface first: vertex noise of 0.05 mm, a segmentation's, would otherwise
     make every inscribed sphere ~0.1 mm too small (it touches the most inward vertices)."""
-    import trimesh
     from scipy import ndimage
 
     t0 = time.perf_counter()
     if smoothing:
-        mesh = mesh.copy()
-        trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=int(smoothing))
+        mesh = smooth_surface(mesh, smoothing)
     start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
     r_scale = 2.0 * mesh.volume / mesh.area
     pitch = float(pitch_mm) if pitch_mm else min(max(r_scale / 8.0, 0.02), 0.5)

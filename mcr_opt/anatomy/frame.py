@@ -7,8 +7,8 @@ papilla, say) the step is
     p_base = R^T (p_mesh - o),        p_mesh = o + R p_base,
 
 with ``o`` the centerline's first point and ``R`` (mesh <- base, columns x, y, z):
-z the duct's direction at the insertion point (the least-squares line through its first
-``entry_mm`` of arc, pointing into the duct), x the direction in which the rest of the
+z the duct's direction at the insertion point (the tangent at s = 0 of a quadratic
+fitted by arc length to its first ``entry_mm`` = 3 mm, pointing into the duct), x the direction in which the rest of the
 duct leaves that line most (the first principal direction of the points' offsets
 across z, signed towards the farther offsets), y = z x x. A planar duct thus lies in
 the base x-z plane (y = 0), as the shipped planar ducts do, bending towards +x.
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-DEFAULT_ENTRY_MM = 2.0
+DEFAULT_ENTRY_MM = 3.0
 
 
 def base_frame(points_mm, entry_mm: float = DEFAULT_ENTRY_MM) -> tuple[np.ndarray, np.ndarray]:
@@ -28,9 +28,10 @@ def base_frame(points_mm, entry_mm: float = DEFAULT_ENTRY_MM) -> tuple[np.ndarra
     p = np.asarray(points_mm, dtype=float)
     o = p[0]
     s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))))
-    head = p[s <= max(entry_mm, s[min(2, len(s) - 1)])]
-    _, _, vt = np.linalg.svd(head - head.mean(axis=0))
-    z = vt[0] if (head[-1] - head[0]) @ vt[0] >= 0 else -vt[0]
+    head = s <= max(entry_mm, s[min(3, len(s) - 1)])
+    deg = 2 if head.sum() >= 4 else 1
+    z = np.array([np.polyfit(s[head], p[head, k], deg)[-2] for k in range(3)])  # d p / d s at s = 0
+    z /= np.linalg.norm(z)
     across = (p - o) - np.outer((p - o) @ z, z)
     _, sv, vt = np.linalg.svd(across, full_matrices=False)
     x = vt[0] - (vt[0] @ z) * z

@@ -135,3 +135,31 @@ class SurfaceDistance:
             order = np.lexsort((d, owner))  # by query, then distance: the first of each is its nearest
             nearest[sl] = q[order[starts]]
         return dist, nearest
+
+
+LONG_EDGE = 4.0  # x the median edge: a vertex with such an edge lies on a flat, CAD-like patch
+
+
+def smooth_surface(mesh, iterations: int, lamb: float = 0.5, mu: float = -0.53):
+    """A copy smoothed by Taubin's lambda|mu filter (a low-pass that does not shrink),
+    against a segmentation's vertex noise. Vertices with an edge longer than ``LONG_EDGE``
+    median edges are held: long triangles are flat patches of a designed surface (a union
+    of tubes, a cap), with no noise to remove, and the umbrella operator on them would
+    drag the short edges' vertices along the long ones."""
+    import trimesh
+
+    out = mesh.copy()
+    if iterations <= 0:
+        return out
+    lengths = out.edges_unique_length
+    long_edges = out.edges_unique[lengths > LONG_EDGE * np.median(lengths)]
+    free = np.ones(len(out.vertices), dtype=bool)
+    free[long_edges.ravel()] = False
+    L = trimesh.smoothing.laplacian_calculation(out)
+    v = np.array(out.vertices, dtype=float)
+    f = free[:, None]
+    for _ in range(int(iterations)):
+        v = v + lamb * f * (L @ v - v)
+        v = v + mu * f * (L @ v - v)
+    out.vertices = v
+    return out

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tube import sweep_tube
+from .tube import sweep_tube  # noqa: F401 - also for callers building test tubes
 
 
 @dataclass(frozen=True)
