@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from .mesh import SurfaceDistance, smooth_surface
+from .tube import arc_length, tangents
 from .voxels import grid_for, inside_mask
 
 MAX_VOXELS = 40_000_000  # ~0.5 GB of grids; a duct needs far fewer at R/8
@@ -47,7 +48,7 @@ class Centerline:
 
     @property
     def arc_mm(self) -> np.ndarray:
-        return np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(self.points_mm, axis=0), axis=1))))
+        return arc_length(self.points_mm)
 
     def narrowest(self, skip_mm: float = 0.0) -> tuple[float, float]:
         """(arc, radius) of the narrowest point, ``skip_mm`` from each end left out (the caps)."""
@@ -104,9 +105,9 @@ def extract_centerline(mesh, start, end, *, step_mm: float = DEFAULT_STEP_MM, pi
         curve = _resample(_smooth(moved), step_mm)
     radius, nearest = surface.exact(curve)
     curve, radius, capped = _capped_ends(curve, radius, nearest, r_scale)
-    arc = _arc(curve)
+    arc = arc_length(curve)
     curve = _resample(curve, step_mm)  # the continued ends changed the arc a little
-    radius = np.interp(_arc(curve), arc, radius)
+    radius = np.interp(arc_length(curve), arc, radius)
     line = Centerline(curve, radius)
     arc, r_min = line.narrowest(skip_mm=min(2 * r_scale, 0.25 * line.arc_mm[-1]))
     line.report = {"source": str(source), "points": len(curve), "length_mm": float(line.arc_mm[-1]),
@@ -137,13 +138,9 @@ def _route(inside, depth, i0, i1, pitch) -> np.ndarray:
     return np.asarray(mcp.traceback(tuple(i1 - lo))) + lo
 
 
-def _arc(p) -> np.ndarray:
-    return np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))))
-
-
 def _resample(p, step) -> np.ndarray:
     """The polyline at equal arc steps no longer than ``step`` (ends kept)."""
-    s = _arc(p)
+    s = arc_length(p)
     n = max(2, int(math.ceil(s[-1] / step)) + 1)
     q = np.linspace(0.0, s[-1], n)
     return np.stack([np.interp(q, s, p[:, k]) for k in range(3)], axis=1)
@@ -162,7 +159,7 @@ def _smooth(p) -> np.ndarray:
     """A smoothing spline through the points by arc length, weight by GCV, per coordinate."""
     from scipy.interpolate import make_smoothing_spline
 
-    s = _arc(p)
+    s = arc_length(p)
     keep = np.concatenate(([True], np.diff(s) > 1e-9))
     s, p = s[keep], p[keep]
     if len(s) < 6:
@@ -177,14 +174,12 @@ def _capped_ends(curve, radius, nearest, r_scale):
     spheres touch the side wall only (a quadratic by arc through the next two radii of
     them), with the radius of the first of them. Returns the curve, the radius and the arc so replaced at
     each end [mm]."""
-    from .tube import tangents
-
     t = tangents(curve)
     capped = np.abs(np.sum((curve - nearest) * t, axis=1)) > 0.5 * radius
     n = len(curve)
     lead = int(np.argmin(capped)) if not capped.all() else n
     trail = int(np.argmin(capped[::-1])) if not capped.all() else n
-    s = _arc(curve)
+    s = arc_length(curve)
     if lead + trail >= n - 2:
         return curve, radius, [0.0, 0.0]
     curve, radius = curve.copy(), radius.copy()
@@ -212,8 +207,6 @@ def _recentre(curve, surface: SurfaceDistance, tol_mm: float = 0.002, iterations
     the inscribed sphere it has (inside). A point whose nearest wall lies ahead or behind
     (an end cap: the gradient more along the tangent than across it) stays where it is:
     the plane's maximum there would run up the cap's edge, not to the middle."""
-    from .tube import tangents
-
     t = tangents(curve)
     x = curve.copy()
     f, q = surface.fast(x, nearest=True)

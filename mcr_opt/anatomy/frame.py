@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .tube import arc_length
+
 DEFAULT_ENTRY_MM = 3.0
 
 
@@ -27,7 +29,7 @@ def base_frame(points_mm, entry_mm: float = DEFAULT_ENTRY_MM) -> tuple[np.ndarra
     """(origin o (3,), rotation R (3, 3), mesh <- base) for a centerline from its insertion point."""
     p = np.asarray(points_mm, dtype=float)
     o = p[0]
-    s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))))
+    s = arc_length(p)
     head = s <= max(entry_mm, s[min(3, len(s) - 1)])
     deg = 2 if head.sum() >= 4 else 1
     z = np.array([np.polyfit(s[head], p[head, k], deg)[-2] for k in range(3)])  # d p / d s at s = 0

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tube import sweep_tube  # noqa: F401 - also for callers building test tubes
+from .tube import arc_length, sweep_tube  # noqa: F401 - also for callers building test tubes
 
 
 @dataclass(frozen=True)
@@ -22,10 +22,6 @@ class KnownDuct:
     mesh: object  # trimesh.Trimesh
     curves: tuple  # true centerlines, each (m, 3) densely sampled [mm]
     radii: tuple  # the true radius at each of their points [mm]
-
-
-def arc_length(points) -> np.ndarray:
-    return np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))))
 
 
 def distance_to_curve(points, curve, radius=None):

@@ -12,6 +12,11 @@ from __future__ import annotations
 import numpy as np
 
 
+def arc_length(points) -> np.ndarray:
+    """Cumulative arc length along a polyline, 0 at its first point."""
+    return np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))))
+
+
 def tangents(points) -> np.ndarray:
     """Unit tangents of a polyline (central differences, one-sided at the ends)."""
     p = np.asarray(points, dtype=float)

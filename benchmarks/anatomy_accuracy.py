@@ -1,0 +1,112 @@
+"""Centerline accuracy on surfaces with a known answer (docs/anatomy.md, "Accuracy").
+
+The stenosed helix duct (radius 1.0-2.3 mm, bend radius 7.5 mm, stenosis at 18 mm of
+arc) and the bifurcation (trunk 2.5 mm, daughters 2.0 and 1.6 mm; the route from the
+trunk into the thinner daughter), each clean and with 0.05 mm Gaussian vertex noise per
+axis: the distance of the centerline from the true curve and the radius error, one
+radius from the capped ends (and, for the bifurcation, 5 mm from the junction) left
+out, and where the narrowest point was found. With ``--vmtk PYTHON`` (a Python >= 3.12
+that has vmtk 1.5) the same surfaces go through vmtkcenterlines for comparison.
+Writes benchmarks/results/anatomy_accuracy.json.
+Run: ``PYTHONPATH=. python benchmarks/anatomy_accuracy.py [--vmtk /path/to/python3.12]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import write_result  # noqa: E402
+
+from mcr_opt.anatomy import synthetic  # noqa: E402
+from mcr_opt.anatomy.centerline import extract_centerline  # noqa: E402
+
+SKIP_MM = 2.5
+STENOSIS_AT_MM = 18.0
+
+VMTK_SCRIPT = """
+import sys, time, numpy as np
+from vmtk import vmtkscripts
+from vtk.util.numpy_support import vtk_to_numpy
+src, out, sx, sy, sz, ex, ey, ez = sys.argv[1:]
+r = vmtkscripts.vmtkSurfaceReader(); r.InputFileName = src; r.Execute()
+t0 = time.perf_counter()
+c = vmtkscripts.vmtkCenterlines(); c.Surface = r.Surface
+c.SeedSelectorName = "pointlist"; c.SourcePoints = [float(sx), float(sy), float(sz)]
+c.TargetPoints = [float(ex), float(ey), float(ez)]; c.AppendEndPoints = 0; c.Resampling = 1
+c.ResamplingStepLength = 0.25; c.Execute()
+pts = vtk_to_numpy(c.Centerlines.GetPoints().GetData())
+rad = vtk_to_numpy(c.Centerlines.GetPointData().GetArray("MaximumInscribedSphereRadius"))
+np.savetxt(out, np.column_stack([pts, rad]), delimiter=",")
+print(time.perf_counter() - t0)
+"""
+
+
+def cases():
+    helix = synthetic.helix_duct()
+    bif = synthetic.bifurcation()
+    for noise in (0.0, 0.05):
+        for name, duct, which in (("helix", helix, 0), ("bifurcation", bif, 1)):
+            mesh = duct.mesh if not noise else synthetic.with_vertex_noise(duct.mesh, noise, seed=1)
+            yield f"{name}{'_noisy' if noise else ''}", mesh, duct, which
+
+
+def score(name, points, radius, duct, which):
+    curve, true_r = duct.curves[which], duct.radii[which]
+    d, r = synthetic.distance_to_curve(points, curve, true_r)
+    s = synthetic.arc_length(points)
+    keep = (s > SKIP_MM) & (s < s[-1] - SKIP_MM)
+    if name.startswith("bifurcation"):
+        keep &= np.linalg.norm(points - [0.0, 0.0, 20.0], axis=1) > 5.0
+    er = np.abs(radius - r)
+    out = {"error_mm": {"max": float(d[keep].max()), "median": float(np.median(d[keep]))},
+           "radius_error_mm": {"max": float(er[keep].max()), "median": float(np.median(er[keep]))},
+           "points": int(len(points)), "compared": int(keep.sum())}
+    if name.startswith("helix"):
+        i = np.flatnonzero(keep)[np.argmin(radius[keep])]
+        true = curve[np.searchsorted(synthetic.arc_length(curve), STENOSIS_AT_MM)]
+        out["stenosis_found_mm_from_true"] = float(np.linalg.norm(points[i] - true))
+        out["stenosis_radius_mm"] = float(radius[i])
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--vmtk", metavar="PYTHON", help="a Python with vmtk, for the comparison")
+    args = ap.parse_args()
+    load = os.getloadavg()
+    results = {}
+    for name, mesh, duct, which in cases():
+        a, b = duct.curves[which][0], duct.curves[which][-1]
+        line = extract_centerline(mesh, a, b)
+        results[name] = {"mcr_opt": {**score(name, line.points_mm, line.radius_mm, duct, which),
+                                     "time_s": line.report["time_s"]}}
+        if args.vmtk:
+            with tempfile.TemporaryDirectory() as tmp:
+                stl, csv = Path(tmp) / "duct.stl", Path(tmp) / "vmtk.csv"
+                mesh.export(stl)
+                run = subprocess.run([args.vmtk, "-c", VMTK_SCRIPT, str(stl), str(csv), *map(str, a), *map(str, b)],
+                                     capture_output=True, text=True, timeout=600)
+                if run.returncode or not csv.exists():
+                    results[name]["vmtk"] = {"failed": run.stderr.strip().splitlines()[-1:] or ["no output"]}
+                else:
+                    table = np.loadtxt(csv, delimiter=",")
+                    pts, rad = table[:, :3], table[:, 3]
+                    if np.linalg.norm(pts[0] - a) > np.linalg.norm(pts[-1] - a):
+                        pts, rad = pts[::-1], rad[::-1]
+                    results[name]["vmtk"] = {**score(name, pts, rad, duct, which),
+                                             "time_s": float(run.stdout.strip().splitlines()[-1])}
+        print(name, results[name])
+    write_result("anatomy_accuracy", {"cases": results, "skip_mm": SKIP_MM,
+                                      "vmtk": "vmtk 1.5.2 (Python 3.12)" if args.vmtk else None}, load)
+
+
+if __name__ == "__main__":
+    main()
