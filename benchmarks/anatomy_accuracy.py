@@ -45,7 +45,7 @@ c.ResamplingStepLength = 0.25; c.Execute()
 pts = vtk_to_numpy(c.Centerlines.GetPoints().GetData())
 rad = vtk_to_numpy(c.Centerlines.GetPointData().GetArray("MaximumInscribedSphereRadius"))
 np.savetxt(out, np.column_stack([pts, rad]), delimiter=",")
-print(time.perf_counter() - t0)
+print("\\nVMTK_TIME", time.perf_counter() - t0)
 """
 
 
@@ -66,6 +66,8 @@ def score(name, points, radius, duct, which):
     if name.startswith("bifurcation"):
         keep &= np.linalg.norm(points - [0.0, 0.0, 20.0], axis=1) > 5.0
     er = np.abs(radius - r)
+    if not keep.any():
+        return {"failed": f"{len(points)} points, none of them away from the ends and the junction"}
     out = {"error_mm": {"max": float(d[keep].max()), "median": float(np.median(d[keep]))},
            "radius_error_mm": {"max": float(er[keep].max()), "median": float(np.median(er[keep]))},
            "points": int(len(points)), "compared": int(keep.sum())}
@@ -75,6 +77,24 @@ def score(name, points, radius, duct, which):
         out["stenosis_found_mm_from_true"] = float(np.linalg.norm(points[i] - true))
         out["stenosis_radius_mm"] = float(radius[i])
     return out
+
+
+def run_vmtk(python, mesh, a, b, name, duct, which):
+    """vmtkcenterlines (pointlist seeds at a and b) on the mesh, scored like ours."""
+    with tempfile.TemporaryDirectory() as tmp:
+        stl, csv = Path(tmp) / "duct.stl", Path(tmp) / "vmtk.csv"
+        mesh.export(stl)
+        run = subprocess.run([python, "-c", VMTK_SCRIPT, str(stl), str(csv), *map(str, a), *map(str, b)],
+                             capture_output=True, text=True, timeout=600)
+        table = np.loadtxt(csv, delimiter=",", ndmin=2) if csv.exists() else np.zeros((0, 4))
+    if run.returncode or len(table) < 10:
+        why = [ln for ln in (run.stdout + run.stderr).splitlines() if "Target not reached" in ln or "Error" in ln]
+        return {"failed": f"{len(table)} points" + (f"; {why[-1].split('|')[-1].strip()}" if why else "")}
+    pts, rad = table[:, :3], table[:, 3]
+    if np.linalg.norm(pts[0] - a) > np.linalg.norm(pts[-1] - a):
+        pts, rad = pts[::-1], rad[::-1]
+    return {**score(name, pts, rad, duct, which), "time_s": float(run.stdout.split("VMTK_TIME")[-1]),
+            "end_points_mm": [pts[0].tolist(), pts[-1].tolist()]}
 
 
 def main():
@@ -89,20 +109,12 @@ def main():
         results[name] = {"mcr_opt": {**score(name, line.points_mm, line.radius_mm, duct, which),
                                      "time_s": line.report["time_s"]}}
         if args.vmtk:
-            with tempfile.TemporaryDirectory() as tmp:
-                stl, csv = Path(tmp) / "duct.stl", Path(tmp) / "vmtk.csv"
-                mesh.export(stl)
-                run = subprocess.run([args.vmtk, "-c", VMTK_SCRIPT, str(stl), str(csv), *map(str, a), *map(str, b)],
-                                     capture_output=True, text=True, timeout=600)
-                if run.returncode or not csv.exists():
-                    results[name]["vmtk"] = {"failed": run.stderr.strip().splitlines()[-1:] or ["no output"]}
-                else:
-                    table = np.loadtxt(csv, delimiter=",")
-                    pts, rad = table[:, :3], table[:, 3]
-                    if np.linalg.norm(pts[0] - a) > np.linalg.norm(pts[-1] - a):
-                        pts, rad = pts[::-1], rad[::-1]
-                    results[name]["vmtk"] = {**score(name, pts, rad, duct, which),
-                                             "time_s": float(run.stdout.strip().splitlines()[-1])}
+            results[name]["vmtk"] = run_vmtk(args.vmtk, mesh, a, b, name, duct, which)
+            if "failed" in results[name]["vmtk"]:
+                # VMTK's Delaunay degenerates on the exactly co-circular rings of a swept tube;
+                # a 0.001 mm jitter (far below any accuracy here) is the usual way out
+                jittered = synthetic.with_vertex_noise(mesh, 0.001, seed=2)
+                results[name]["vmtk_jitter_0.001mm"] = run_vmtk(args.vmtk, jittered, a, b, name, duct, which)
         print(name, results[name])
     write_result("anatomy_accuracy", {"cases": results, "skip_mm": SKIP_MM,
                                       "vmtk": "vmtk 1.5.2 (Python 3.12)" if args.vmtk else None}, load)
