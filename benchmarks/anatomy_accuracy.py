@@ -116,6 +116,19 @@ def main():
                 jittered = synthetic.with_vertex_noise(mesh, 0.001, seed=2)
                 results[name]["vmtk_jitter_0.001mm"] = run_vmtk(args.vmtk, jittered, a, b, name, duct, which)
         print(name, results[name])
+    # the surface smoothing's two choices, measured: no smoothing on the noisy helix, and
+    # trimesh's plain Taubin filter (long edges not held) on the clean bifurcation
+    import trimesh
+
+    helix, bif = synthetic.helix_duct(), synthetic.bifurcation()
+    noisy = synthetic.with_vertex_noise(helix.mesh, 0.05, seed=1)
+    line = extract_centerline(noisy, helix.curves[0][0], helix.curves[0][-1], smoothing=0)
+    results["helix_noisy_unsmoothed"] = {"mcr_opt": score("helix", line.points_mm, line.radius_mm, helix, 0)}
+    plain = bif.mesh.copy()
+    trimesh.smoothing.filter_taubin(plain, lamb=0.5, nu=0.53, iterations=20)
+    line = extract_centerline(plain, bif.curves[1][0], bif.curves[1][-1], smoothing=0)
+    results["bifurcation_plain_taubin"] = {"mcr_opt": score("bifurcation", line.points_mm, line.radius_mm, bif, 1)}
+    print({k: results[k] for k in ("helix_noisy_unsmoothed", "bifurcation_plain_taubin")})
     write_result("anatomy_accuracy", {"cases": results, "skip_mm": SKIP_MM,
                                       "vmtk": "vmtk 1.5.2 (Python 3.12)" if args.vmtk else None}, load)
 
