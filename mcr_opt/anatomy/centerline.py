@@ -31,7 +31,7 @@ from .mesh import SurfaceDistance, smooth_surface
 from .tube import arc_length, tangents
 from .voxels import grid_for, inside_mask
 
-MAX_VOXELS = 40_000_000  # ~0.5 GB of grids; a duct needs far fewer at R/8
+MAX_VOXELS = 16_000_000  # the route search holds ~40 bytes a voxel: <= ~0.7 GB; a duct needs far fewer at R/8
 DEFAULT_STEP_MM = 0.25
 MAX_STEP_MM = 0.5  # the rows' arc step is at most this (docs/file-formats.md)
 DEFAULT_SMOOTHING = 20  # Taubin iterations: a segmentation's vertex noise would bias the inscribed spheres low
