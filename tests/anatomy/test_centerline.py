@@ -164,6 +164,10 @@ def test_surface_checks_and_inside_out():
                               process=False)
     with pytest.raises(InputError, match="more than two triangles"):
         check_closed(doubled)
+    flipped = sphere.faces.copy()
+    flipped[0] = flipped[0, ::-1]
+    with pytest.raises(InputError, match="inconsistent triangle winding"):
+        check_closed(trimesh.Trimesh(sphere.vertices, flipped, process=False))
 
 
 def test_distances_and_inside_against_brute_force():
