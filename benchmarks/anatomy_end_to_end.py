@@ -15,8 +15,8 @@ centerline`` = the CSV and ``[lumen]`` taking the CSV's radius column.
 
 Measured: the centerline's distance from the true curve and its radius error, the planned
 joint angles against the true ones, and the design's Fig. 8 error and lumen clearance
-(the solve's own replay). Writes benchmarks/results/anatomy_end_to_end.json. One solve
-takes ~20-60 s on the loaded 2-core machine. Run: ``PYTHONPATH=. python benchmarks/anatomy_end_to_end.py``.
+(the solve's own replay). Writes benchmarks/results/anatomy_end_to_end.json. The solve
+took 637 s on the loaded 2-core machine (load average ~6, its NLP built for the first time). Run: ``PYTHONPATH=. python benchmarks/anatomy_end_to_end.py``.
 """
 
 from __future__ import annotations
