@@ -192,13 +192,13 @@ SIGNALS = [n for n in _STOP_SIGNAL_NAMES if hasattr(signal, n)] + ["SIGRTMIN", "
 
 @pytest.mark.parametrize("name", SIGNALS)
 def test_genesys_signal_mid_ramp_ends_at_zero_without_switching_under_current(tmp_path, name):
-    """150 mH coils at 5 Hz on supplies that cannot sink: a sign change of x (+-1.5 A) waits
-    5 L/R = 0.5 s at zero before the relay may switch (the rows held longer: allow_dwell);
+    """75 mH coils at 5 Hz on supplies that cannot sink: a sign change of x (+-1.5 A) waits
+    5 L/R = 0.25 s at zero before the relay may switch (the rows held longer: allow_dwell);
     the signal arrives right after the zero went out, while the drive waits."""
     signum = getattr(signal, name)
     rows = [(0.001 * (r + 1), (0.003 * (-1) ** r, 0.0, 0.001)) for r in range(20)]
     sol = write_solution(tmp_path / "sol.json", rows)
-    electrics = {"inductance_mH": 150.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
+    electrics = {"inductance_mH": 75.0, "resistance_ohm": 1.5, "compliance_V": 20.0}
     with SimulatedRig(supply="tdk-genesys", electrics=electrics) as sim:
         rig = tmp_path / "rig.toml"
         rig.write_text(sim.rig_toml(rate_hz=5.0, reply_timeout_s=1.0, visa=True, timing_keys={"allow_dwell": True}))
