@@ -1,4 +1,10 @@
-"""mcr-opt: design, verify and drive braided magnetic soft continuum robots."""
+"""mcr-opt: design, verify and drive braided magnetic soft continuum robots.
+
+The library (docs/python-api.md): ``load_problem``, ``solve``, ``simulate``,
+``load_solution``, ``load_simulation`` and ``InputError``; the first use of one of them
+imports :mod:`mcr_opt.api` (so that ``mcr-opt``'s start-up and ``import mcr_opt`` stay
+light).
+"""
 
 import os as _os
 import sys as _sys
@@ -26,3 +32,18 @@ if "numpy" in _sys.modules and _os.environ.get("OPENBLAS_NUM_THREADS") == "1":
     limit_blas_threads(1)
 
 __version__ = "0.1.0"
+
+from .errors import InputError  # noqa: E402 - after the BLAS limits, which must precede numpy
+
+_API = {"load_problem": "api", "solve": "api", "design": "api", "simulate": "api", "load_solution": "solution",
+        "Solution": "solution", "Problem": "problem", "Simulation": "simulation",
+        "load_simulation": "simulation"}
+__all__ = ["InputError", *_API]
+
+
+def __getattr__(name):
+    if name in _API:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_API[name]}", __name__), name)
+    raise AttributeError(f"module 'mcr_opt' has no attribute {name!r}")

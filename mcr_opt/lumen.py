@@ -28,6 +28,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .record import Record
+
 MM = 1e-3
 SAMPLES_PER_LINK = 10  # pieces of the sampled centerline per link (1 mm on 10 mm links; chord error < 0.02 mm here)
 
@@ -54,10 +56,21 @@ def smooth_centerline(link_points, radius, per_link: int = SAMPLES_PER_LINK):
     return np.vstack([pieces.reshape(-1, 3), P[-1:]]), np.concatenate([radii.ravel(), R[-1:]])
 
 
+RADIUS_MM_MAX = 500.0
+MARGIN_MM_MAX = 50.0
+WALL_MODULUS_KPA = (0.01, 1e8)
+WALL_POISSON_MAX = 0.499
+DEFAULT_MARGIN_MM = 0.5
+
+
 @dataclass(frozen=True)
-class Lumen:
+class Lumen(Record):
     """A problem's or a solution's lumen: one radius per path link point, the margin the
-    design keeps, and the wall law of the replay (:mod:`mcr_opt.simulate.contact`)."""
+    design keeps, and the wall law of the replay (:mod:`mcr_opt.simulate.contact`).
+
+    The ``[lumen]`` table of a problem (:meth:`from_section`) and the ``lumen`` object of a
+    solution (:meth:`from_json`) share one check (:meth:`checked`): the same bounds and
+    defaults, whichever file holds it."""
 
     radius_m: np.ndarray  # (N+1,) at the path's link points, origin first
     margin_m: float
@@ -65,6 +78,74 @@ class Lumen:
     wall_modulus_Pa: float = 5e3  # the phantom's (paper Sec. III-B: E ~ 5 kPa)
     wall_poisson: float = 0.45
     designed: bool = True  # the design keeps the margin (else the lumen is measured only)
+
+    SECTION = "lumen"
+    LAB_UNITS = {"radius_mm": ("radius_m", MM), "margin_mm": ("margin_m", MM),
+                 "wall_modulus_kPa": ("wall_modulus_Pa", 1e3)}
+
+    @classmethod
+    def checked(cls, file, prefix: str, n_points: int, radius_mm, margin_mm, wall, wall_modulus,
+                wall_poisson_ratio, designed, robot_radius_m: float | None = None,
+                modulus_unit: str = "kPa") -> "Lumen":
+        """The lumen of these values, each checked (InputError names ``prefix + key``);
+        ``radius_mm`` a number (every point) or one per path point; ``wall_modulus`` in
+        ``modulus_unit`` (kPa in a problem, Pa in a solution); with ``robot_radius_m``,
+        every radius must exceed it."""
+        from .errors import InputError
+        from .fileio import check_array, check_number
+
+        shape = (n_points,) if np.ndim(radius_mm) else ()
+        radius = check_array(radius_mm, file, f"{prefix}radius_mm", shape, max=RADIUS_MM_MAX)
+        radius = np.broadcast_to(radius, (n_points,)).astype(float)
+        if np.any(radius <= 0):
+            raise InputError(file, f"{prefix}radius_mm", "must be positive")
+        if robot_radius_m is not None and np.any(radius * MM <= robot_radius_m):
+            i = int(np.argmax(radius * MM <= robot_radius_m))
+            raise InputError(file, f"{prefix}radius_mm", f"must exceed the robot's radius "
+                             f"({robot_radius_m / MM:g} mm) at every path point; point {i} has {radius[i]:g} mm")
+        margin = check_number(margin_mm, file, f"{prefix}margin_mm", min=0, max=MARGIN_MM_MAX)
+        if not isinstance(wall, str) or wall not in WALLS:
+            raise InputError(file, f"{prefix}wall", f"must be one of {', '.join(WALLS)}; got {wall!r}")
+        to_Pa = {"kPa": 1e3, "Pa": 1.0}[modulus_unit]
+        modulus = check_number(wall_modulus, file, f"{prefix}wall_modulus_{modulus_unit}",
+                               min=WALL_MODULUS_KPA[0] * 1e3 / to_Pa, max=WALL_MODULUS_KPA[1] * 1e3 / to_Pa)
+        poisson = check_number(wall_poisson_ratio, file, f"{prefix}wall_poisson_ratio", min=0,
+                               max=WALL_POISSON_MAX)
+        if not isinstance(designed, bool):
+            raise InputError(file, f"{prefix}designed", f"must be true or false, got {designed!r}")
+        return cls(radius * MM, margin * MM, wall, modulus * to_Pa, poisson, designed)
+
+    @classmethod
+    def from_section(cls, sec, n_points: int, radius_mm=None) -> "Lumen":
+        """``[lumen]`` of a problem (a :class:`mcr_opt.fileio.Section`); ``radius_mm``
+        when the radius comes from elsewhere (the centerline CSV's column)."""
+        radius = sec.raw("radius_mm") if radius_mm is None else radius_mm
+        lumen = cls.checked(sec.file, sec.prefix, n_points, radius, sec.raw("margin_mm", DEFAULT_MARGIN_MM),
+                            sec.raw("wall", "soft"), sec.raw("wall_modulus_kPa", 5.0),
+                            sec.raw("wall_poisson_ratio", 0.45), sec.raw("designed", True))
+        sec.finish()
+        return lumen
+
+    @classmethod
+    def from_json(cls, doc, n_points: int, file, key: str = "lumen") -> "Lumen | None":
+        """The ``lumen`` object of a solution (docs/file-formats.md); None for null."""
+        from .errors import InputError
+
+        if doc is None:
+            return None
+        if not isinstance(doc, dict):
+            raise InputError(file, key, "must be a table or null")
+        if "radius_mm" not in doc:
+            raise InputError(file, f"{key}.radius_mm", "is required")
+        return cls.checked(file, f"{key}.", n_points, doc["radius_mm"], doc.get("margin_mm", DEFAULT_MARGIN_MM),
+                           doc.get("wall", "soft"), doc.get("wall_modulus_Pa", 5e3),
+                           doc.get("wall_poisson_ratio", 0.45), doc.get("designed", True), modulus_unit="Pa")
+
+    def check(self, file, prefix: str = "lumen.", n_points: int | None = None,
+              robot_radius_m: float | None = None) -> None:
+        self.checked(file, prefix, len(self.radius_m) if n_points is None else n_points,
+                     np.asarray(self.radius_m, dtype=float) / MM, self.margin_m / MM, self.wall,
+                     self.wall_modulus_Pa / 1e3, self.wall_poisson, self.designed, robot_radius_m)
 
     def tube(self, path_points_m) -> "Tube":
         """The lumen around this path (its link points, origin first)."""
@@ -178,28 +259,7 @@ class Tube:
 
 def lumen_from_json(doc, n_points: int, file, key: str = "lumen") -> Lumen | None:
     """The ``lumen`` of a solution file (docs/file-formats.md), checked; None for null."""
-    from .errors import InputError
-    from .fileio import check_array, check_number
-
-    if doc is None:
-        return None
-    if not isinstance(doc, dict):
-        raise InputError(file, key, "must be a table or null")
-    radius = check_array(doc.get("radius_mm"), file, f"{key}.radius_mm", (n_points,), min=0.0)
-    if np.any(radius <= 0):
-        raise InputError(file, f"{key}.radius_mm", "must be positive")
-    margin = check_number(doc.get("margin_mm", 0.0), file, f"{key}.margin_mm", min=0.0)
-    wall = doc.get("wall", "soft")
-    if wall not in WALLS:
-        raise InputError(file, f"{key}.wall", f"must be one of {', '.join(WALLS)}; got {wall!r}")
-    modulus = check_number(doc.get("wall_modulus_Pa", 5e3), file, f"{key}.wall_modulus_Pa", min=0,
-                           min_exclusive=True)
-    poisson = check_number(doc.get("wall_poisson_ratio", 0.45), file, f"{key}.wall_poisson_ratio", min=0,
-                           max=0.499)
-    designed = doc.get("designed", True)
-    if not isinstance(designed, bool):
-        raise InputError(file, f"{key}.designed", "must be true or false")
-    return Lumen(radius * MM, margin * MM, wall, modulus, poisson, designed)
+    return Lumen.from_json(doc, n_points, file, key)
 
 
 # ----------------------------------------------------------------------------- wall laws

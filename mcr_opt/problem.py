@@ -75,16 +75,15 @@ from .environment import NONE as NO_ENVIRONMENT
 from .environment import Environment, environment_from_section
 from .errors import InputError
 from .fileio import Section, check_array, check_number, read_toml
-from .robot import Robot
+from .record import IN_CODE, Record
+from .robot import DIAMETER_MM, LINK_LENGTH_MM, MAGNETIZATION_KA_PER_M, MODULI_KPA, N_LINKS, Robot, check_moduli
+
+__all__ = ["Problem", "parse_problem", "validate", "check_moduli", "N_LINKS", "LINK_LENGTH_MM", "DIAMETER_MM",
+           "MAGNETIZATION_KA_PER_M", "MODULI_KPA"]
 
 DEFAULT_MAX_CHANGE_MT_PER_ROW = 2.0
 
-# bounds of the lab-unit keys (see the module docstring's table)
-N_LINKS = (1, 200)
-LINK_LENGTH_MM = (0.1, 1000.0)
-DIAMETER_MM = (0.05, 50.0)
-MAGNETIZATION_KA_PER_M = 2000.0
-MODULI_KPA = (0.1, 1e8)
+# bounds of the lab-unit keys (see the module docstring's table; [robot]'s in mcr_opt.robot)
 COORDINATE_MM = 10000.0
 MAX_FIELD_MT = 1000.0
 INCREMENT_MM_MIN = 0.01
@@ -114,7 +113,10 @@ class RampReport:
 
 
 @dataclass(frozen=True)
-class Problem:
+class Problem(Record):
+    """A checked problem (docs/file-formats.md): ``problem.replace(robot=problem.robot.replace(
+    moduli_kPa=(500, 500, 5000)))`` makes another, checked by :func:`validate` as a file is."""
+
     name: str
     description: str
     file: str
@@ -161,6 +163,10 @@ class Problem:
     def field_to_base(self, B_world) -> np.ndarray:
         return np.asarray(B_world, dtype=float) @ self.base_rotation  # R0^T B, row form
 
+    def check(self, file, prefix: str = "") -> None:
+        self.robot.check(file, "robot.")
+        validate(self, file)
+
 
 def parse_problem(path, overrides: dict | None = None, *,
                   resolve_material: MaterialResolver | None = None,
@@ -193,43 +199,74 @@ def parse_problem(path, overrides: dict | None = None, *,
     parts["environment"] = environment_from_section(top.sub("environment"))
     parts.update(_lumen(top, path, robot, parts["path_joint_angles_rad"], read_radius))
     top.finish()
-    return Problem(name=name, description=description, file=str(path), robot=robot, **parts)
+    problem = Problem(name=name, description=description, file=str(path), robot=robot, **parts)
+    validate(problem, path)
+    return problem
+
+
+def validate(problem: Problem, file=None) -> None:
+    """The checks that tie one section to another (acados' ``make_consistent``): run on
+    every problem, read from a file or made by :meth:`Problem.replace`, naming the key."""
+    file = problem.file if file is None else file
+    robot = problem.robot
+    n = robot.n_links
+    for key, value in (("path.joint_angles_deg", problem.path_joint_angles_rad),
+                       ("magnetization.directions", problem.fixed_directions)):
+        if value is not None and np.shape(value) != (n, 3):
+            raise InputError(file, key, f"must have shape ({n}, 3) for robot.n_links = {n}, "
+                             f"got {np.shape(value)}")
+    max_mT = problem.max_field_T * 1e3
+    if problem.fixed_field_T is not None and np.any(np.abs(problem.fixed_field_T) * 1e3 > max_mT + 1e-9):
+        raise InputError(file, "field.fixed_mT", f"exceeds the per-axis limit max_mT = {max_mT:g}")
+    if not 0 < problem.max_field_change_T * 1e3 <= max_mT + 1e-9:
+        raise InputError(file, "field.max_change_mT_per_row", f"must be in (0, max_mT = {max_mT:g}]")
+    link_mm, inc_mm = robot.link_length_m * 1e3, problem.increment_m * 1e3
+    if not INCREMENT_MM_MIN <= inc_mm <= link_mm * (1 + 1e-12):
+        raise InputError(file, "insertion.increment_mm", f"must be {INCREMENT_MM_MIN} .. link_length_mm "
+                         f"({link_mm:g}), got {inc_mm:g}")
+    ratio = link_mm / inc_mm
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise InputError(file, "insertion.increment_mm", f"must divide link_length_mm ({link_mm:g}) "
+                         "into whole segments")
+    if round(ratio) > MAX_INCREMENTS_PER_LINK:
+        raise InputError(file, "insertion.increment_mm", f"more than {MAX_INCREMENTS_PER_LINK} increments "
+                         "per link is not supported")
+    if problem.report is not None and any(c >= robot.diameter_m for c in problem.report.compare_core_diameter_m):
+        raise InputError(file, "report.compare_core_diameter_mm", "must be smaller than diameter_mm")
+    if problem.lumen is not None:
+        problem.lumen.check(file, "lumen.", n_points=n + 1, robot_radius_m=robot.diameter_m / 2)
+    for key, (lo, hi) in _SOLVER_BOUNDS.items():
+        value = getattr(problem, key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer))
+                                  or not lo <= value <= hi):
+            raise InputError(file, f"solver.{key}", f"must be an integer {lo} .. {hi}, got {value!r}")
 
 
 # ----------------------------------------------------------------------------- tables
 def _robot(top: Section, path: Path, resolve_material: MaterialResolver | None) -> Robot:
-    """[robot]: geometry, magnetization and moduli (inline, or from a material file)."""
+    """[robot]: geometry, magnetization and moduli (inline, or from a material file);
+    the values are checked by :meth:`mcr_opt.robot.Robot.from_lab`."""
     sec = top.sub("robot", required=True)
-    n_links = int(sec.number("n_links", required=True, integer=True, min=N_LINKS[0], max=N_LINKS[1]))
-    link_mm = sec.number("link_length_mm", required=True, min=LINK_LENGTH_MM[0], max=LINK_LENGTH_MM[1])
-    d_mm = sec.number("diameter_mm", required=True, min=DIAMETER_MM[0], max=DIAMETER_MM[1])
-    core_mm = sec.number("core_diameter_mm", 0.0, min=0)
-    if core_mm >= d_mm:
-        raise sec.error("core_diameter_mm", f"must be smaller than diameter_mm ({d_mm})")
-    magnet = sec.number("magnetization_kA_per_m", required=True, min=0, min_exclusive=True,
-                        max=MAGNETIZATION_KA_PER_M)
+    values = {name: sec.raw(name, required=True)
+              for name in ("n_links", "link_length_mm", "diameter_mm", "magnetization_kA_per_m")}
+    values["core_diameter_mm"] = core_mm = sec.raw("core_diameter_mm", 0.0)
     has_moduli, has_material = sec.has("moduli_kPa"), sec.has("material")
     if has_moduli == has_material:
         raise sec.error("moduli_kPa", "give exactly one of moduli_kPa or material")
     if has_moduli:
-        moduli_kPa = tuple(check_moduli(sec.raw("moduli_kPa"), sec.file, sec.key("moduli_kPa"), (3,)))
+        moduli_kPa = check_moduli(sec.raw("moduli_kPa"), sec.file, sec.key("moduli_kPa"), (3,))
     else:
         material = sec.string("material")
-        group = sec.string("material_group", "reinforced" if core_mm > 0 else "unreinforced")
+        default_group = "reinforced" if isinstance(core_mm, (int, float)) and core_mm > 0 else "unreinforced"
+        group = sec.string("material_group", default_group)
         if resolve_material is None:
             raise sec.error("material", "this reader cannot resolve material files "
                             "(use mcr_opt.problem_files.load_problem)")
         moduli_kPa = resolve_material(path.parent / material, group, path, sec.key("material"))
         # a material file is input too: its moduli get the same range as inline ones
-        moduli_kPa = tuple(check_moduli(list(moduli_kPa), path, sec.key("material"), (3,)))
+        moduli_kPa = check_moduli(list(moduli_kPa), path, sec.key("material"), (3,))
     sec.finish()
-    return Robot(n_links, link_mm * 1e-3, d_mm * 1e-3, core_mm * 1e-3, magnet * 1e3,
-                 tuple(float(x) * 1e3 for x in moduli_kPa))
-
-
-def check_moduli(value, file, key, shape) -> np.ndarray:
-    """Pseudo-moduli [kPa] within MODULI_KPA (0.1 kPa gel .. 100 GPa steel-like)."""
-    return check_array(value, file, key, shape, min=MODULI_KPA[0], max=MODULI_KPA[1])
+    return Robot.from_lab(sec.file, sec.prefix, moduli_kPa=tuple(moduli_kPa), **values)
 
 
 def _base_frame(top: Section) -> dict:
@@ -311,17 +348,10 @@ def _path(top: Section, path: Path, robot: Robot, plan_centerline: CenterlinePla
 
 
 def _insertion(top: Section, robot: Robot) -> dict:
-    """[insertion]: the rig's increment (whole segments per link) and its rate."""
+    """[insertion]: the rig's increment and its rate (whole segments per link: :func:`validate`)."""
     sec = top.sub("insertion")
-    link_mm = robot.link_length_m * 1e3
-    inc_mm = sec.number("increment_mm", 1.0, min=INCREMENT_MM_MIN, max=link_mm)
+    inc_mm = sec.number("increment_mm", 1.0, min=INCREMENT_MM_MIN)
     rate = sec.number("rate_hz", 2.0, min=RATE_HZ[0], max=RATE_HZ[1])
-    ratio = link_mm / inc_mm
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise sec.error("increment_mm", f"must divide link_length_mm ({link_mm:g}) into whole segments")
-    if round(ratio) > MAX_INCREMENTS_PER_LINK:
-        raise sec.error("increment_mm", f"more than {MAX_INCREMENTS_PER_LINK} increments per link "
-                        "is not supported")
     sec.finish()
     return {"increment_m": inc_mm * 1e-3, "rate_hz": rate}
 
@@ -375,8 +405,6 @@ def _report(top: Section, path: Path, robot: Robot, fixed_field_T) -> dict:
     cores = sec.array("compare_core_diameter_mm", (len(compare),) if isinstance(core_raw, list) else (),
                       min=0) * 1e-3
     cores = np.broadcast_to(cores, (len(compare),))
-    if np.any(cores >= robot.diameter_m):
-        raise sec.error("compare_core_diameter_mm", "must be smaller than diameter_mm")
     rows = int(sec.number("ramp_rows", 20, integer=True, min=1, max=10000))
     pert = np.radians(sec.number("perturbation_deg", 0.5, min=0, max=10))
     sec.finish()
@@ -399,21 +427,16 @@ def _robust(top: Section) -> dict:
 
 
 def _lumen(top: Section, path: Path, robot: Robot, q_path, read_radius: RadiusReader | None) -> dict:
-    """[lumen]: the duct's radius at the path's link points, the margin and the wall law."""
+    """[lumen]: the duct's radius at the path's link points, the margin and the wall law
+    (checked by :meth:`mcr_opt.lumen.Lumen.from_section`; against the robot by :func:`validate`)."""
     if not top.has("lumen"):
         return {"lumen": None}
     from . import model
-    from .lumen import WALLS, Lumen
+    from .lumen import Lumen
 
     sec = top.sub("lumen")
-    n_points = robot.n_links + 1
-    r_robot_mm = robot.diameter_m / 2 * 1e3
-    if sec.has("radius_mm"):
-        raw = sec.raw("radius_mm")
-        shape = (n_points,) if isinstance(raw, list) else ()
-        radius_mm = np.broadcast_to(sec.array("radius_mm", shape, min=0, max=500.0), (n_points,)).copy()
-        key = sec.key("radius_mm")
-    else:
+    radius_mm = None
+    if not sec.has("radius_mm"):
         if not top.sub("path").has("centerline"):
             raise sec.error("radius_mm", "is required (a number, one per path link point, or a radius_mm "
                             "column in the [path] centerline CSV)")
@@ -423,15 +446,4 @@ def _lumen(top: Section, path: Path, robot: Robot, q_path, read_radius: RadiusRe
         csv = path.parent / top.sub("path").string("centerline")
         points = model.chain_points(q_path, robot.link_length_m)
         radius_mm = np.asarray(read_radius(csv, points, path, sec.key("radius_mm")), dtype=float) * 1e3
-        key = f"{sec.key('radius_mm')} (from {csv.name})"
-    if np.any(radius_mm <= r_robot_mm):
-        i = int(np.argmax(radius_mm <= r_robot_mm))
-        raise InputError(path, key, f"must exceed the robot's radius ({r_robot_mm:g} mm) at every path point; "
-                         f"point {i} has {radius_mm[i]:g} mm")
-    margin = sec.number("margin_mm", 0.5, min=0, max=50.0)
-    wall = sec.string("wall", "soft", choices=tuple(WALLS))
-    modulus = sec.number("wall_modulus_kPa", 5.0, min=0.01, max=1e8)
-    poisson = sec.number("wall_poisson_ratio", 0.45, min=0, max=0.499)
-    designed = sec.boolean("designed", True)
-    sec.finish()
-    return {"lumen": Lumen(radius_mm * 1e-3, margin * 1e-3, wall, modulus * 1e3, poisson, designed)}
+    return {"lumen": Lumen.from_section(sec, robot.n_links + 1, radius_mm)}

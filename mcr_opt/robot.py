@@ -7,6 +7,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .fileio import check_array, check_number
+from .record import Record
+
+# bounds of the lab-unit keys of [robot] (mcr_opt.problem's table)
+N_LINKS = (1, 200)
+LINK_LENGTH_MM = (0.1, 1000.0)
+DIAMETER_MM = (0.05, 50.0)
+MAGNETIZATION_KA_PER_M = 2000.0
+MODULI_KPA = (0.1, 1e8)
+
+
+def check_moduli(value, file, key, shape) -> np.ndarray:
+    """Pseudo-moduli [kPa] within MODULI_KPA (0.1 kPa gel .. 100 GPa steel-like)."""
+    return check_array(value, file, key, shape, min=MODULI_KPA[0], max=MODULI_KPA[1])
+
 
 def second_moments(diameter_m: float) -> tuple[float, float, float]:
     """(Ix, Iy, Iz) of a solid round section: pi d^4/64 for bending, pi d^4/32 polar."""
@@ -20,8 +35,12 @@ def magnetized_area(diameter_m: float, core_diameter_m: float) -> float:
 
 
 @dataclass(frozen=True)
-class Robot:
-    """A uniform braided MCR: N identical links of length l (SI units throughout)."""
+class Robot(Record):
+    """A uniform braided MCR: N identical links of length l (SI units throughout).
+
+    ``robot.replace(moduli_kPa=(500, 500, 5000))`` (or any field, SI or lab unit) is
+    checked as the ``[robot]`` table of a problem file is (:meth:`from_lab`).
+    """
 
     n_links: int
     link_length_m: float
@@ -29,6 +48,47 @@ class Robot:
     core_diameter_m: float
     magnetization_A_per_m: float
     moduli_Pa: tuple[float, float, float]
+
+    SECTION = "robot"
+    LAB_UNITS = {"link_length_mm": ("link_length_m", 1e-3), "diameter_mm": ("diameter_m", 1e-3),
+                 "core_diameter_mm": ("core_diameter_m", 1e-3),
+                 "magnetization_kA_per_m": ("magnetization_A_per_m", 1e3), "moduli_kPa": ("moduli_Pa", 1e3)}
+
+    @classmethod
+    def from_lab(cls, file, prefix: str, n_links, link_length_mm, diameter_mm, core_diameter_mm,
+                 magnetization_kA_per_m, moduli_kPa) -> "Robot":
+        """The robot of ``[robot]``'s lab-unit values, each checked (InputError names
+        ``prefix + key``): the one check of a problem file's table and of :meth:`replace`."""
+        def key(name):
+            return prefix + name
+
+        n = int(check_number(n_links, file, key("n_links"), integer=True, min=N_LINKS[0], max=N_LINKS[1]))
+        link = check_number(link_length_mm, file, key("link_length_mm"), min=LINK_LENGTH_MM[0],
+                            max=LINK_LENGTH_MM[1])
+        d = check_number(diameter_mm, file, key("diameter_mm"), min=DIAMETER_MM[0], max=DIAMETER_MM[1])
+        core = check_number(core_diameter_mm, file, key("core_diameter_mm"), min=0)
+        if core >= d:
+            from .errors import InputError
+
+            raise InputError(file, key("core_diameter_mm"), f"must be smaller than diameter_mm ({d:g})")
+        magnet = check_number(magnetization_kA_per_m, file, key("magnetization_kA_per_m"), min=0,
+                              min_exclusive=True, max=MAGNETIZATION_KA_PER_M)
+        moduli = check_moduli(list(moduli_kPa), file, key("moduli_kPa"), (3,))
+        return cls(n, link * 1e-3, d * 1e-3, core * 1e-3, magnet * 1e3, tuple(float(x) * 1e3 for x in moduli))
+
+    def lab(self) -> dict:
+        """The ``[robot]`` values in the file's lab units."""
+        return {"n_links": self.n_links, "link_length_mm": self.link_length_m * 1e3,
+                "diameter_mm": self.diameter_m * 1e3, "core_diameter_mm": self.core_diameter_m * 1e3,
+                "magnetization_kA_per_m": self.magnetization_A_per_m * 1e-3,
+                "moduli_kPa": tuple(float(x) * 1e-3 for x in self.moduli_Pa)}
+
+    def check(self, file, prefix: str = "") -> None:
+        Robot.from_lab(file, prefix, **self.lab())
+
+    @property
+    def moduli_kPa(self) -> tuple:
+        return tuple(float(x) * 1e-3 for x in self.moduli_Pa)
 
     @property
     def joint_stiffness(self) -> np.ndarray:

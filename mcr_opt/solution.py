@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .environment import NONE as NO_ENVIRONMENT
 from .environment import Environment, environment_from_json
 from .errors import InputError
-from .fileio import check_array, check_number, read_json
+from .fileio import atomic_write_json, check_array, check_number, read_json
 
 FORMAT = "mcr-opt/solution"
 VERSION = 1
@@ -71,8 +71,10 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
 
 
 @dataclass(frozen=True)
-class LoadedSolution:
-    """What a replay needs from a solution file, checked."""
+class Solution:
+    """A solution file read once, every value checked: what a replay, the rig and every
+    report need (docs/file-formats.md). ``document`` is the whole JSON object as read (or
+    as ``solve`` made it); :meth:`save` writes it back."""
 
     name: str
     n_links: int
@@ -87,15 +89,34 @@ class LoadedSolution:
     environment: Environment = NO_ENVIRONMENT  # gravity and buoyancy (mcr_opt.environment)
     diameter_m: float | None = None  # the robot's outer diameter, when the file has it (a lumen or gravity needs it)
     lumen: object = None  # mcr_opt.lumen.Lumen, or None
+    metrics: dict = field(default_factory=dict)  # the solve's replay metrics, as written
+    design: dict | None = None  # how the schedule was made (solver, field_parametrization, robust)
+    document: dict = field(default_factory=dict, repr=False, compare=False)
+    file: str = ""  # where it was read from ("" when made in memory)
 
     @property
     def weight_N_per_m(self) -> np.ndarray:
         """The robot's weight minus buoyancy per unit length, world frame [N/m]."""
         return self.environment.weight_N_per_m(self.diameter_m)
 
-    def with_environment(self, environment: Environment) -> "LoadedSolution":
+    @property
+    def robust(self) -> dict | None:
+        """``design.robust``: the scenarios designed against, or None."""
+        return (self.design or {}).get("robust")
+
+    def with_environment(self, environment: Environment) -> "Solution":
         """The same solution replayed in another environment (``simulate --environment``)."""
         return replace(self, environment=environment)
+
+    def replace(self, **changes) -> "Solution":
+        return replace(self, **changes)
+
+    def save(self, path) -> None:
+        """Write ``document`` as a solution file (atomically: the old file until the new is whole)."""
+        atomic_write_json(path, self.document)
+
+
+LoadedSolution = Solution  # the name the replay and the rig knew it by
 
 
 @dataclass(frozen=True)
@@ -174,9 +195,9 @@ def _rows(items, path, name: str, length_m: float) -> list:
         key = f"{name}[{r}]"
         if not isinstance(item, dict):
             raise InputError(path, key, "must be an object with insertion_m and field_T")
-        for field in ("insertion_m", "field_T"):
-            if field not in item:
-                raise InputError(path, f"{key}.{field}", "is required")
+        for column in ("insertion_m", "field_T"):
+            if column not in item:
+                raise InputError(path, f"{key}.{column}", "is required")
         insertion = check_number(item["insertion_m"], path, f"{key}.insertion_m", min=0)
         if insertion > length_m + _EPS_M:
             raise InputError(path, f"{key}.insertion_m",
@@ -186,9 +207,14 @@ def _rows(items, path, name: str, length_m: float) -> list:
     return rows
 
 
-def load_solution(path) -> LoadedSolution:
+def load_solution(path) -> Solution:
     """Read a solution file; any missing or bad value raises InputError naming the key."""
-    doc = read_json(path, FORMAT, VERSION)
+    return solution_from_document(read_json(path, FORMAT, VERSION), path)
+
+
+def solution_from_document(doc: dict, path) -> Solution:
+    """The :class:`Solution` of a solution document (read from ``path``, or made by
+    ``solve``), every value checked: the one reader of a solution."""
     sched = read_schedule_doc(doc, path)
     n, l, robot = sched.n_links, sched.link_length_m, doc["robot"]
     k = check_array(robot.get("joint_stiffness_Nm_per_rad"), path, "robot.joint_stiffness_Nm_per_rad", (n, 3))
@@ -205,20 +231,25 @@ def load_solution(path) -> LoadedSolution:
     pts = None
     if isinstance(doc.get("path"), dict) and "link_points_m" in doc["path"]:
         pts = check_array(doc["path"]["link_points_m"], path, "path.link_points_m", (n + 1, 3))
-    from .lumen import lumen_from_json
+    from .lumen import Lumen
 
     environment = environment_from_json(doc, path)
-    lumen = lumen_from_json(doc.get("lumen"), n + 1, path)
     diameter = None
-    if "diameter_m" in robot or environment.active or lumen is not None:
+    if "diameter_m" in robot or environment.active or doc.get("lumen") is not None:
         diameter = float(check_number(robot.get("diameter_m"), path, "robot.diameter_m", min=0, min_exclusive=True))
+    lumen = Lumen.from_json(doc.get("lumen"), n + 1, path)
     if lumen is not None:
         if pts is None:
             raise InputError(path, "lumen", "needs path.link_points_m (the lumen is around the path)")
-        if np.any(lumen.radius_m <= diameter / 2):
-            raise InputError(path, "lumen.radius_mm", f"must exceed the robot's radius ({diameter / 2e-3:g} mm)")
-    return LoadedSolution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, sched.rows, sched.retraction,
-                          environment, diameter, lumen)
+        lumen.check(path, "lumen.", robot_radius_m=diameter / 2)
+    metrics = doc.get("metrics", {})
+    if not isinstance(metrics, dict):
+        raise InputError(path, "metrics", "must be an object")
+    design = doc.get("design")
+    if design is not None and not isinstance(design, dict):
+        raise InputError(path, "design", "must be an object or null")
+    return Solution(str(doc.get("problem", "")), n, l, k, m, origin, rot, pts, sched.rows, sched.retraction,
+                    environment, diameter, lumen, dict(metrics), design, doc, str(path))
 
 
 def retraction_document(schedule, **more) -> dict:

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
-from ..fileio import OutputFolder, atomic_write_json, atomic_write_text
-from ..problem_files import load_problem
+from ..fileio import OutputFolder, atomic_write_text
 from .fields import SELECTABLE
-from .formulations import FORMULATIONS, settle
+from .formulations import FORMULATIONS
 
 # what OUTDIR may hold: a folder of these only is replaced as a whole by the next solve
 OUTPUT_FILES = ("solution.json", "report.txt", "*.png")
@@ -41,6 +39,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    from ..api import design, load_problem
     from ..errors import InputError
 
     for name, least in (("starts", 1), ("workers", 0), ("max_evaluations", 1)):
@@ -49,72 +48,48 @@ def run(args) -> int:
             raise InputError(f"--{name.replace('_', '-')}", None, f"must be >= {least}, got {value}")
     if args.seed is not None and args.seed < 0:
         raise InputError("--seed", None, f"must be >= 0, got {args.seed}")
-    problem = load_problem(args.problem, {"formulation": args.formulation, "starts": args.starts,
-                                          "seed": args.seed, "workers": args.workers,
-                                          "max_evaluations": args.max_evaluations,
-                                          "field_parametrization": args.field_parametrization})
+    problem = load_problem(args.problem, formulation=args.formulation, starts=args.starts, seed=args.seed,
+                           workers=args.workers, max_evaluations=args.max_evaluations,
+                           field_parametrization=args.field_parametrization)
     flags = {"formulation": "--formulation", "field_parametrization": "--field"}
-    problem = settle(problem, {k: v for k, v in flags.items() if getattr(args, k, None)})
-    if args.no_robust:
-        problem = dataclasses.replace(problem, robust=None)
+    flags = {k: v for k, v in flags.items() if getattr(args, k, None)}
     out = Path(args.out)
     # checked now, before the long computation: a file in the way, foreign files in
     # the folder or an unwritable parent are refused at once (exit 2)
     folder = OutputFolder(out, owned=OUTPUT_FILES)
-
-    from . import figures
-    from .chain import chain_design, lumen_replay
-    from .multistart import Stopped, multistart
-    from .paths import path_points_world
-    from .report import design_object, design_steps, ramp_comparison, ramp_table, table
-    from ..robustness.report import short_report
-    from ..solution import build_solution
+    from .multistart import Stopped
 
     try:
-        best, results, seconds = multistart(problem, progress=not args.no_progress and sys.stderr.isatty())
+        done = design(problem, robust=not args.no_robust, retract=args.retract,
+                      progress=False if args.no_progress else "auto", flags=flags)
     except Stopped as stop:
         print(f"mcr-opt solve: stopped by {stop.signal.name}; workers ended, {out} untouched", file=sys.stderr)
         return 128 + stop.signal.value
-    steps = design_steps(problem, best.directions, best.schedule)
-    extra = {}
-    text = table(problem, steps, best, results, seconds)
-    # the short robustness check after every design: the declared scenarios (or the
-    # default rig errors), one replay each; `mcr-opt robustness` adds the Monte-Carlo
-    robust_summary, robust_text = short_report(chain_design(problem, best.directions), best.schedule,
-                                               path_points_world(problem), problem.robust, draws=0)
-    text += "\n" + robust_text
-    extra["design"] = design_object(problem, best, results, robust_summary)
-    if problem.report is not None:
-        ramp = ramp_comparison(problem, best.directions)
-        extra["ramp_report"] = ramp
-        text += "\n" + ramp_table(ramp)
-    if problem.planning_report is not None:
-        extra["planning"] = problem.planning_report
-    if args.retract:
-        from .retraction import design_retraction, retraction_table
-
-        extra["retraction"] = design_retraction(problem, best.directions, best.schedule)
-        text += "\n" + retraction_table(extra["retraction"])
-    # with a lumen, the metrics of the replay in it (with its wall), as `simulate` replays the file
-    in_lumen = (lumen_replay(problem, best.directions, best.schedule, path_points_world(problem))
-                if problem.lumen is not None else None)
-    solution = build_solution(problem, best, results, seconds, steps, path_points_world(problem), extra, in_lumen)
     # every file goes into a hidden staging folder that replaces OUTDIR only when all are
     # written: a failure (or a kill) part-way leaves the previous solution intact
     with folder.staging() as tmp:
-        atomic_write_json(tmp / "solution.json", solution)
-        atomic_write_text(tmp / "report.txt", text + "\n")
+        done.solution.save(tmp / "solution.json")
+        atomic_write_text(tmp / "report.txt", done.report + "\n")
         if not args.no_figures:
-            robot = problem.robot
-            figures.shapes_figure(path_points_world(problem), best.replay, robot.link_length_m, robot.n_links,
-                                  tmp / "shapes.png", f"{problem.name} ({problem.formulation}): "
-                                  f"mean error {best.replay.mean_spatial_error_mm:.2f} mm")
-            figures.magnetization_figure(best.directions, robot.link_length_m, tmp / "magnetization.png",
-                                         f"{problem.name}: magnetization ({problem.profile})")
-            figures.fields_figure(best.schedule, robot.link_length_m, problem.max_field_T, tmp / "fields.png",
-                                  f"{problem.name}: schedule")
-            if problem.report is not None:
-                figures.ramp_figure(extra["ramp_report"], tmp / "ramp.png")
-    print(text)
+            write_figures(done, tmp)
+    print(done.report)
     print(f"wrote {out / 'solution.json'}")
     return 0
+
+
+def write_figures(done, folder: Path) -> None:
+    """shapes.png, magnetization.png, fields.png (and ramp.png) of a finished design."""
+    from . import figures
+    from .paths import path_points_world
+
+    problem, best = done.problem, done.best
+    robot = problem.robot
+    figures.shapes_figure(path_points_world(problem), best.replay, robot.link_length_m, robot.n_links,
+                          folder / "shapes.png", f"{problem.name} ({problem.formulation}): "
+                          f"mean error {best.replay.mean_spatial_error_mm:.2f} mm")
+    figures.magnetization_figure(best.directions, robot.link_length_m, folder / "magnetization.png",
+                                 f"{problem.name}: magnetization ({problem.profile})")
+    figures.fields_figure(best.schedule, robot.link_length_m, problem.max_field_T, folder / "fields.png",
+                          f"{problem.name}: schedule")
+    if problem.report is not None:
+        figures.ramp_figure(done.solution.document["ramp_report"], folder / "ramp.png")

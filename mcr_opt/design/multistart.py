@@ -157,15 +157,20 @@ def _raise_stop(signum, frame):
     raise Stopped(signum)
 
 
-def multistart(problem, progress: bool = True):
-    """Run every start; returns (best, all results by index, wall time [s])."""
+def multistart(problem, progress=True):
+    """Run every start; returns (best, all results by index, wall time [s]). ``progress``:
+    True for a tqdm bar, False for none, or an object with tqdm's ``update``,
+    ``set_postfix_str``, ``set_description``, ``close`` and ``total``."""
     t0 = time.perf_counter()
     samples = start_samples(problem)
     workers = problem.workers or min(len(samples), os.cpu_count() or 1)
     jobs = [(problem, i, s) for i, s in enumerate(samples)]
     results: list[StartResult] = []
     bar = None
-    if progress:
+    if progress and hasattr(progress, "update"):
+        bar = progress  # a bar-like object of the caller's (mcr_opt.api.LineProgress for logs)
+        bar.total = len(jobs)
+    elif progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"{problem.name} [{problem.formulation}]", unit="start",

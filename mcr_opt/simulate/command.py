@@ -182,26 +182,57 @@ def environment_file(path):
 
 def run(args) -> int:
     from ..solution import load_solution
-    from .replay import design_from_solution, replay
 
+    refuse_overwrite(args.out, args.solution, option="-o")
+    check_options(args)
+    sol = load_solution(args.solution)
+    if args.retract:
+        return _run_retraction(args, *prepare(sol, args))
+    doc, result, contact, design, path_points = simulate_document(sol, args)
+    atomic_write_json(args.out, doc)
+    if args.figure:
+        from .figure import replay_figure
+
+        replay_figure(result, path_points, contact, design.link_length_m, design.n_links, args.figure,
+                      f"{sol.name}: replay{'' if contact is None else ' in its lumen'}")
+    print_summary(doc, sol, args)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def check_options(args) -> None:
+    """The numeric options that are not a rig condition (InputError names the flag)."""
     if not 1 <= args.segments_per_link <= 200:
         raise InputError("--segments-per-link", None, f"must be 1..200, got {args.segments_per_link}")
     if not _finite_within(args.perturb_deg, 0.0, 10.0):
         raise InputError("--perturb-deg", None, f"must be 0..10, got {args.perturb_deg}")
+
+
+def prepare(sol, args):
+    """(solution in the replay's environment, placed design, remaining condition, condition, contact)."""
     condition = rig_condition(args)
-    refuse_overwrite(args.out, args.solution, option="-o")
-    sol = load_solution(args.solution)
     environment = getattr(args, "environment", None)
     if environment is not None:
         sol = sol.with_environment(environment_file(environment))
         if sol.environment.active and sol.diameter_m is None:
-            raise InputError(args.solution, "robot.diameter_m", "is required to replay with gravity")
-    check_replayable(args.solution, sol, args.segments_per_link, condition)
-    design, schedule, path_points = design_from_solution(sol)
+            raise InputError(sol.file or "solution", "robot.diameter_m", "is required to replay with gravity")
+    check_replayable(sol.file or "solution", sol, args.segments_per_link, condition)
+    from .replay import design_from_solution
+
+    design = design_from_solution(sol)[0]
     placed, rest = condition.placed(design)
-    contact = _contact(args, sol, design)
-    if args.retract:
-        return _run_retraction(args, sol, placed, rest, condition, contact)
+    return sol, placed, rest, condition, _contact(args, sol, design)
+
+
+def simulate_document(sol, args):
+    """Replay a :class:`~mcr_opt.solution.Solution` as the flags in ``args`` say (the
+    parser's names; ``mcr_opt.simulate`` passes its keywords through the same):
+    (SIM.json document, replay result, contact, design, path points)."""
+    from .replay import design_from_solution, replay
+
+    check_options(args)
+    sol, placed, rest, condition, contact = prepare(sol, args)
+    design, schedule, path_points = design_from_solution(sol)
     result = replay(placed, schedule, args.segments_per_link, path_points,
                     perturbation_rad=math.radians(args.perturb_deg), condition=rest, contact=contact)
     doc = result.to_json()
@@ -211,26 +242,23 @@ def run(args) -> int:
         doc["perturbation_deg"] = args.perturb_deg
     if sol.environment.active:
         doc["environment"] = sol.environment.to_json()  # what the frames were replayed in
-    atomic_write_json(args.out, doc)
-    if args.figure:
-        from .figure import replay_figure
+    return doc, result, contact, design, path_points
 
-        replay_figure(result, path_points, contact, design.link_length_m, design.n_links, args.figure,
-                      f"{sol.name}: replay{'' if contact is None else ' in its lumen'}")
-    m = result.metrics()
-    where = "" if condition.is_nominal else f" ({condition.label})"
+
+def print_summary(doc, sol, args) -> None:
+    m = doc["metrics"]
+    label = doc.get("rig_condition", {}).get("label", "nominal")
+    where = "" if label == "nominal" else f" ({label})"
     if sol.environment.active:
         where += f" (gravity {list(sol.environment.gravity_m_per_s2)} m/s^2)"
-    print(f"{len(result.frames)} frames at {args.segments_per_link} segments/link{where}: mean error "
+    print(f"{len(doc['frames'])} frames at {args.segments_per_link} segments/link{where}: mean error "
           f"{m['mean_spatial_error_mm']:.3f} mm, steps {np.round(m['step_mean_error_mm'], 2).tolist()}, "
           f"stable throughout: {m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")
-    if contact is not None:
+    if m.get("min_clearance_mm") is not None:
         at = m["min_clearance_at"]
         print(f"lumen: smallest clearance {m['min_clearance_mm']:.3f} mm ({at['robot_arc_mm']:.0f} mm along the robot "
               f"at {at['insertion_mm']:.0f} mm inserted), contact free: {m['contact_free']}, "
               f"largest wall force {m['max_contact_force_mN']:.3f} mN")
-    print(f"wrote {args.out}")
-    return 0
 
 
 def _run_retraction(args, sol, placed, rest, condition, contact) -> int:
