@@ -35,7 +35,7 @@ __version__ = "0.1.0"
 
 from .errors import InputError  # noqa: E402 - after the BLAS limits, which must precede numpy
 
-_API = {"load_problem": "api", "solve": "api", "design": "api", "simulate": "api", "load_solution": "solution",
+_API = {"load_problem": "api", "solve": "api", "simulate": "api", "load_solution": "solution",
         "Solution": "solution", "Problem": "problem", "Simulation": "simulation",
         "load_simulation": "simulation"}
 __all__ = ["InputError", *_API]

@@ -435,6 +435,12 @@ def read_json(path, expected_format: str | None = None, max_version: int = 1) ->
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
+        if expected_format is not None:
+            # a problem TOML (or any other file) where a JSON document belongs: say what it is not
+            hint = " (it looks like TOML)" if path.suffix.lower() == ".toml" or _looks_like_toml(text) else ""
+            kind = expected_format.rsplit("/", 1)[-1]
+            raise InputError(path, None, f"not a {kind} file ({expected_format} JSON){hint}: "
+                             f"malformed JSON: {exc}") from None
         raise InputError(path, None, f"malformed JSON: {exc}") from None
     if not isinstance(obj, dict):
         raise InputError(path, None, "must hold a JSON object")
@@ -445,6 +451,13 @@ def read_json(path, expected_format: str | None = None, max_version: int = 1) ->
         if not isinstance(version, int) or isinstance(version, bool) or not 1 <= version <= max_version:
             raise InputError(path, "version", f"must be an integer 1..{max_version}, got {version!r}")
     return obj
+
+
+def _looks_like_toml(text: str) -> bool:
+    try:
+        return bool(tomllib.loads(text))
+    except tomllib.TOMLDecodeError:
+        return False
 
 
 class Section:
@@ -475,9 +488,20 @@ class Section:
         self._seen.add(name)
         if name not in self.table:
             if required or default is ...:
-                raise self.error(name, "is required")
+                raise self._missing(name)
             return default
         return self.table[name]
+
+    def _missing(self, name: str) -> InputError:
+        """A required key that is absent; a key in the table that looks like a misspelling
+        of it is named as unknown, with the key it resembles."""
+        import difflib
+
+        unread = [k for k in self.table if k not in self._seen]
+        close = difflib.get_close_matches(name, unread, n=1, cutoff=0.8)
+        if close:
+            return self.error(close[0], f"unknown key (did you mean `{name}`?)")
+        return self.error(name, "is required")
 
     def sub(self, name: str, required: bool = False) -> "Section":
         value = self.raw(name, default=None if not required else ..., required=required)
@@ -513,9 +537,12 @@ class Section:
 
     def finish(self) -> None:
         """Raise for the first key that nobody read (an unknown key)."""
+        import difflib
+
         for name in self.table:
             if name not in self._seen:
-                raise self.error(name, "unknown key")
+                close = difflib.get_close_matches(name, sorted(self._seen), n=1, cutoff=0.8)
+                raise self.error(name, "unknown key" + (f" (did you mean `{close[0]}`?)" if close else ""))
 
 
 def check_number(value, file, key, *, integer=False, min=None, max=None, min_exclusive=False):

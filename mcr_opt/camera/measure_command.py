@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import OutputFolder, atomic_savefig, atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
+from ..fileio import OutputFolder, atomic_savefig, atomic_write_bytes, atomic_write_json, atomic_write_text
 
 OWNED = ("measure.json", "points.csv", "overlay.png", "shapes.png", "report.txt")
 COLOURS_BGR = [(40, 40, 230), (40, 160, 40), (230, 120, 20), (0, 200, 230), (200, 40, 200), (120, 120, 0),
@@ -39,8 +39,7 @@ def run(args) -> int:
 
     sol = load_solution(args.solution)
     camera = read_camera(args.camera)
-    doc = read_json(args.solution, "mcr-opt/solution", 1)
-    predicted = (doc.get("metrics") or {}).get("step_mean_error_mm")
+    predicted = sol.metrics.get("step_mean_error_mm")
     if not (isinstance(predicted, list) and all(isinstance(v, (int, float)) for v in predicted)):
         predicted = None
     folder = OutputFolder(args.output, owned=OWNED)

@@ -6,6 +6,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker  # noqa: E402,F401 - MaxNLocator
 import numpy as np  # noqa: E402
 
 from ..fileio import atomic_savefig  # noqa: E402
@@ -20,8 +21,9 @@ def shapes_figure(path_points_m, replay, link_length_m, n_links, out_path, title
     P = 1e3 * np.asarray(path_points_m)
     allpts = np.vstack([P] + [1e3 * frames[t].points_m for t in steps])
     a, b, la, lb = plane_axes(allpts)
-    fig, axes = plt.subplots(1, len(steps), figsize=(2.6 * len(steps), 3.2), sharex=True, sharey=True,
-                             squeeze=False)
+    # constrained layout and a tight bounding box: the x labels of narrow panels are never cut
+    fig, axes = plt.subplots(1, len(steps), figsize=(2.6 * len(steps), 3.4), sharex=True, sharey=True,
+                             squeeze=False, layout="constrained")
     S = replay.segments_per_link
     for ax, t, err in zip(axes[0], steps, replay.step_mean_error_mm):
         pts = 1e3 * frames[t].points_m
@@ -32,17 +34,18 @@ def shapes_figure(path_points_m, replay, link_length_m, n_links, out_path, title
         ax.set_title(f"t = {t}: {err:.2f} mm", fontsize=9)
         ax.set_aspect("equal")
         ax.set_xlabel(la)
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(4))
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(lb)
     axes[0][0].legend(fontsize=7, loc="best")
     fig.suptitle(title or "desired path (black) and replayed robot (red)", fontsize=10)
-    fig.tight_layout()
-    atomic_savefig(fig, out_path, dpi=130)
+    atomic_savefig(fig, out_path, dpi=130, bbox_inches="tight")
     plt.close(fig)
 
 
 def magnetization_figure(directions, link_length_m, out_path, title=""):
-    """Body-frame magnetization arrows along the undeformed (straight) body, as Fig. 1."""
+    """Body-frame magnetization arrows along the undeformed (straight) body, as Fig. 1: a
+    projection on the body x-z plane (the body y part printed beside each arrow)."""
     d = np.asarray(directions, dtype=float)
     n = len(d)
     l_mm = 1e3 * link_length_m
@@ -63,7 +66,8 @@ def magnetization_figure(directions, link_length_m, out_path, title=""):
     ax.set_aspect("equal")
     ax.set_xlabel("body z (distance from base) [mm]")
     ax.set_ylabel("body x [mm]")
-    ax.set_title(title or "magnetization directions (link 0 = proximal)", fontsize=10)
+    ax.set_title((title or "magnetization directions (link 0 = proximal)")
+                 + "\nprojection on the body x-z plane; body y component printed where not zero", fontsize=9)
     fig.tight_layout()
     atomic_savefig(fig, out_path, dpi=130)
     plt.close(fig)

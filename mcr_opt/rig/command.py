@@ -26,7 +26,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("solution", metavar="SOLUTION.json", help="solution whose schedule to run")
     parser.add_argument("--rig", required=True, metavar="RIG.toml", help="ports, protocols, coil and limits")
     parser.add_argument("--log", metavar="RUN.jsonl",
-                        help="JSON Lines run log, appended (default: <solution stem>.run.jsonl beside it)")
+                        help="JSON Lines run log, appended (default: OUTDIR.run.jsonl for OUTDIR/solution.json, "
+                             "else <solution stem>.run.jsonl, in the current folder)")
     parser.add_argument("--dry-run", action="store_true",
                         help="check the limits and print the exact command stream; open no port")
     parser.add_argument("--closed-loop", action="store_true",
@@ -39,8 +40,12 @@ def add_arguments(parser) -> None:
 
 
 def default_log_path(solution) -> Path:
+    """``<folder>.run.jsonl`` for ``<folder>/solution.json`` (else ``<stem>.run.jsonl``), in
+    the current folder: never inside the solve's OUTDIR, which the next ``solve -o`` replaces
+    as a whole and would refuse with a foreign file in it."""
     solution = Path(solution)
-    return solution.with_name(f"{solution.stem}.run.jsonl")
+    name = solution.resolve().parent.name if solution.stem == "solution" else solution.stem
+    return Path(f"{name or 'solution'}.run.jsonl")
 
 
 def run(args) -> int:
@@ -49,14 +54,18 @@ def run(args) -> int:
     if retract and args.closed_loop:
         raise InputError("--retract", None, "cannot be combined with --closed-loop (the closed loop "
                          "follows the insertion only)")
-    rows = read_schedule(args.solution, rig, retract=retract)  # every limit checked before any port opens
+    from ..fileio import read_json
+    from ..solution import FORMAT, VERSION
+
+    document = read_json(args.solution, FORMAT, VERSION)  # read once: the schedule and the closed loop's model
+    rows = read_schedule(args.solution, rig, retract=retract, document=document)  # every limit checked before any port opens
     currents = np.abs([r.currents_A for r in rows]).max(axis=0)
     fields = np.abs([r.field_T for r in rows]).max(axis=0) * 1e3
     back = sum(r.key.startswith("retraction") for r in rows)
     summary = (f"{len(rows)} rows{f' ({len(rows) - back} in, {back} out)' if back else ''} at {rig.rate_hz:g} Hz ({len(rows) / rig.rate_hz:.1f} s); limits OK: "
                f"max |B| {np.round(fields, 3).tolist()} mT of {rig.max_field_mT.tolist()}, "
                f"max |I| {np.round(currents, 3).tolist()} A of {rig.max_current_A.tolist()}")
-    controller = closed_loop_controller(args.solution, rig, rows) if args.closed_loop else None
+    controller = closed_loop_controller(args.solution, rig, rows, document) if args.closed_loop else None
     if args.dry_run:
         print(f"# mcr-opt run --dry-run {args.solution} --rig {args.rig}")
         print(f"# {summary}")
@@ -100,17 +109,18 @@ def run(args) -> int:
     return outcome.exit_code
 
 
-def closed_loop_controller(solution_path, rig, rows):
+def closed_loop_controller(solution_path, rig, rows, document=None):
     """The estimator/controller of ``--closed-loop`` for this solution and rig, built
-    before any port opens (it replays the schedule once for its reference shapes)."""
+    before any port opens (it replays the schedule once for its reference shapes);
+    ``document``: the solution file's JSON object, when read already."""
     from ..simulate.replay import design_from_solution
-    from ..solution import load_solution
+    from ..solution import load_solution, solution_from_document
     from .closed_loop import ClosedLoopController
     from .config import check_currents, check_field
 
     if rig.tracker is None:
         raise InputError(rig.file, "tracker", "--closed-loop needs a [tracker] table (docs/rig.md)")
-    sol = load_solution(solution_path)
+    sol = load_solution(solution_path) if document is None else solution_from_document(document, solution_path)
     design = design_from_solution(sol)[0]  # with the solution's weight, as simulate replays it
 
     def allowed(field_T) -> bool:  # the same checks the runner applies before the wire

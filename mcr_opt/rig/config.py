@@ -293,7 +293,7 @@ def check_currents(currents, rig: RigConfig) -> str | None:
     return None
 
 
-def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple[Row, ...]:
+def read_schedule(solution_path, rig: RigConfig, retract: bool = False, document: dict | None = None) -> tuple[Row, ...]:
     """Read a solution's ``schedule`` and check every row against the robot and the rig.
 
     Reads ``format``, ``version``, ``robot.n_links``/``link_length_m``, the optional
@@ -309,10 +309,13 @@ def read_schedule(solution_path, rig: RigConfig, retract: bool = False) -> tuple
 
     ``retract``: the solution's ``retraction.schedule`` follows (docs/rig.md, "Retraction"),
     its rows checked the same way except that each withdraws (never goes out), by at most
-    the increment; the slew bound holds across the whole run.
+    the increment; the slew bound holds across the whole run. ``document``: the file's
+    JSON object when the caller has read it already (one parse per command).
     """
     file = str(solution_path)
-    sched = read_schedule_doc(read_json(solution_path, SOLUTION_FORMAT, SOLUTION_VERSION), file)
+    if document is None:
+        document = read_json(solution_path, SOLUTION_FORMAT, SOLUTION_VERSION)
+    sched = read_schedule_doc(document, file)
     rows = _checked_rows(sched.rows, "schedule", file, rig, sched.increment_m)
     if retract:
         if sched.retraction is None:

@@ -102,10 +102,13 @@ def run(args) -> int:
         print(f"{t - start:9.3f}  {name:<9}{line}", flush=True)
 
     fault = teslameter_fault(args)
-    plant = make_plant(args)
+    from ..solution import load_solution
+
+    plant_solution = load_solution(args.plant) if args.plant is not None else None  # read once
+    plant = make_plant(args, plant_solution)
     if plant is not None and args.supply == "tdk-genesys":
         raise InputError("command line", "--plant", "the plant follows bipolar supplies: use --supply scpi or kepco-bop")
-    camera = make_camera(args, plant)
+    camera = make_camera(args, plant, plant_solution)
     done = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: done.set())
     rig = SimulatedRig(on_command=echo if args.echo else None, plant=plant, tracker_noise_mm=args.tracker_noise_mm,
@@ -144,9 +147,9 @@ def run(args) -> int:
     print(f"inserter: {len(rig.inserter.received)} commands, position {ins.position_steps} steps, "
           f"{'stopped' if ins.stopped else 'not stopped'}")
     if plant is not None and camera is not None:
-        print(f"camera: {camera.count} frames in {camera.folder}; {plant_summary(plant, args.plant)}")
+        print(f"camera: {camera.count} frames in {camera.folder}; {plant_summary(plant, plant_solution)}")
     elif plant is not None:
-        print(f"tracker: {len(rig.tracker.received)} commands; {plant_summary(plant, args.plant)}")
+        print(f"tracker: {len(rig.tracker.received)} commands; {plant_summary(plant, plant_solution)}")
     return 0
 
 
@@ -168,8 +171,9 @@ def teslameter_fault(args):
     return axis, mT, after
 
 
-def make_camera(args, plant):
-    """The simulated top-view camera of ``--camera`` (calibrated, frame folder emptied), or None."""
+def make_camera(args, plant, sol=None):
+    """The simulated top-view camera of ``--camera`` (calibrated, frame folder emptied), or
+    None; ``sol``: the plant's solution, when read already."""
     if not getattr(args, "camera", False):
         return None
     if plant is None:
@@ -182,7 +186,7 @@ def make_camera(args, plant):
 
     out = Path(args.out)
     folder = Path(args.camera_frames) if args.camera_frames else out.with_name(f"{out.stem}-frames")
-    sol = load_solution(args.plant)
+    sol = sol or load_solution(args.plant)
     path_mm = None  # the channel along the desired path
     if sol.path_points_m is not None:
         path_mm = to_base_mm(sol.path_points_m, sol.base_origin_m, sol.base_rotation)
@@ -191,8 +195,9 @@ def make_camera(args, plant):
     return camera
 
 
-def make_plant(args):
-    """The simulated robot of ``--plant`` under the declared rig errors, or None."""
+def make_plant(args, sol=None):
+    """The simulated robot of ``--plant`` under the declared rig errors, or None; ``sol``:
+    the plant's solution, when read already."""
     if args.plant is None:
         return None
     import numpy as np
@@ -215,7 +220,7 @@ def make_plant(args):
         raise InputError("command line", "--plant-base-offset-mm", "must be three numbers within +-10 mm")
     if not np.all(np.isfinite(base_rotation)) or np.any(np.abs(base_rotation) > 20):
         raise InputError("command line", "--plant-base-rotation-deg", "must be three angles within +-20 deg")
-    sol = load_solution(args.plant)
+    sol = sol or load_solution(args.plant)
     design = design_from_solution(sol)[0]  # with the solution's weight, as simulate replays it
     condition = RigCondition(label="rig-sim plant", field_offset_T=tuple(offset * 1e-3), gain=args.plant_gain,
                              misalignment_rad=(float(np.radians(args.plant_misalignment_deg)), 0.0),
@@ -226,12 +231,11 @@ def make_plant(args):
     return Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)
 
 
-def plant_summary(plant, solution_path) -> str:
-    """The plant's path error (the Fig. 8 metric of docs/conventions.md) over the rows it executed."""
+def plant_summary(plant, sol) -> str:
+    """The plant's path error (the Fig. 8 metric of docs/conventions.md) over the rows it
+    executed; ``sol``: the plant's :class:`~mcr_opt.solution.Solution`."""
     from ..simulate.replay import path_errors
-    from ..solution import load_solution
 
-    sol = load_solution(solution_path)
     steps, mean = path_errors(plant.frames, plant.design, plant.S, sol.path_points_m)
     if not steps:
         return f"plant: {len(plant.frames)} moves, no whole-link insertion reached"

@@ -84,29 +84,23 @@ def spec_from_problem_file(path):
     return robust_spec_from_section(Section(path, table, "robust."), present=True)
 
 
-def spec_from_solution_file(path):
+def spec_from_solution(sol):
     """``(spec, listed scenarios)`` of a solution's ``design.robust``; ``(None, None)``
     when the solution has none (a design made without a robust spec)."""
-    from ..fileio import read_json
     from ..rig_errors import robust_spec_from_json
-    from ..solution import FORMAT as SOL_FORMAT, VERSION as SOL_VERSION
 
-    doc = read_json(path, SOL_FORMAT, SOL_VERSION)
-    design = doc.get("design")
-    if design is None:
+    if sol.design is None:
         return None, None
-    if not isinstance(design, dict):
-        raise InputError(path, "design", "must be an object")
-    return robust_spec_from_json(design.get("robust"), path, "design.robust")
+    return robust_spec_from_json(sol.design.get("robust"), sol.file, "design.robust")
 
 
-def choose_spec(args):
+def choose_spec(args, sol):
     """(spec, declared scenarios or None, source) by the precedence in the module doc."""
     from ..rig_errors import default_robust_spec
 
     if args.robust_from:
         return spec_from_problem_file(args.robust_from), None, str(args.robust_from)
-    spec, scenarios = spec_from_solution_file(args.solution)
+    spec, scenarios = spec_from_solution(sol)
     if spec is not None:
         return spec, scenarios, f"{args.solution} (design.robust)"
     return default_robust_spec(), None, "default (mcr_opt.rig_errors.DEFAULT_ROBUST)"
@@ -124,7 +118,7 @@ def run(args) -> int:
     design, schedule, path = design_from_solution(sol)
     if path is None:
         raise InputError(args.solution, "path.link_points_m", "is required: the report measures the error to the path")
-    spec, declared, source = choose_spec(args)
+    spec, declared, source = choose_spec(args, sol)
     imperfection = DEFAULT_IMPERFECTION_DEG if args.imperfection_deg is None else float(args.imperfection_deg)
     t0 = time.perf_counter()
     contact = None

@@ -349,10 +349,14 @@ def test_normal_2hz_period(sim, tmp_path):
     assert_switched_off(sim)
 
 
-def test_default_log_path_is_beside_the_solution(sim, tmp_path):
-    sol = write_solution(tmp_path / "design.json", ramp(2))
+def test_default_log_path_is_in_the_current_folder(sim, tmp_path, monkeypatch):
+    """Not in the solve's folder: the next `solve -o` there would be refused (a foreign file)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "out").mkdir()
+    sol = write_solution(tmp_path / "out" / "solution.json", ramp(2))
     assert run_cli(sol, "--rig", write_rig(sim, tmp_path), sim=sim) == 0
-    assert_log_complete(read_log(tmp_path / "design.run.jsonl"), 2)
+    assert_log_complete(read_log(tmp_path / "out.run.jsonl"), 2)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["solution.json"]
 
 
 def rig_sim_rehearsal(tmp_path, rows, *options, header_lines=5):
