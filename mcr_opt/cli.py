@@ -32,6 +32,7 @@ COMMANDS = {
     "camera-calibrate": ("mcr_opt.camera.calibrate_command", "camera intrinsics, distortion and phantom plane"),
     "track": ("mcr_opt.camera.track_command", "the robot's centerline from top-view frames"),
     "measure": ("mcr_opt.camera.measure_command", "the Fig. 8 error of a run from its frames"),
+    "view": ("mcr_opt.view.command", "a self-contained 3-D HTML page of the insertion, row by row"),
 }
 
 
