@@ -1,4 +1,4 @@
-"""The README's results table: every named problem under every formulation and field
+"""The results tables (README, docs/results.md): every named problem under every formulation and field
 parametrization, each solved by the real ``mcr-opt solve`` command, then judged by the
 robustness report (the default rig errors, 200 seeded Monte-Carlo draws).
 

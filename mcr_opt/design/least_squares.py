@@ -7,7 +7,7 @@ kept: the row eigenvalue margin and the branch-continuity limit are hinge residu
 (weight ``HINGE_WEIGHT``: one margin short costs like ``HINGE_WEIGHT`` mm), not
 constraints; the field change per row is only penalised (with a field per row), not
 bounded; the coil limit is a bound. It is kept as the side-by-side reference for the
-default IPOPT formulation (README, "Results"). Robust designs minimise the mean over
+default IPOPT formulation (docs/results.md). Robust designs minimise the mean over
 the conditions (least squares cannot state a worst case).
 """
 

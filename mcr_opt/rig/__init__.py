@@ -1,6 +1,6 @@
 """The rig: stream a solution's schedule to three coil supplies and an inserter, safely.
 
-Layers, each replaceable on its own (STYLE "Hardware behind an adapter"):
+Layers, each replaceable on its own (hardware behind an adapter: transport apart from protocol apart from the schedule loop):
 :mod:`.transport` (pyserial URL or VISA resource, line framing, timeouts),
 :mod:`.protocols` (SCPI supply, uStepper G-code, a registry a lab extends) and
 :mod:`.drivers` (Kepco BOP, TDK-Lambda Genesys, polarity relay, Lake Shore teslameters),
