@@ -204,6 +204,13 @@ def parse_problem(path, overrides: dict | None = None, *,
     return problem
 
 
+def read_robot(path, resolve_material: MaterialResolver | None = None) -> Robot:
+    """Only the ``[robot]`` table of a problem file, checked as :func:`parse_problem`
+    checks it (for a command that needs the robot and not the problem: ``plan``)."""
+    path = Path(path)
+    return _robot(Section(path, read_toml(path)), path, resolve_material)
+
+
 def validate(problem: Problem, file=None) -> None:
     """The checks that tie one section to another (acados' ``make_consistent``): run on
     every problem, read from a file or made by :meth:`Problem.replace`, naming the key."""

@@ -93,7 +93,8 @@ class FrameTracker:
         import scipy.sparse.csgraph  # noqa: F401
         import skimage.morphology  # noqa: F401
 
-        from ..rig import closed_loop  # noqa: F401
+        from .. import arcs  # noqa: F401
+
 
     # ------------------------------------------------------------------ entry
     def track(self, image) -> TrackResult:
@@ -353,7 +354,7 @@ class FrameTracker:
         +z and ends there (a short free end bends at constant curvature)."""
         import cv2
 
-        from ..rig.closed_loop import resample_arcs
+        from ..arcs import resample_arcs
 
         cam = self.camera
         a, b, _ = cam.axes
@@ -452,7 +453,7 @@ class FrameTracker:
     def _fit(self, pts_mm, width_mm) -> TrackResult:
         from scipy.interpolate import make_smoothing_spline
 
-        from ..rig.closed_loop import resample_arcs
+        from ..arcs import resample_arcs
 
         st = self.settings
         chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts_mm, axis=0), axis=1))])

@@ -39,8 +39,9 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from ..api import design, load_problem
     from ..errors import InputError
+    from ..problem_files import load_problem
+    from .outcome import design_problem
 
     for name, least in (("starts", 1), ("workers", 0), ("max_evaluations", 1)):
         value = getattr(args, name)
@@ -48,9 +49,10 @@ def run(args) -> int:
             raise InputError(f"--{name.replace('_', '-')}", None, f"must be >= {least}, got {value}")
     if args.seed is not None and args.seed < 0:
         raise InputError("--seed", None, f"must be >= 0, got {args.seed}")
-    problem = load_problem(args.problem, formulation=args.formulation, starts=args.starts, seed=args.seed,
-                           workers=args.workers, max_evaluations=args.max_evaluations,
-                           field_parametrization=args.field_parametrization)
+    problem = load_problem(args.problem, {"formulation": args.formulation, "starts": args.starts,
+                                          "seed": args.seed, "workers": args.workers,
+                                          "max_evaluations": args.max_evaluations,
+                                          "field_parametrization": args.field_parametrization})
     flags = {"formulation": "--formulation", "field_parametrization": "--field"}
     flags = {k: v for k, v in flags.items() if getattr(args, k, None)}
     out = Path(args.out)
@@ -60,7 +62,7 @@ def run(args) -> int:
     from .multistart import Stopped
 
     try:
-        done = design(problem, robust=not args.no_robust, retract=args.retract,
+        done = design_problem(problem, robust=not args.no_robust, retract=args.retract,
                       progress=False if args.no_progress else "auto", flags=flags)
     except Stopped as stop:
         print(f"mcr-opt solve: stopped by {stop.signal.name}; workers ended, {out} untouched", file=sys.stderr)

@@ -51,9 +51,10 @@ def run(args) -> int:
 def _robot(args) -> Robot:
     """The robot from --problem, or from --links/--link-length-mm/--moduli-kPa."""
     if args.problem:
-        from ..problem_files import load_problem
+        from ..calibration.material import load_material_moduli
+        from ..problem import read_robot
 
-        base = load_problem(args.problem).robot
+        base = read_robot(args.problem, load_material_moduli)
         if args.diameter_mm is not None:
             raise InputError("--diameter-mm", None, "comes from the problem file with --problem")
         n = base.n_links if args.links is None else args.links

@@ -55,6 +55,7 @@ from .. import model
 from ..simulate.replay import ChainDesign, Replayer, equilibrium
 from .base_pose import BasePose
 from .replan import PlanTwin, path_targets, replan
+from ..arcs import resample_arcs  # noqa: F401 - the 1 mm stations (also imported from here)
 
 MM = 1e-3
 
@@ -71,21 +72,6 @@ def _require_finite(where: str, *values) -> None:
     for v in values:
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise NonFinite(f"{where} is not finite")
-
-
-def resample_arcs(points, spacing: float, length: float | None = None) -> np.ndarray:
-    """Points every ``spacing`` of arc along a polyline (first point = arc 0), from arc
-    ``spacing`` up to ``length`` (default: the polyline's own length), end excluded if it
-    is not reached. Shape (n, 3), n = floor(length / spacing) (with a 1e-9 slack)."""
-    pts = np.asarray(points, dtype=float)
-    if len(pts) < 2:
-        return np.zeros((0, 3))
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    total = arc[-1] if length is None else float(length)
-    n = int(np.floor(total / spacing + 1e-9))
-    a = np.clip(spacing * np.arange(1, n + 1), 0.0, arc[-1])
-    return np.column_stack([np.interp(a, arc, pts[:, k]) for k in range(3)])
 
 
 def _arc_weights(lengths, spacing: float) -> np.ndarray:

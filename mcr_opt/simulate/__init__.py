@@ -12,9 +12,9 @@ class _Callable(_types.ModuleType):
     so the package itself answers the call."""
 
     def __call__(self, solution, **options):
-        from ..api import simulate
+        from .command import simulate_solution
 
-        return simulate(solution, **options)
+        return simulate_solution(solution, **options)
 
 
 _sys.modules[__name__].__class__ = _Callable

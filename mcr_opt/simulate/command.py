@@ -200,6 +200,33 @@ def run(args) -> int:
     return 0
 
 
+def simulate_solution(solution, **options):
+    """:func:`mcr_opt.simulate`: the replay of a :class:`~mcr_opt.solution.Solution` with the
+    command's flags as keywords (their defaults and checks); a
+    :class:`~mcr_opt.simulation.Simulation`."""
+    import argparse
+    import json
+
+    from ..fileio import json_text
+    from ..simulation import Simulation
+    from ..solution import Solution
+
+    if not isinstance(solution, Solution):
+        raise InputError("simulate", "solution", f"must be a Solution (mcr_opt.load_solution), "
+                         f"got {type(solution).__name__}")
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)  # the flags' own defaults: one definition for the command and the library
+    args = parser.parse_args([solution.file or "solution.json", "-o", "-"])
+    reserved = {"solution", "out", "figure", "retract"}
+    for key, value in options.items():
+        if key in reserved or not hasattr(args, key):
+            known = sorted(k for k in vars(args) if k not in reserved)
+            raise InputError("simulate", key, f"unknown option; one of {', '.join(known)}")
+        setattr(args, key, value)
+    doc = simulate_document(solution, args)[0]
+    return Simulation.from_document(json.loads(json_text(doc, "simulation")), "")
+
+
 def check_options(args) -> None:
     """The numeric options that are not a rig condition (InputError names the flag)."""
     if not 1 <= args.segments_per_link <= 200:
