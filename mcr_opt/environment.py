@@ -23,6 +23,7 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import check_array, check_number
+from .record import Record
 
 NDFEB_DENSITY = 7500.0  # kg/m^3, sintered/powder NdFeB
 ECOFLEX_DENSITY = 1070.0  # kg/m^3, Ecoflex 00-30
@@ -39,12 +40,27 @@ def mix_density(density_a: float, density_b: float, mass_fraction_a: float = 0.5
 
 
 @dataclass(frozen=True)
-class Environment:
-    """Gravity (world frame) and the densities that make the robot's net weight."""
+class Environment(Record):
+    """Gravity (world frame) and the densities that make the robot's net weight. The
+    ``[environment]`` table of a problem (:meth:`from_section`), the ``environment`` of a
+    solution (:meth:`from_json`) and :meth:`replace` share one check."""
 
     gravity_m_per_s2: tuple = (0.0, 0.0, 0.0)
     robot_density_kg_per_m3: float = ROBOT_DENSITY
     fluid_density_kg_per_m3: float = 0.0
+
+    SECTION = "environment"
+
+    @classmethod
+    def from_section(cls, sec) -> "Environment":
+        return environment_from_section(sec)
+
+    @classmethod
+    def from_json(cls, doc, file, key: str = "environment") -> "Environment":
+        return environment_from_json(doc, file, key)
+
+    def check(self, file, prefix: str = "") -> None:
+        _checked(file, prefix, self.gravity_m_per_s2, self.robot_density_kg_per_m3, self.fluid_density_kg_per_m3)
 
     @property
     def active(self) -> bool:

@@ -86,6 +86,12 @@ class Robot(Record):
     def check(self, file, prefix: str = "") -> None:
         Robot.from_lab(file, prefix, **self.lab())
 
+    def to_json(self) -> dict:
+        """The solution's ``robot`` keys of this robot (SI; the magnetization is the design's)."""
+        return {"n_links": self.n_links, "link_length_m": self.link_length_m, "diameter_m": self.diameter_m,
+                "core_diameter_m": self.core_diameter_m, "magnetization_A_per_m": self.magnetization_A_per_m,
+                "moduli_Pa": list(self.moduli_Pa), "joint_stiffness_Nm_per_rad": self.joint_stiffness_table}
+
     @property
     def moduli_kPa(self) -> tuple:
         return tuple(float(x) * 1e-3 for x in self.moduli_Pa)
