@@ -1,5 +1,6 @@
 """The Python API (docs/python-api.md): the same checks as the commands, in code."""
 
+import io
 import json
 
 import numpy as np
@@ -16,12 +17,32 @@ def small(tmp_path_factory):
     path = folder / "small.toml"
     path.write_text(braided_problem("small", [[0, 0, 0], [0, 20, 0], [0, 30, 0]],
                                     tail="[lumen]\nradius_mm = 3.5\n[solver]\nstarts = 1\n"))
-    problem = mcr_opt.load_problem(path)
-    return folder, problem, mcr_opt.solve(problem, workers=1)
+    problem = mcr_opt.load_problem(path).replace(starts=1, workers=1)
+    # a log, not a terminal: one progress line per finished start
+    from mcr_opt.design.outcome import LineProgress, design_problem
+
+    log = io.StringIO()
+    solution = design_problem(problem, progress=LineProgress(0, "small", stream=log)).solution
+    return folder, problem, solution, log.getvalue()
+
+
+def test_progress_is_one_line_per_start(small):
+    lines = small[3].splitlines()
+    assert [line.split(": start ")[1].split(" done")[0] for line in lines] == ["1/1"], lines
+    assert all("best" in line for line in lines)
+
+
+def test_typos_and_wrong_files_are_named(tmp_path, capsys):
+    typo = tmp_path / "typo.toml"
+    typo.write_text(braided_problem("typo", [[0, 0, 0]]).replace("link_length_mm", "link_lenght_mm"))
+    with pytest.raises(mcr_opt.InputError, match=r"robot\.link_lenght_mm: unknown key \(did you mean `link_length_mm`\?\)"):
+        mcr_opt.load_problem(typo)
+    assert main(["simulate", str(typo), "-o", str(tmp_path / "sim.json")]) == 2
+    assert "typo.toml: not a solution file" in capsys.readouterr().err
 
 
 def test_replace_is_checked_and_names_the_key(small):
-    _, problem, _ = small
+    _, problem, _, _ = small
     softer = problem.replace(robot=problem.robot.replace(moduli_kPa=(500, 500, 5000)))
     assert softer.robot.moduli_Pa == (5e5, 5e5, 5e6)
     assert problem.robot.moduli_Pa == (5e5, 5e5, 1e7)  # frozen: the original is unchanged
@@ -39,7 +60,7 @@ def test_replace_is_checked_and_names_the_key(small):
 
 
 def test_solve_simulate_save_load(small, tmp_path):
-    _, problem, solution = small
+    _, problem, solution, _ = small
     assert solution.metrics["starts"] == 1 and solution.design["robust"] is None
     assert solution.lumen is not None and solution.metrics["min_clearance_mm"] is not None
     out = tmp_path / "solution.json"
@@ -65,6 +86,6 @@ def test_solve_simulate_save_load(small, tmp_path):
 
 
 def test_load_problem_override_names_the_key(small):
-    folder, _, _ = small
+    folder = small[0]
     with pytest.raises(mcr_opt.InputError, match=r"startz: unknown override"):
         mcr_opt.load_problem(folder / "small.toml", startz=3)

@@ -55,6 +55,8 @@ def _progress(problem: Problem, progress):
     """The multistart's progress: a tqdm bar on a terminal, lines otherwise, or none."""
     if not progress:
         return False
+    if hasattr(progress, "update"):
+        return progress  # the caller's own (a LineProgress on some stream, say)
     if progress == "auto" and not sys.stderr.isatty():
         return LineProgress(problem.starts or 1, f"{problem.name} [{problem.formulation}]")
     return True
