@@ -343,9 +343,7 @@ def _contact(args, sol, design):
         return None
     if sol.diameter_m is None or sol.path_points_m is None:
         raise InputError(args.solution, "robot.diameter_m", "is required to replay in a lumen")
-    if np.any(lumen.radius_m <= sol.diameter_m / 2):
-        raise InputError(args.lumen or args.solution, "lumen.radius_mm",
-                         f"must exceed the robot's radius ({sol.diameter_m / 2e-3:g} mm)")
+    lumen.check(args.lumen or args.solution, "lumen.", robot_radius_m=sol.diameter_m / 2)  # the one check
     wall = args.wall or lumen.wall
     if wall != "none":
         lumen = replace(lumen, wall=wall)
