@@ -112,6 +112,7 @@ def figure(solution, simulation):
                                  marker={"size": 3, "color": "black"}))
     if solution.lumen is not None and path is not None:
         x, y, z, i, j, k = tube_mesh(path, solution.lumen.radius_m)
+        everything = np.vstack([everything, np.c_[x, y, z]])  # the axes hold the whole lumen
         data.append(go.Mesh3d(x=x, y=y, z=z, i=i, j=j, k=k, opacity=0.18, color="#3498db", name="lumen",
                               showlegend=True, hoverinfo="skip",
                               lighting={"ambient": 0.85, "diffuse": 0.2, "specular": 0.0}))
