@@ -67,7 +67,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -76,6 +76,8 @@ from .environment import Environment, environment_from_section
 from .errors import InputError
 from .fileio import Section, check_array, check_number, read_toml
 from .record import IN_CODE, Record
+if TYPE_CHECKING:  # the lumen module is imported where a [lumen] table is read
+    from .lumen import Lumen
 from .robot import DIAMETER_MM, LINK_LENGTH_MM, MAGNETIZATION_KA_PER_M, MODULI_KPA, N_LINKS, Robot, check_moduli
 
 __all__ = ["Problem", "parse_problem", "validate", "check_moduli", "N_LINKS", "LINK_LENGTH_MM", "DIAMETER_MM",
@@ -148,7 +150,7 @@ class Problem(Record):
     def weight_N_per_m(self) -> np.ndarray:
         """The robot's weight minus buoyancy per unit length, world frame [N/m]."""
         return self.environment.weight_N_per_m(self.robot.diameter_m)
-    lumen: Any = None  # lumen.Lumen, or None without a [lumen] table
+    lumen: Lumen | None = None  # None without a [lumen] table
 
     @property
     def segments_per_link(self) -> int:
