@@ -74,11 +74,12 @@ import numpy as np
 from .environment import NONE as NO_ENVIRONMENT
 from .environment import Environment, environment_from_section
 from .errors import InputError
-from .fileio import Section, check_array, check_number, read_toml
-from .record import IN_CODE, Record
-if TYPE_CHECKING:  # the lumen module is imported where a [lumen] table is read
-    from .lumen import Lumen
+from .fileio import Section, check_number, read_toml
+from .record import Record
 from .robot import DIAMETER_MM, LINK_LENGTH_MM, MAGNETIZATION_KA_PER_M, MODULI_KPA, N_LINKS, Robot, check_moduli
+
+if TYPE_CHECKING:  # the lumen module is imported only where a [lumen] table is read
+    from .lumen import Lumen
 
 __all__ = ["Problem", "parse_problem", "validate", "check_moduli", "N_LINKS", "LINK_LENGTH_MM", "DIAMETER_MM",
            "MAGNETIZATION_KA_PER_M", "MODULI_KPA"]
