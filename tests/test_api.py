@@ -22,7 +22,7 @@ def small(tmp_path_factory):
     from mcr_opt.design.outcome import LineProgress, design_problem
 
     log = io.StringIO()
-    solution = design_problem(problem, progress=LineProgress(0, "small", stream=log)).solution
+    solution = design_problem(problem, robust=False, progress=LineProgress(0, "small", stream=log)).solution
     return folder, problem, solution, log.getvalue()
 
 
