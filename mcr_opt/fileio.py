@@ -497,7 +497,9 @@ class Section:
         of it is named as unknown, with the key it resembles."""
         import difflib
 
-        unread = [k for k in self.table if k not in self._seen]
+        # a typo keeps the length within a letter or two (a longer namesake such as
+        # core_diameter_mm beside a missing diameter_mm is another key, not a misspelling)
+        unread = [k for k in self.table if k not in self._seen and abs(len(k) - len(name)) <= 2]
         close = difflib.get_close_matches(name, unread, n=1, cutoff=0.8)
         if close:
             return self.error(close[0], f"unknown key (did you mean `{name}`?)")

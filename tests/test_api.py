@@ -37,6 +37,11 @@ def test_typos_and_wrong_files_are_named(tmp_path, capsys):
     typo.write_text(braided_problem("typo", [[0, 0, 0]]).replace("link_length_mm", "link_lenght_mm"))
     with pytest.raises(mcr_opt.InputError, match=r"robot\.link_lenght_mm: unknown key \(did you mean `link_length_mm`\?\)"):
         mcr_opt.load_problem(typo)
+    # a longer namesake of a missing key is not taken for its misspelling
+    core = tmp_path / "core.toml"
+    core.write_text(braided_problem("core", [[0, 0, 0]]).replace("diameter_mm = 2.0\n", ""))
+    with pytest.raises(mcr_opt.InputError, match=r"robot\.diameter_mm: is required"):
+        mcr_opt.load_problem(core)
     assert main(["simulate", str(typo), "-o", str(tmp_path / "sim.json")]) == 2
     assert "typo.toml: not a solution file" in capsys.readouterr().err
 
