@@ -29,6 +29,11 @@ def view_file(tmp_path_factory):
 
 def test_page_is_self_contained(view_file):
     html = view_file.read_text()
+    # without --sim the page replays the solution itself: the same frames as simulate's
+    again = view_file.with_name("again.html")
+    assert main(["view", str(view_file.with_name("solution.json")), "-o", str(again)]) == 0
+    frames = re.compile(r'"name":"(\d+)"')
+    assert set(frames.findall(again.read_text())) == set(frames.findall(html)) == {str(r) for r in range(20)}
     assert "plotly.js v" in html  # inlined, not fetched
     assert not re.search(r"<script[^>]+src=", html)  # (the browser test also sees no request leave)
 
