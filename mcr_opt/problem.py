@@ -254,29 +254,8 @@ def validate(problem: Problem, file=None) -> None:
 
 # ----------------------------------------------------------------------------- tables
 def _robot(top: Section, path: Path, resolve_material: MaterialResolver | None) -> Robot:
-    """[robot]: geometry, magnetization and moduli (inline, or from a material file);
-    the values are checked by :meth:`mcr_opt.robot.Robot.from_lab`."""
-    sec = top.sub("robot", required=True)
-    values = {name: sec.raw(name, required=True)
-              for name in ("n_links", "link_length_mm", "diameter_mm", "magnetization_kA_per_m")}
-    values["core_diameter_mm"] = core_mm = sec.raw("core_diameter_mm", 0.0)
-    has_moduli, has_material = sec.has("moduli_kPa"), sec.has("material")
-    if has_moduli == has_material:
-        raise sec.error("moduli_kPa", "give exactly one of moduli_kPa or material")
-    if has_moduli:
-        moduli_kPa = check_moduli(sec.raw("moduli_kPa"), sec.file, sec.key("moduli_kPa"), (3,))
-    else:
-        material = sec.string("material")
-        default_group = "reinforced" if isinstance(core_mm, (int, float)) and core_mm > 0 else "unreinforced"
-        group = sec.string("material_group", default_group)
-        if resolve_material is None:
-            raise sec.error("material", "this reader cannot resolve material files "
-                            "(use mcr_opt.problem_files.load_problem)")
-        moduli_kPa = resolve_material(path.parent / material, group, path, sec.key("material"))
-        # a material file is input too: its moduli get the same range as inline ones
-        moduli_kPa = check_moduli(list(moduli_kPa), path, sec.key("material"), (3,))
-    sec.finish()
-    return Robot.from_lab(sec.file, sec.prefix, moduli_kPa=tuple(moduli_kPa), **values)
+    """[robot] (:meth:`mcr_opt.robot.Robot.from_section`)."""
+    return Robot.from_section(top.sub("robot", required=True), resolve_material)
 
 
 def _base_frame(top: Section) -> dict:

@@ -76,6 +76,36 @@ class Robot(Record):
         moduli = check_moduli(list(moduli_kPa), file, key("moduli_kPa"), (3,))
         return cls(n, link * 1e-3, d * 1e-3, core * 1e-3, magnet * 1e3, tuple(float(x) * 1e3 for x in moduli))
 
+    @classmethod
+    def from_section(cls, sec, resolve_material=None) -> "Robot":
+        """``[robot]`` of a problem (a :class:`mcr_opt.fileio.Section`): geometry,
+        magnetization and moduli, inline or from a material file. ``resolve_material(file,
+        group, problem file, key) -> (Ex, Ey, Ez) kPa`` reads a ``material`` reference
+        (:func:`mcr_opt.problem_files.material_moduli_kPa`); without it one is refused."""
+        from pathlib import Path
+
+        values = {name: sec.raw(name, required=True)
+                  for name in ("n_links", "link_length_mm", "diameter_mm", "magnetization_kA_per_m")}
+        values["core_diameter_mm"] = core_mm = sec.raw("core_diameter_mm", 0.0)
+        has_moduli, has_material = sec.has("moduli_kPa"), sec.has("material")
+        if has_moduli == has_material:
+            raise sec.error("moduli_kPa", "give exactly one of moduli_kPa or material")
+        if has_moduli:
+            moduli_kPa = check_moduli(sec.raw("moduli_kPa"), sec.file, sec.key("moduli_kPa"), (3,))
+        else:
+            material = sec.string("material")
+            default_group = "reinforced" if isinstance(core_mm, (int, float)) and core_mm > 0 else "unreinforced"
+            group = sec.string("material_group", default_group)
+            if resolve_material is None:
+                raise sec.error("material", "this reader cannot resolve material files "
+                                "(use mcr_opt.problem_files.load_problem)")
+            problem_file = Path(sec.file)
+            moduli_kPa = resolve_material(problem_file.parent / material, group, problem_file, sec.key("material"))
+            # a material file is input too: its moduli get the same range as inline ones
+            moduli_kPa = check_moduli(list(moduli_kPa), problem_file, sec.key("material"), (3,))
+        sec.finish()
+        return cls.from_lab(sec.file, sec.prefix, moduli_kPa=tuple(moduli_kPa), **values)
+
     def lab(self) -> dict:
         """The ``[robot]`` values in the file's lab units."""
         return {"n_links": self.n_links, "link_length_mm": self.link_length_m * 1e3,
