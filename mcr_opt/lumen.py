@@ -142,8 +142,8 @@ class Lumen(Record):
                            doc.get("wall_poisson_ratio", 0.45), doc.get("designed", True), modulus_unit="Pa")
 
     def check(self, file, prefix: str = "lumen.", n_points: int | None = None,
-              robot_radius_m: float | None = None) -> None:
-        self.checked(file, prefix, len(self.radius_m) if n_points is None else n_points,
+              robot_radius_m: float | None = None) -> "Lumen":
+        return self.checked(file, prefix, len(self.radius_m) if n_points is None else n_points,
                      np.asarray(self.radius_m, dtype=float) / MM, self.margin_m / MM, self.wall,
                      self.wall_modulus_Pa / 1e3, self.wall_poisson, self.designed, robot_radius_m)
 

@@ -40,11 +40,12 @@ class Record:
                 raise InputError(IN_CODE, _key(self.SECTION, name),
                                  f"unknown key; {type(self).__name__} has {', '.join(known)}")
         new = dataclasses.replace(self, **si)
-        new.check(IN_CODE, f"{self.SECTION}." if self.SECTION else "")
-        return new
+        checked = new.check(IN_CODE, f"{self.SECTION}." if self.SECTION else "")
+        return new if checked is None else checked
 
-    def check(self, file, prefix: str = "") -> None:
-        """Raise InputError for a value out of range (the keys named with ``prefix``)."""
+    def check(self, file, prefix: str = ""):
+        """Raise InputError for a value out of range (the keys named with ``prefix``); may
+        return the record with its values normalised (arrays for lists, say)."""
 
 
 def _key(section: str, name: str) -> str:
