@@ -60,7 +60,7 @@ def test_replace_is_checked_and_names_the_key(small):
         problem.replace(robot=problem.robot.replace(diameter_mm=8))
     wider = problem.replace(lumen=problem.lumen.replace(radius_mm=[4, 4, 4.5, 5]))
     assert wider.lumen.allowed_offset_m(1e-3) == pytest.approx([2.5e-3, 2.5e-3, 3e-3, 3.5e-3])
-    with pytest.raises(mcr_opt.InputError, match=r"lumen\.radius_mm: must have shape \(4,\)"):
+    with pytest.raises(mcr_opt.InputError, match=r"lumen\.radius_mm: must have shape \(4\), got \(2\)"):
         problem.replace(lumen=problem.lumen.replace(radius_mm=[4, 4]))  # one per path point: validate
     with pytest.raises(mcr_opt.InputError, match=r"insertion\.increment_mm: must divide"):
         problem.replace(increment_m=3e-3)
