@@ -73,7 +73,7 @@ def test_drawn_in_chromium_and_the_slider_moves_the_robot(view_file, page):
     first = page.evaluate(tip)
     rail = page.locator("#mcr-opt-view .slider-rail-rect").bounding_box()
     page.mouse.click(rail["x"] + rail["width"] - 1, rail["y"] + rail["height"] / 2)  # the last row
-    page.wait_for_function(f"() => ({tip})() > {first} + 0.01", timeout=30_000)
+    page.wait_for_function(f"() => ({tip})() > {first} + 0.01", timeout=LOAD_TIMEOUT_MS)
     title = page.evaluate("() => document.getElementById('mcr-opt-view').layout.title.text")
     assert "row 20/20: 20.0 mm inserted" in title and "clearance" in title
     assert page.evaluate(tip) > 15  # the robot's tip near full insertion, mm
