@@ -34,6 +34,7 @@ COMMANDS = {
     "measure": ("mcr_opt.camera.measure_command", "the Fig. 8 error of a run from its frames"),
     "centerline": ("mcr_opt.anatomy.centerline_command", "a duct surface's centerline and radius between two points"),
     "phantom": ("mcr_opt.anatomy.phantom_command", "a printable mold (STL) of a problem's lumen"),
+    "view": ("mcr_opt.view.command", "a self-contained 3-D HTML page of the insertion, row by row"),
 }
 
 
