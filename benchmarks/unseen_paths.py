@@ -1,14 +1,17 @@
 """Paths the toolkit was not tuned on (problems/unseen/): S-curves with an inflection,
 spatial bends, 4 to 7 links. Each is solved by the real ``mcr-opt solve`` at default
-settings (no ``[robust]`` table: the files declare none), replayed by ``mcr-opt simulate``,
-and scored by
+settings (no ``[robust]`` table: the files declare none, so each is designed against the
+default rig-error table), replayed by ``mcr-opt simulate``, and scored by
 
 - the Fig. 8 metric (mean distance of the link ends from the path at each whole-link
   insertion, averaged over the design steps), and its worst design step;
 - the every-row follow-the-leader error: at *every* 1 mm row, the points one link length
   apart back from the tip against the path at the same arc length, averaged over the
   points and then over the rows (what the body does between design steps);
-- stability throughout, and the solve time.
+- stability throughout, and the solve time;
+- off-nominal: the worst of the declared single rig-error scenarios (the default table:
+  0.5 mT stray field, 5 % gain, 2 deg misalignment, 10 % stiffness, advance first), from
+  the solve's own replay of each (``design.robustness``), and whether every one is stable.
 
     python benchmarks/unseen_paths.py [--problems s_curve_5 ...] [--out OUT] [-- EXTRA SOLVE FLAGS]
 
@@ -75,6 +78,11 @@ def run(name: str, out: Path, extra: list[str]) -> dict:
             "stable": all(f["stable"] for f in simulation["frames"]),
             "max_twist_deg": simulation["metrics"]["max_twist_deg"],
             "starts_converged": f'{solution["metrics"].get("starts_converged")}/{solution["metrics"].get("starts")}',
+            "starts_dropped": solution["metrics"].get("starts_dropped"),
+            "designed_against": "nominal" if solution["design"]["robust"] is None else "rig errors",
+            "worst_rig_error_mm": solution["design"]["robustness"]["worst_scenario_mm"],
+            "worst_rig_error": solution["design"]["robustness"]["worst_scenario"],
+            "stable_in_all_scenarios": solution["design"]["robustness"]["stable_in_all_scenarios"],
             "solve_s": solve_s}
 
 
@@ -91,6 +99,7 @@ def main() -> None:
         r = rows[-1]
         print(f"| {r['problem']} | {r['n_links']} | {r['fig8_mean_mm']:.2f} | {r['worst_step_mm']:.2f} (step {r['worst_step']}) "
               f"| {r['every_row_mean_mm']:.2f} / {r['every_row_worst_mm']:.2f} | {'yes' if r['stable'] else 'NO'} "
+              f"| {r['worst_rig_error_mm']:.2f} ({r['worst_rig_error']}) | {'yes' if r['stable_in_all_scenarios'] else 'NO'} "
               f"| {r['starts_converged']} | {r['solve_s']:.0f} |", flush=True)
     write_result("unseen_paths" + ("_" + "_".join(a.strip("-") for a in args.extra) if args.extra else ""),
                  {"rows": rows}, load)

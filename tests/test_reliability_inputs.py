@@ -320,7 +320,8 @@ def test_field_keys_and_override(tmp_path, capsys):
     assert load_problem(prob, {"field_parametrization": "steps"}).field_parametrization == "steps"
     prob.write_text(TINY.replace("[path]", "[field]\nmax_mT = 1.0\n[path]"))
     p = load_problem(prob)  # the default change (2 mT) is clipped to a smaller coil limit
-    assert (p.field_parametrization, p.max_field_change_T, p.robust) == (None, pytest.approx(1e-3), None)
+    assert (p.field_parametrization, p.max_field_change_T) == (None, pytest.approx(1e-3))
+    assert not p.robust.declared  # no [robust]: designed against the default rig-error table
     assert settle(p).field_parametrization == "steps"  # the design's default, filled in at its door
     with pytest.raises(InputError, match="--field"):
         settle(load_problem(prob, {"field_parametrization": "spline"}), {"field_parametrization": "--field"})
