@@ -90,9 +90,9 @@ def design_from_solution(sol):
 class Frame:
     insertion_m: float
     field_T: np.ndarray
-    joint_angles_rad: np.ndarray  # (n_free, 3) base first
+    joint_angles_rad: np.ndarray | None  # (n_free, 3) base first; None for the rod (mcr_opt.simulate.cosserat)
     points_m: np.ndarray  # (n_free + 1, 3) world
-    min_hessian_eig: float
+    min_hessian_eig: float | None  # None for the rod
     stable: bool
     converged: bool
     # with a lumen (docs/replay.md, "Lumen and contact"); None / 0 without one
@@ -100,6 +100,7 @@ class Frame:
     clearance_at_mm: float | None = None  # where: arc length along the robot from the insertion point
     contact_force_mN: float = 0.0  # the wall's total force on the robot
     contact_points: list = field(default_factory=list)  # indices into points_m beyond the wall
+    twist_deg: float | None = None  # the rod's largest accumulated twist (the chain's is from its angles)
 
 
 @dataclass
@@ -120,7 +121,8 @@ class ReplayResult:
             "segments_per_link": self.segments_per_link,
             "frames": [{
                 "insertion_m": f.insertion_m, "field_T": f.field_T.tolist(),
-                "joint_angles_rad": f.joint_angles_rad.tolist(), "points_m": f.points_m.tolist(),
+                "joint_angles_rad": None if f.joint_angles_rad is None else f.joint_angles_rad.tolist(),
+                "points_m": f.points_m.tolist(),
                 "min_hessian_eig": f.min_hessian_eig, "stable": f.stable,
                 "converged": f.converged, "clearance_mm": f.clearance_mm,
                 "clearance_at_mm": f.clearance_at_mm, "contact_force_mN": f.contact_force_mN,
