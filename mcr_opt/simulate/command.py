@@ -40,7 +40,15 @@ def add_arguments(p):
     p.add_argument("solution", metavar="SOLUTION.json", help="a solution written by mcr-opt solve")
     p.add_argument("-o", "--out", metavar="SIM.json", required=True, help="simulation output")
     p.add_argument("--segments-per-link", type=int, default=10, metavar="S",
-                   help="segments each link is split into (default 10: 1 mm on 10 mm links)")
+                   help="segments (chain) or rod elements (cosserat) each link is split into "
+                        "(default 10: 1 mm on 10 mm links)")
+    from .models import DEFAULT_MODEL, REPLAY_MODELS
+
+    p.add_argument("--model", choices=sorted(REPLAY_MODELS), default=DEFAULT_MODEL,
+                   help="the replay model: the rigid-link chain (default) or a Cosserat rod (PyElastica, "
+                        "docs/cosserat.md)")
+    p.add_argument("--friction", type=float, default=0.0, metavar="MU",
+                   help="Coulomb friction coefficient against the lumen's wall (cosserat model; default 0)")
     p.add_argument("--wall", choices=("soft", "rigid", "none"), default=None,
                    help="the lumen wall's law (default: the solution's; none: clearance measured, no wall force)")
     p.add_argument("--lumen", metavar="PROBLEM.toml", default=None,
@@ -182,13 +190,18 @@ def environment_file(path):
 
 def run(args) -> int:
     from ..solution import load_solution
-    from .replay import design_from_solution, replay
+    from .models import model_for
+    from .replay import design_from_solution
 
     if not 1 <= args.segments_per_link <= 200:
         raise InputError("--segments-per-link", None, f"must be 1..200, got {args.segments_per_link}")
     if not _finite_within(args.perturb_deg, 0.0, 10.0):
         raise InputError("--perturb-deg", None, f"must be 0..10, got {args.perturb_deg}")
     condition = rig_condition(args)
+    friction = getattr(args, "friction", 0.0)
+    if not _finite_within(friction, 0.0, 2.0):
+        raise InputError("--friction", None, f"must be 0..2, got {friction}")
+    model = model_for(getattr(args, "model", "chain"))
     refuse_overwrite(args.out, args.solution, option="-o")
     sol = load_solution(args.solution)
     environment = getattr(args, "environment", None)
@@ -197,14 +210,18 @@ def run(args) -> int:
         if sol.environment.active and sol.diameter_m is None:
             raise InputError(args.solution, "robot.diameter_m", "is required to replay with gravity")
     check_replayable(args.solution, sol, args.segments_per_link, condition)
+    model.check(sol, args.solution, friction, args.retract)
     design, schedule, path_points = design_from_solution(sol)
     placed, rest = condition.placed(design)
     contact = _contact(args, sol, design)
+    if friction and (contact is None or contact.wall_N_per_m2 is None):
+        raise InputError("--friction", None, f"needs a wall: {args.solution} replays without one "
+                         "(a lumen, --lumen PROBLEM.toml, and not --wall none)")
     if args.retract:
         return _run_retraction(args, sol, placed, rest, condition, contact)
-    result = replay(placed, schedule, args.segments_per_link, path_points,
-                    perturbation_rad=math.radians(args.perturb_deg), condition=rest, contact=contact)
-    doc = result.to_json()
+    result, extra = model.replay(sol, placed, schedule, args.segments_per_link, path_points, condition=rest,
+                                 contact=contact, perturbation_rad=math.radians(args.perturb_deg), friction=friction)
+    doc = {**result.to_json(), "model": model.name, **extra}
     if not condition.is_nominal:
         doc["rig_condition"] = condition.to_json()  # what the frames were replayed under
     if args.perturb_deg:
@@ -221,6 +238,8 @@ def run(args) -> int:
     where = "" if condition.is_nominal else f" ({condition.label})"
     if sol.environment.active:
         where += f" (gravity {list(sol.environment.gravity_m_per_s2)} m/s^2)"
+    if model.name != "chain":
+        where += f" ({model.name}{f', friction {friction:g}' if friction else ''})"
     print(f"{len(result.frames)} frames at {args.segments_per_link} segments/link{where}: mean error "
           f"{m['mean_spatial_error_mm']:.3f} mm, steps {np.round(m['step_mean_error_mm'], 2).tolist()}, "
           f"stable throughout: {m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")

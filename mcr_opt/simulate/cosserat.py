@@ -303,14 +303,26 @@ class CosseratReplayer:
         self._damping = {"c": 0.0}
         damping = self._damping
 
+        state = self.state
+
         class RowDamper(ea.DamperBase):
-            """Uniform linear damping of velocities and angular velocities, applied
-            analytically (``exp(-c dt)``, PyElastica's uniform protocol) with ``c`` set per
-            row from the free length (:meth:`CosseratReplayer._set_damping`)."""
+            """Uniform linear damping, applied analytically (``exp(-c dt)``, PyElastica's
+            uniform protocol), with ``c`` set per row from the free length
+            (:meth:`CosseratReplayer._set_damping`). While the sleeve pushes at rate s',
+            the nodes' velocity is damped relative to ``s' t`` (t the rod's tangent): a rod
+            sliding along itself is not dragged by the damper, so the damper does not
+            load the wall's friction during a push."""
 
             def dampen_rates(self, system, time):
                 f = math.exp(-damping["c"] * damping["dt"])
-                system.velocity_collection *= f
+                rate = state.rate_m_per_s
+                if rate:
+                    t = system.tangents
+                    nt = np.concatenate((t[:, :1], t[:, 1:] + t[:, :-1], t[:, -1:]), axis=1)
+                    ref = rate * nt / np.linalg.norm(nt, axis=0)
+                    system.velocity_collection[:] = ref + (system.velocity_collection - ref) * f
+                else:
+                    system.velocity_collection *= f
                 system.omega_collection *= f
 
         damping["dt"] = self.dt
@@ -322,6 +334,7 @@ class CosseratReplayer:
         self.steps = 0
         self.B_prev = self._applied(np.zeros(3))
         self.state.field_T = self.B_prev.copy()
+        self._clamp = None  # the Voronoi node whose bending stiffness is doubled (the clamp), and its own
 
     # ------------------------------------------------------------------ driving
     def _applied(self, B_commanded):
@@ -403,8 +416,23 @@ class CosseratReplayer:
             self._ramp_field(B_world, omega1)
             self._push(target, omega1)
         self.B_prev = B_world
+        self._clamp_at_exit()
         rested = self._relax(omega1)
         return self._frame(B_cmd, rested)
+
+    def _clamp_at_exit(self):
+        """Give the node at the insertion point a half Voronoi length of bending (twice the
+        stiffness): the clamp is at that node, not at the held element's midpoint half an
+        element behind it, so the free rod bends over its true length (docs/cosserat.md,
+        "The clamp"; without it the tip angle is O(dl / L) too large)."""
+        node = int(round((self.state.length - self.state.insertion_m) / self.dl))
+        v = node - 1  # Voronoi index of that node (between elements node - 1 and node)
+        if self._clamp is not None:
+            self.rod.bend_matrix[:, :, self._clamp] = self._clamp_matrix
+            self._clamp = None
+        if 0 <= v < self.rod.n_elems - 1:
+            self._clamp, self._clamp_matrix = v, self.rod.bend_matrix[:, :, v].copy()
+            self.rod.bend_matrix[:, :, v] = 2.0 * self._clamp_matrix
 
     def _frame(self, B_cmd, rested) -> Frame:
         free = self._free_nodes()

@@ -1,0 +1,90 @@
+"""The replay models ``simulate --model`` chooses from (docs/replay.md, docs/cosserat.md).
+
+A model is one subclass of :class:`ReplayModel` registered here by its ``name``: it says
+what it supports (friction, the retraction) and replays a solution's schedule into a
+:class:`~mcr_opt.simulate.replay.ReplayResult` whose frames carry ``points_m`` at the same
+arc stations, so that every consumer (robustness, measure, the figures, the viewer) reads
+either model's frames the same way.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from ..errors import InputError
+
+REPLAY_MODELS: dict = {}
+DEFAULT_MODEL = "chain"
+
+
+def register_model(cls):
+    """Class decorator: a replay model by its ``name``."""
+    REPLAY_MODELS[cls.name] = cls
+    return cls
+
+
+def model_for(name: str) -> "ReplayModel":
+    """The registered model ``name`` (InputError naming ``--model`` otherwise)."""
+    if name not in REPLAY_MODELS:
+        raise InputError("--model", None, f"must be one of {', '.join(sorted(REPLAY_MODELS))}; got {name!r}")
+    return REPLAY_MODELS[name]()
+
+
+class ReplayModel(ABC):
+    """One way of replaying a schedule quasi-statically."""
+
+    name = ""
+    supports_friction = False
+    supports_retraction = False
+
+    def check(self, sol, path, friction: float, retract) -> None:
+        """Refuse what this model cannot replay (InputError naming the flag or key)."""
+        if friction and not self.supports_friction:
+            raise InputError("--friction", None, f"needs a model with wall friction (--model "
+                             f"{' | '.join(n for n, c in sorted(REPLAY_MODELS.items()) if c.supports_friction)}); "
+                             f"the {self.name} model's wall is frictionless")
+        if retract and not self.supports_retraction:
+            raise InputError("--retract", None, f"is replayed by the chain model only, not by {self.name}")
+
+    @abstractmethod
+    def replay(self, sol, design, schedule, segments_per_link: int, path_points_m, *, condition, contact,
+               perturbation_rad: float = 0.0, friction: float = 0.0):
+        """``(ReplayResult, extra)``: ``extra`` are keys added to the SIM.json's top level."""
+
+
+@register_model
+class ChainModel(ReplayModel):
+    """The segmented rigid-link chain by continuation (:mod:`mcr_opt.simulate.replay`)."""
+
+    name = "chain"
+    supports_retraction = True
+
+    def replay(self, sol, design, schedule, segments_per_link, path_points_m, *, condition, contact,
+               perturbation_rad=0.0, friction=0.0):
+        from .replay import replay
+
+        return replay(design, schedule, segments_per_link, path_points_m, perturbation_rad=perturbation_rad,
+                      condition=condition, contact=contact), {}
+
+
+@register_model
+class CosseratModel(ReplayModel):
+    """A PyElastica Cosserat rod pushed out of a sleeve and relaxed to rest every row
+    (:mod:`mcr_opt.simulate.cosserat`), with the wall's Coulomb friction."""
+
+    name = "cosserat"
+    supports_friction = True
+
+    def check(self, sol, path, friction, retract) -> None:
+        super().check(sol, path, friction, retract)
+        if sol.diameter_m is None:
+            raise InputError(path, "robot.diameter_m", "is required by the Cosserat rod (its section)")
+
+    def replay(self, sol, design, schedule, segments_per_link, path_points_m, *, condition, contact,
+               perturbation_rad=0.0, friction=0.0):
+        from .cosserat import RodDesign, replay_rod
+
+        rod = RodDesign(design, sol.diameter_m, sol.environment.robot_density_kg_per_m3)
+        result, stats = replay_rod(rod, schedule, segments_per_link, path_points_m, condition=condition,
+                                   contact=contact, friction=friction, perturbation_rad=perturbation_rad)
+        return result, {"friction_mu": friction, "rod": stats}
