@@ -46,6 +46,10 @@ def add_arguments(p):
     p.add_argument("--segments-per-link", type=int, default=10, metavar="S",
                    help="replay resolution (default 10: 1 mm segments on 10 mm links)")
     p.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
+    from ..simulate.models import DEFAULT_MODEL, REPLAY_MODELS
+
+    p.add_argument("--model", choices=sorted(REPLAY_MODELS), default=DEFAULT_MODEL,
+                   help="the replay model of every condition (as simulate --model; docs/cosserat.md)")
     p.add_argument("--no-figures", action="store_true", help="skip robustness.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -119,8 +123,13 @@ def run(args) -> int:
     from .evaluate import DEFAULT_IMPERFECTION_DEG, evaluate
     from .report import describe_classes, table
 
+    from ..simulate.models import model_for
+
     folder = _check_args(args)
     sol = load_solution(args.solution)
+    model_name = getattr(args, "model", "chain")
+    model = model_for(model_name, sol)
+    model.check(sol, args.solution, 0.0, None)
     design, schedule, path = design_from_solution(sol)
     if path is None:
         raise InputError(args.solution, "path.link_points_m", "is required: the report measures the error to the path")
@@ -134,12 +143,14 @@ def run(args) -> int:
         contact = lumen_contact(sol.lumen, path, sol.diameter_m, design.bending_EI_Nm2)
     rb = evaluate(design, schedule, path, spec, draws=args.draws, seed=args.seed, imperfection_deg=imperfection,
                   declared=declared, spec_source=source, segments_per_link=args.segments_per_link,
-                  workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(), contact=contact)
+                  workers=args.workers, progress=not args.no_progress and sys.stderr.isatty(), contact=contact,
+                  model=model)
     seconds = time.perf_counter() - t0
     name = sol.name or Path(args.solution).stem
-    text = table(rb, f"robustness of {name} ({args.solution}), replay at {args.segments_per_link} segments/link")
+    text = table(rb, f"robustness of {name} ({args.solution}), {model_name} replay at {args.segments_per_link} "
+                     "segments/link")
     doc = {"format": FORMAT, "version": VERSION, "solution": str(args.solution), "problem": sol.name,
-           **rb.to_json(), "seconds": seconds}
+           "model": model_name, **rb.to_json(), "seconds": seconds}
     png = None
     if not args.no_figures:
         from .figure import figure_png

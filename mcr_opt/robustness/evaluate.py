@@ -68,11 +68,15 @@ class ConditionResult:
 
 
 def replay_condition(design: ChainDesign, schedule, path_points_m, condition: RigCondition,
-                     segments_per_link: int = 10, contact=None) -> ConditionResult:
+                     segments_per_link: int = 10, contact=None, model=None) -> ConditionResult:
     """Replay ``schedule`` on a rig with ``condition`` (in the lumen ``contact``, when given:
-    :func:`mcr_opt.simulate.contact.lumen_contact`) and keep what the report needs."""
+    :func:`mcr_opt.simulate.contact.lumen_contact`) and keep what the report needs.
+    ``model``: a :class:`~mcr_opt.simulate.models.ReplayModel` (default: the chain)."""
     placed, rest = condition.placed(design)  # a base pose moves the robot, not the path
-    r = replay(placed, schedule, segments_per_link, path_points_m, condition=rest, contact=contact)
+    if model is None:
+        r = replay(placed, schedule, segments_per_link, path_points_m, condition=rest, contact=contact)
+    else:
+        r, _ = model.replay(placed, schedule, segments_per_link, path_points_m, rest, contact)
     S = segments_per_link
     steps = {t: f.points_m[::S][:t + 1] for t, f in whole_link_frames(r.frames, design.link_length_m,
                                                                        design.n_links).items()}
@@ -126,8 +130,8 @@ def _worker_init(job):
 
 def _worker_run(index_condition):
     index, condition = index_condition
-    design, schedule, path, S, contact = _JOB
-    return index, replay_condition(design, schedule, path, condition, S, contact)
+    design, schedule, path, S, contact, model = _JOB
+    return index, replay_condition(design, schedule, path, condition, S, contact, model)
 
 
 def default_workers() -> int:
@@ -139,7 +143,8 @@ def default_workers() -> int:
 
 def run_conditions(design: ChainDesign, schedule, path_points_m, conditions: list[RigCondition],
                    segments_per_link: int = 10, workers: int | None = None,
-                   progress: bool = False, desc: str = "robustness", contact=None) -> list[ConditionResult]:
+                   progress: bool = False, desc: str = "robustness", contact=None,
+                   model=None) -> list[ConditionResult]:
     """Replay under every condition (in order), over ``workers`` processes (default: every
     core). Any exception, Ctrl-C included, terminates the workers before it propagates."""
     workers = min(workers or default_workers(), len(conditions))
@@ -156,20 +161,22 @@ def run_conditions(design: ChainDesign, schedule, path_points_m, conditions: lis
                 or multiprocessing.current_process().daemon):
             results = []
             for c in conditions:
-                results.append(replay_condition(design, schedule, path_points_m, c, segments_per_link, contact))
+                results.append(replay_condition(design, schedule, path_points_m, c, segments_per_link, contact,
+                                                model))
                 if bar is not None:
                     bar.update(1)
             return results
-        return _run_pool(design, schedule, path_points_m, conditions, segments_per_link, workers, bar, contact)
+        return _run_pool(design, schedule, path_points_m, conditions, segments_per_link, workers, bar, contact,
+                         model)
     finally:
         if bar is not None:
             bar.close()
 
 
-def _run_pool(design, schedule, path, conditions, S, workers, bar, contact=None) -> list[ConditionResult]:
+def _run_pool(design, schedule, path, conditions, S, workers, bar, contact=None, model=None) -> list[ConditionResult]:
     ctx = multiprocessing.get_context("fork")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                               initargs=((design, schedule, path, S, contact),))
+                               initargs=((design, schedule, path, S, contact, model),))
     results: list = [None] * len(conditions)
     try:
         futures = [pool.submit(_worker_run, (i, c)) for i, c in enumerate(conditions)]
@@ -258,7 +265,7 @@ class Robustness:
 def evaluate(design: ChainDesign, schedule, path_points_m, spec: RobustSpec, *, draws: int | None = None,
              seed: int | None = None, imperfection_deg: float = DEFAULT_IMPERFECTION_DEG,
              declared: list[RigCondition] | None = None, spec_source: str = "", segments_per_link: int = 10,
-             workers: int | None = None, progress: bool = False, contact=None) -> Robustness:
+             workers: int | None = None, progress: bool = False, contact=None, model=None) -> Robustness:
     """Replay the design under every scenario and ``draws`` Monte-Carlo draws (default
     ``spec.monte_carlo``; seed default ``spec.seed``), all in one process pool; in the
     lumen ``contact`` when given (each replay then reports its clearance and wall force)."""
@@ -267,7 +274,7 @@ def evaluate(design: ChainDesign, schedule, path_points_m, spec: RobustSpec, *, 
     scen = scenario_conditions(spec, imperfection_deg, seed, declared)
     mc = draw_conditions(spec, n, seed, imperfection_deg)
     results = run_conditions(design, schedule, path_points_m, [c for c, _ in scen] + mc, segments_per_link,
-                             workers, progress, contact=contact)
+                             workers, progress, contact=contact, model=model)
     k = len(scen)
     return Robustness(spec, spec_source, results[:k], [d for _, d in scen], results[k:], seed,
                       float(imperfection_deg), segments_per_link, np.asarray(path_points_m, dtype=float))

@@ -201,7 +201,8 @@ def run(args) -> int:
     friction = getattr(args, "friction", 0.0)
     if not _finite_within(friction, 0.0, 2.0):
         raise InputError("--friction", None, f"must be 0..2, got {friction}")
-    model = model_for(getattr(args, "model", "chain"))
+    model_name = getattr(args, "model", "chain")
+    model_for(model_name)  # the name checked before anything is read
     refuse_overwrite(args.out, args.solution, option="-o")
     sol = load_solution(args.solution)
     environment = getattr(args, "environment", None)
@@ -210,6 +211,7 @@ def run(args) -> int:
         if sol.environment.active and sol.diameter_m is None:
             raise InputError(args.solution, "robot.diameter_m", "is required to replay with gravity")
     check_replayable(args.solution, sol, args.segments_per_link, condition)
+    model = model_for(model_name, sol, friction, math.radians(args.perturb_deg))
     model.check(sol, args.solution, friction, args.retract)
     design, schedule, path_points = design_from_solution(sol)
     placed, rest = condition.placed(design)
@@ -219,8 +221,7 @@ def run(args) -> int:
                          "(a lumen, --lumen PROBLEM.toml, and not --wall none)")
     if args.retract:
         return _run_retraction(args, sol, placed, rest, condition, contact)
-    result, extra = model.replay(sol, placed, schedule, args.segments_per_link, path_points, condition=rest,
-                                 contact=contact, perturbation_rad=math.radians(args.perturb_deg), friction=friction)
+    result, extra = model.replay(placed, schedule, args.segments_per_link, path_points, rest, contact)
     doc = {**result.to_json(), "model": model.name, **extra}
     if not condition.is_nominal:
         doc["rig_condition"] = condition.to_json()  # what the frames were replayed under

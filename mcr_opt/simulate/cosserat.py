@@ -103,6 +103,10 @@ class RodState:
         self.insertion_m = 0.0
         self.rate_m_per_s = 0.0
 
+    def first_free(self, dl: float) -> int:
+        """The first node out of the sleeve (at z > 0; node i is at z = i dl - (L - s))."""
+        return int(math.floor((self.length - self.insertion_m) / dl + 1e-9)) + 1
+
 
 def _kernels():
     """The per-step pieces of the sleeve and the loads as numba kernels (compiled once,
@@ -218,10 +222,11 @@ def _sleeve_classes(ea):
             if self.weight is not None:
                 system.external_forces += self.weight
             if self.wall is not None:
-                dl = system.rest_lengths[0]
-                z = np.arange(system.n_elems + 1) * dl - (self.state.length - self.state.insertion_m)
-                system.external_forces += self.wall.forces(system.position_collection, system.velocity_collection,
-                                                           self.node_length, z > 1e-9 * dl, self.dt)
+                first = self.state.first_free(system.rest_lengths[0])
+                F = self.wall.forces(system.position_collection, system.velocity_collection, self.node_length,
+                                     first, self.dt)
+                if F is not None:
+                    system.external_forces += F
 
         def apply_torques(self, system, time=0.0):
             magnetic_torque(system.director_collection, self.m, self.state.field_T, system.external_torques)
@@ -332,6 +337,7 @@ class CosseratReplayer:
         self.stepper = ea.PositionVerlet()
         self.time = 0.0
         self.steps = 0
+        self.steps_by_phase = {"field": 0, "push": 0, "relax": 0}
         self.B_prev = self._applied(np.zeros(3))
         self.state.field_T = self.B_prev.copy()
         self._clamp = None  # the Voronoi node whose bending stiffness is doubled (the clamp), and its own
@@ -345,15 +351,17 @@ class CosseratReplayer:
         Lf = max(free_length, 2 * self.dl)
         return 1.875104**2 * math.sqrt(self.EI_bend / self.mu) / Lf**2
 
-    def _run(self, duration: float):
+    def _run(self, duration: float, phase: str = "relax"):
         n = max(1, int(math.ceil(duration / self.dt)))
         for _ in range(n):
             self.time = self.stepper.step(self.sim, self.time, self.dt)
         self.steps += n
+        self.steps_by_phase[phase] += n
 
     def _free_nodes(self):
-        z = np.arange(self.rod.n_elems + 1) * self.dl - (self.state.length - self.state.insertion_m)
-        return z > 1e-9 * self.dl
+        free = np.zeros(self.rod.n_elems + 1, dtype=bool)
+        free[self.state.first_free(self.dl):] = True
+        return free
 
     def _relax(self, omega1: float) -> bool:
         """Step until the rod is at rest: every free node's velocity, and every free
@@ -384,7 +392,7 @@ class CosseratReplayer:
         n = max(1, int(math.ceil(T / (CHECK_EVERY * self.dt))))
         for j in range(1, n + 1):
             self.state.field_T = B0 + (B_world - B0) * j / n
-            self._run(CHECK_EVERY * self.dt)
+            self._run(CHECK_EVERY * self.dt, "field")
         self.state.field_T = B_world.copy()
 
     def _push(self, target, omega1):
@@ -398,6 +406,7 @@ class CosseratReplayer:
             self.state.insertion_m = s0 + (target - s0) * j / n
             self.time = self.stepper.step(self.sim, self.time, self.dt)
         self.steps += n
+        self.steps_by_phase["push"] += n
         self.state.rate_m_per_s = 0.0
         self.state.insertion_m = float(target)
         self.rod.velocity_collection[:, ~self._free_nodes()] = 0.0
@@ -447,7 +456,9 @@ class CosseratReplayer:
             clearance, force = frame_contact(pts, lengths, self.contact.tube, self.contact.robot_radius_m,
                                              self.contact.wall_N_per_m2)
             if self.wall is not None:  # the friction's share of the wall's force
-                force = np.hypot(force, self.wall.tangential_magnitude()[first:])
+                ft = self.wall.tangential_magnitude()[first:]
+                force = np.hypot(force, ft)
+                frame.friction_mN = 1e3 * float(np.sum(ft))
             i = int(np.argmin(clearance))
             frame.clearance_mm = 1e3 * float(clearance[i])
             frame.clearance_at_mm = 1e3 * i * self.dl
@@ -477,7 +488,7 @@ def replay_rod(rod: RodDesign, schedule, segments_per_link: int = 10, path_point
     step_err, mean_err = path_errors(frames, robot.design, robot.S, path_points_m)
     result = ReplayResult(robot.S, frames, step_err, mean_err, max((f.twist_deg for f in frames), default=0.0),
                           all(f.stable for f in frames), all(f.converged for f in frames), contact is not None)
-    stats = {"steps": robot.steps, "time_step_s": robot.dt, "simulated_time_s": robot.time,
+    stats = {"steps": robot.steps, "steps_by_phase": robot.steps_by_phase, "time_step_s": robot.dt, "simulated_time_s": robot.time,
              "build_s": t_build, "wall_clock_s": _time.perf_counter() - t0, "friction": friction,
              "settings": settings.to_json()}
     return result, stats

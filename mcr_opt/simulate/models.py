@@ -23,33 +23,39 @@ def register_model(cls):
     return cls
 
 
-def model_for(name: str) -> "ReplayModel":
-    """The registered model ``name`` (InputError naming ``--model`` otherwise)."""
+def model_for(name: str, sol=None, friction: float = 0.0, perturbation_rad: float = 0.0) -> "ReplayModel":
+    """The registered model ``name`` for solution ``sol`` (InputError naming ``--model`` otherwise)."""
     if name not in REPLAY_MODELS:
         raise InputError("--model", None, f"must be one of {', '.join(sorted(REPLAY_MODELS))}; got {name!r}")
-    return REPLAY_MODELS[name]()
+    return REPLAY_MODELS[name](sol, friction, perturbation_rad)
 
 
 class ReplayModel(ABC):
-    """One way of replaying a schedule quasi-statically."""
+    """One way of replaying a schedule quasi-statically, set up for one solution (an
+    instance holds numbers only: it goes to robustness' worker processes as it is)."""
 
     name = ""
     supports_friction = False
     supports_retraction = False
 
-    def check(self, sol, path, friction: float, retract) -> None:
+    def __init__(self, sol=None, friction: float = 0.0, perturbation_rad: float = 0.0):
+        self.friction, self.perturbation_rad = float(friction), float(perturbation_rad)
+
+    @classmethod
+    def check(cls, sol, path, friction: float, retract) -> None:
         """Refuse what this model cannot replay (InputError naming the flag or key)."""
-        if friction and not self.supports_friction:
+        if friction and not cls.supports_friction:
             raise InputError("--friction", None, f"needs a model with wall friction (--model "
                              f"{' | '.join(n for n, c in sorted(REPLAY_MODELS.items()) if c.supports_friction)}); "
-                             f"the {self.name} model's wall is frictionless")
-        if retract and not self.supports_retraction:
-            raise InputError("--retract", None, f"is replayed by the chain model only, not by {self.name}")
+                             f"the {cls.name} model's wall is frictionless")
+        if retract and not cls.supports_retraction:
+            raise InputError("--retract", None, f"is replayed by the chain model only, not by {cls.name}")
 
     @abstractmethod
-    def replay(self, sol, design, schedule, segments_per_link: int, path_points_m, *, condition, contact,
-               perturbation_rad: float = 0.0, friction: float = 0.0):
-        """``(ReplayResult, extra)``: ``extra`` are keys added to the SIM.json's top level."""
+    def replay(self, design, schedule, segments_per_link: int, path_points_m, condition=None, contact=None):
+        """``(ReplayResult, extra)``: ``extra`` are keys added to the SIM.json's top level.
+        ``design`` a :class:`~mcr_opt.simulate.replay.ChainDesign` (placed: the base pose
+        applied), ``condition`` the rest of the rig condition."""
 
 
 @register_model
@@ -59,11 +65,10 @@ class ChainModel(ReplayModel):
     name = "chain"
     supports_retraction = True
 
-    def replay(self, sol, design, schedule, segments_per_link, path_points_m, *, condition, contact,
-               perturbation_rad=0.0, friction=0.0):
+    def replay(self, design, schedule, segments_per_link, path_points_m, condition=None, contact=None):
         from .replay import replay
 
-        return replay(design, schedule, segments_per_link, path_points_m, perturbation_rad=perturbation_rad,
+        return replay(design, schedule, segments_per_link, path_points_m, perturbation_rad=self.perturbation_rad,
                       condition=condition, contact=contact), {}
 
 
@@ -75,16 +80,21 @@ class CosseratModel(ReplayModel):
     name = "cosserat"
     supports_friction = True
 
-    def check(self, sol, path, friction, retract) -> None:
+    def __init__(self, sol=None, friction: float = 0.0, perturbation_rad: float = 0.0):
+        super().__init__(sol, friction, perturbation_rad)
+        self.diameter_m = None if sol is None else sol.diameter_m
+        self.density = None if sol is None else sol.environment.robot_density_kg_per_m3
+
+    @classmethod
+    def check(cls, sol, path, friction, retract) -> None:
         super().check(sol, path, friction, retract)
         if sol.diameter_m is None:
             raise InputError(path, "robot.diameter_m", "is required by the Cosserat rod (its section)")
 
-    def replay(self, sol, design, schedule, segments_per_link, path_points_m, *, condition, contact,
-               perturbation_rad=0.0, friction=0.0):
+    def replay(self, design, schedule, segments_per_link, path_points_m, condition=None, contact=None):
         from .cosserat import RodDesign, replay_rod
 
-        rod = RodDesign(design, sol.diameter_m, sol.environment.robot_density_kg_per_m3)
+        rod = RodDesign(design, self.diameter_m, self.density)
         result, stats = replay_rod(rod, schedule, segments_per_link, path_points_m, condition=condition,
-                                   contact=contact, friction=friction, perturbation_rad=perturbation_rad)
-        return result, {"friction_mu": friction, "rod": stats}
+                                   contact=contact, friction=self.friction, perturbation_rad=self.perturbation_rad)
+        return result, {"friction_mu": self.friction, "rod": stats}

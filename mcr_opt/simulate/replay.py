@@ -101,6 +101,7 @@ class Frame:
     contact_force_mN: float = 0.0  # the wall's total force on the robot
     contact_points: list = field(default_factory=list)  # indices into points_m beyond the wall
     twist_deg: float | None = None  # the rod's largest accumulated twist (the chain's is from its angles)
+    friction_mN: float | None = None  # the rod's: the wall's total friction force (None: no friction modelled)
 
 
 @dataclass
@@ -127,6 +128,7 @@ class ReplayResult:
                 "converged": f.converged, "clearance_mm": f.clearance_mm,
                 "clearance_at_mm": f.clearance_at_mm, "contact_force_mN": f.contact_force_mN,
                 "contact_points": f.contact_points,
+                **({} if f.friction_mN is None else {"friction_mN": f.friction_mN}),
             } for f in self.frames],
             "metrics": self.metrics(),
         }

@@ -27,6 +27,35 @@ from ..lumen import Tube
 from .contact import wall_law
 
 
+def _numba_within():
+    from numba import njit
+
+    @njit(cache=True)
+    def within(position, reference, slack, first):
+        for i in range(first, position.shape[1]):
+            d2 = 0.0
+            for a in range(3):
+                d = position[a, i] - reference[a, i]
+                d2 += d * d
+            if d2 >= slack[i] * slack[i]:
+                return False
+        return True
+
+    return within
+
+
+_WITHIN = None
+
+
+def _within(position, reference, slack, first) -> bool:
+    """Every node from ``first`` on moved less than its ``slack`` (numba: the check runs
+    every time step)."""
+    global _WITHIN
+    if _WITHIN is None:
+        _WITHIN = _numba_within()
+    return bool(_WITHIN(position, reference, slack, first))
+
+
 class WallFriction:
     """Wall and friction forces on the rod's nodes (world frame), with the stick state."""
 
@@ -37,20 +66,31 @@ class WallFriction:
         self.u = np.zeros((3, n_nodes))  # the stick springs' stretch
         self.f_t = np.zeros(n_nodes)  # |F_t| per node at the last evaluation [N]
         self.f_n = np.zeros(n_nodes)  # |F_n| per node [N]
+        # the last positions found clear of the wall, and by how much (see _still_clear)
+        self._clear_pos, self._clear_free, self._slack = None, None, None
+        self._lipschitz = 1.0 + float(np.max(np.abs(tube.slope)))  # of the penetration in p
 
-    def forces(self, position, velocity, node_length, free, dt) -> np.ndarray:
-        """(3, n) forces on the nodes at these positions and velocities; ``free``: the
-        nodes out of the sleeve (the others are held and touch nothing)."""
+    def forces(self, position, velocity, node_length, first: int, dt) -> np.ndarray | None:
+        """(3, n) forces on the nodes at these positions and velocities, or None where
+        nothing touches; nodes ``first`` on are out of the sleeve (the others are held
+        and touch nothing)."""
+        if self._still_clear(position, first):
+            return None
         F = np.zeros_like(position)
+        free = np.zeros(position.shape[1], dtype=bool)
+        free[first:] = True
         idx = np.flatnonzero(free)
         pen = self.tube.penetration(position[:, idx].T, self.r) if idx.size else np.zeros(0)
         touching = idx[pen > 0.0]
+        if touching.size == 0:
+            self._clear_pos, self._clear_free, self._slack = position.copy(), first, np.full(position.shape[1], np.inf)
+            self._slack[idx] = -pen / self._lipschitz
         released = np.setdiff1d(np.arange(position.shape[1]), touching)
         self.u[:, released] = 0.0
         self.f_t[released] = 0.0
         self.f_n[released] = 0.0
         if touching.size == 0:
-            return F
+            return None
         delta = pen[pen > 0.0]
         pr = self.tube.project(position[:, touching].T)
         grad = pr.normal - pr.radius_gradient  # d delta / d p (the chain's contact replay's n_j)
@@ -77,6 +117,15 @@ class WallFriction:
         self.f_t[touching] = np.linalg.norm(Ft, axis=1)
         F[:, touching] += Ft.T
         return F
+
+    def _still_clear(self, position, first: int) -> bool:
+        """Whether every free node is certainly still clear without projecting it: the
+        penetration changes by at most ``1 + max |dR/ds|`` times a node's move, so a move
+        below the slack it had at the last look cannot reach the wall (the same free
+        nodes only). The projection is the step's main cost otherwise."""
+        if self._clear_pos is None or first != self._clear_free:
+            return False
+        return _within(position, self._clear_pos, self._slack, first)
 
     def tangential_magnitude(self) -> np.ndarray:
         """|F_t| per node at the last evaluation [N]."""
