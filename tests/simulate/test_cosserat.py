@@ -167,12 +167,12 @@ def test_friction_stick_and_slip_of_one_node():
     ell = np.array([1e-3])
     v = np.array([[0.0], [0.0], [1e-3]])  # sliding along +z
     dt = 1e-3
-    F = wf.forces(p, v, ell, np.array([True]), dt)
+    F = wf.forces(p, v, ell, 0, dt)
     fn = ell[0] * (c.wall_N_per_m2 * (delta - 0.5e-6))
     assert F[0, 0] == pytest.approx(-fn, rel=1e-9)  # the chain's wall law, pushing inward
     assert F[2, 0] == pytest.approx(-c.wall_N_per_m2 * ell[0] * 1e-6, rel=1e-9)  # stick: k_t ell u, u = 1 um
     for _ in range(100):  # on by 0.1 mm: far beyond the stick range mu delta
-        F = wf.forces(p, v, ell, np.array([True]), dt)
+        F = wf.forces(p, v, ell, 0, dt)
     assert F[2, 0] == pytest.approx(-mu * fn, rel=1e-9)
 
 
