@@ -15,8 +15,11 @@ with the time step, the damping, and the rest tolerance each halved, through the
 (``replay_rod`` with other :class:`~mcr_opt.simulate.cosserat.RodSettings`); the largest
 change of any station at any whole-link row, and of the Fig. 8 error.
 
+``--flags "--stiffness-scale 0.9" --name cosserat_vs_chain_stiffness-10``: every replay
+under a rig error (here the bile design's one that touches the wall), into another file.
+
     python benchmarks/cosserat_vs_chain.py [--problems bile_duct pancreatic_duct]
-        [--friction 0.1 0.3] [--halving]
+        [--friction 0.1 0.3] [--halving] [--flags "..."] [--name NAME]
 """
 
 from __future__ import annotations
@@ -125,9 +128,13 @@ def main(argv=None):
     ap.add_argument("--problems", nargs="+", default=["bile_duct", "pancreatic_duct"])
     ap.add_argument("--friction", type=float, nargs="*", default=[0.1, 0.3])
     ap.add_argument("--halving", action="store_true")
+    ap.add_argument("--flags", default="", help="more simulate flags for every replay (a rig error)")
+    ap.add_argument("--name", default="cosserat_vs_chain", help="results/NAME.json")
     args = ap.parse_args(argv)
+    flags = args.flags.split()
     load = os.getloadavg()
-    report = {"command": "python benchmarks/cosserat_vs_chain.py " + " ".join(argv or sys.argv[1:]), "problems": {}}
+    report = {"command": "python benchmarks/cosserat_vs_chain.py " + " ".join(argv or sys.argv[1:]),
+              "simulate_flags": flags, "problems": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.problems:
             sol_path = solution_for(name)
@@ -138,7 +145,7 @@ def main(argv=None):
             for label, extra in [("chain", []), ("cosserat_mu0", ["--model", "cosserat"])] + [
                     (f"cosserat_mu{mu:g}", ["--model", "cosserat", "--friction", str(mu)]) for mu in args.friction]:
                 out = Path(tmp) / f"{name}_{label}.json"
-                seconds, stdout = _cmd("simulate", str(sol_path), "-o", str(out), *extra)
+                seconds, stdout = _cmd("simulate", str(sol_path), "-o", str(out), *extra, *flags)
                 sims[label] = json.loads(out.read_text())
                 runs[label] = summary(sims[label], seconds)
                 if label != "chain":
@@ -148,7 +155,7 @@ def main(argv=None):
             if args.halving and name == args.problems[0]:
                 entry["halving"] = halving(sol_path, sims["cosserat_mu0"])
             report["problems"][name] = entry
-            write_result("cosserat_vs_chain", report, load)  # after every problem: a partial run keeps its rows
+            write_result(args.name, report, load)  # after every problem: a partial run keeps its rows
 
 
 if __name__ == "__main__":
