@@ -88,6 +88,10 @@ class CosseratModel(ReplayModel):
     @classmethod
     def check(cls, sol, path, friction, retract) -> None:
         super().check(sol, path, friction, retract)
+        import importlib.util
+
+        if importlib.util.find_spec("elastica") is None:
+            raise InputError("--model", None, "cosserat needs PyElastica >= 1.0: pip install 'mcr-opt[cosserat]'")
         if sol.diameter_m is None:
             raise InputError(path, "robot.diameter_m", "is required by the Cosserat rod (its section)")
 
