@@ -55,6 +55,7 @@ from .. import model
 from ..simulate.replay import ChainDesign, Replayer, equilibrium
 from .base_pose import BasePose
 from .replan import PlanTwin, path_targets, replan
+from ..arcs import resample_arcs  # noqa: F401 - the 1 mm stations (also imported from here)
 
 MM = 1e-3
 
@@ -71,21 +72,6 @@ def _require_finite(where: str, *values) -> None:
     for v in values:
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise NonFinite(f"{where} is not finite")
-
-
-def resample_arcs(points, spacing: float, length: float | None = None) -> np.ndarray:
-    """Points every ``spacing`` of arc along a polyline (first point = arc 0), from arc
-    ``spacing`` up to ``length`` (default: the polyline's own length), end excluded if it
-    is not reached. Shape (n, 3), n = floor(length / spacing) (with a 1e-9 slack)."""
-    pts = np.asarray(points, dtype=float)
-    if len(pts) < 2:
-        return np.zeros((0, 3))
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    total = arc[-1] if length is None else float(length)
-    n = int(np.floor(total / spacing + 1e-9))
-    a = np.clip(spacing * np.arange(1, n + 1), 0.0, arc[-1])
-    return np.column_stack([np.interp(a, arc, pts[:, k]) for k in range(3)])
 
 
 def _arc_weights(lengths, spacing: float) -> np.ndarray:
@@ -182,8 +168,12 @@ class ClosedLoopController:
                  margin_weight_m: float = 5e-3, base_offset_prior_m: float = 2e-3,
                  base_rotation_prior_rad: float = float(np.radians(5.0)), path_points_m=None,
                  replan_mode: str = "thread", replan_every_rows: int = 5, replan_sigma_m: float = 0.3e-3,
-                 replan_sigma_rad: float = float(np.radians(1.5)), pose_first_m: float | None = None):
+                 replan_sigma_rad: float = float(np.radians(1.5)), pose_first_m: float | None = None,
+                 frame_check=None):
+        """``frame_check``: a :class:`~mcr_opt.rig.frame_judge.RobotFrameCheck` the runner
+        judges every plausible frame with against :meth:`predicted_points_mm`."""
         self.design = design
+        self.frame_check = frame_check
         self.schedule = [(float(s), np.asarray(B, dtype=float)) for s, B in schedule]
         self.max_field_T = np.broadcast_to(np.asarray(max_field_T, dtype=float), (3,)).copy()
         self.allowed = allowed or (lambda B: True)
@@ -342,6 +332,15 @@ class ClosedLoopController:
             self.theta, self.info, self.q, self.last_eig, self.pose = saved
             self._pending = None
             raise
+
+    def predicted_points_mm(self) -> np.ndarray | None:
+        """The shape the twin predicts now (after the field sent last, at the insertion
+        made), every 1 mm of arc, nominal base frame [mm]; None before the robot is out."""
+        if not len(self.q):
+            return None
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            _, pts = self._points(self.q, self.insertion)
+        return pts / MM if np.all(np.isfinite(pts)) else None
 
     def fallback(self, r: int) -> Correction:
         """Row r without a measurement (a missing or implausible reading, a correction

@@ -47,6 +47,11 @@ class Outcome:
     closed_loop: dict | None = None  # closed-loop runs: rows really closed loop, open ones by kind
 
 
+class FrameRefused(RigFault):
+    """A tracker frame the closed loop judged not to be the robot (frozen, mirrored, a
+    fold-back or a bend it cannot make): the run stops before the row goes out."""
+
+
 class LogFailed(RigFault):
     """The run log could not be written (full disk, lost mount, unwritable file): the
     run must not go on without a record, so it stops like any other rig fault."""
@@ -214,6 +219,7 @@ class Runner:
         self.readings: TrackerReadings | None = None  # the tracker's reads, checked (readings.py)
         self.missing = MissingReadings(rig.tracker_policy) if controller is not None else None
         self._inserted_steps = 0
+        self._position_origin: int | None = None  # the inserter's reported position at the probe
         self.rows = rows
         self.link_factory = link_factory
         self.log = log
@@ -241,7 +247,8 @@ class Runner:
                                 reply_timeout_s=self.rig.reply_timeout_s,
                                 coil_mT_per_A=self.rig.coil.mT_per_A.tolist(),
                                 coil_offset_mT=self.rig.coil.offset_mT.tolist(),
-                                ports={d.name: d.location for d in self.rig.devices}, **self.meta)
+                                ports={d.name: d.location for d in self.rig.devices},
+                                **({"dwell": dwell} if (dwell := dwell_rows(self.rows)) else {}), **self.meta)
                     self._open_and_start(out)
                     self._stream(out)
                     out.status, out.exit_code = "completed", 0
@@ -296,10 +303,12 @@ class Runner:
             out.idn[axis] = supply.identify()
         out.idn.update(self.drive.open_extras(self.link_factory, self.links))
         self.inserter.probe()
+        if rig.inserter_readback:
+            self._position_origin = self.inserter.position()
         if self.readings is not None:
             self.readings.probe()  # a dead or implausible tracker is found before any current flows
-        self.drive.start()
-        self._write("ready", idn=out.idn)
+        started = self.drive.start(self.rows)
+        self._write("ready", idn=out.idn, **started)
 
     def _stream(self, out: Outcome) -> None:
         rig = self.rig
@@ -308,7 +317,7 @@ class Runner:
         for row in self.rows:
             out.row_in_progress = row.index
             # Absolute deadlines: a late row never delays the ones after it.
-            deadline = self._t0 + row.index * period
+            deadline = self._t0 + row.start(rig.rate_hz)
             self._wait(deadline)
             late = self.clock() - deadline
             if late > period:
@@ -319,6 +328,9 @@ class Runner:
                                "instead of sending overdue rows")
             t_s, wall = self._elapsed(), time.time()
             entry = dict(row=row.index, time=wall, t_s=t_s, insertion_m=row.insertion_m)
+            if row.dwell_s:
+                entry["dwell_s"] = row.dwell_s  # held longer: its change needs it (docs/rig.md, feasibility)
+            self._check_position(entry)  # the inserter really where the last row sent it
             field_T, currents = row.field_T, row.currents_A
             if self.readings is not None:
                 # points-v1 (docs/file-formats.md): read before the row's currents are set,
@@ -336,7 +348,7 @@ class Runner:
             why = check_currents(currents, rig)  # last guard before the wire
             if why:
                 raise RigFault(f"row {row.index}: refusing to send: {why}")
-            entry.update(self.drive.set(row.index, currents))
+            entry.update(self.drive.set(row.index, currents, row.duration(rig.rate_hz)))
             if self.controller is not None:
                 self.controller.sent(row.index, field_T)
             entry.update(field_T=list(field_T), currents_A=list(currents), steps=row.steps)
@@ -348,7 +360,10 @@ class Runner:
                 self._write("row", **entry)
                 out.rows_done += 1
         out.row_in_progress = None
-        self._wait(self._t0 + len(self.rows) * period)  # the last field holds one period too
+        if self.rows:  # the last field holds its time too
+            last = self.rows[-1]
+            self._wait(self._t0 + last.start(rig.rate_hz) + last.duration(rig.rate_hz))
+        self._check_position({})
 
     def _correct(self, row: Row, reading, compute_deadline: float):
         """The closed-loop field of a row, checked against every coil limit. A row
@@ -358,9 +373,17 @@ class Runner:
         missing-reading policy (readings.py), which ends the run before the row goes out."""
         t_start = self.clock()
         proposal, status = None, None
-        if reading.points is None:
+        judge = getattr(self.controller, "frame_check", None)
+        if reading.points is not None and judge is not None:
+            verdict = judge.judge(reading.points, self.controller.predicted_points_mm())
+            if verdict is not None and verdict.policy == "stop":
+                raise FrameRefused(f"row {row.index}: tracker frame refused, {verdict.reason} (policy: stop; "
+                                   "docs/closed_loop.md)")
+            if verdict is not None:
+                status = f"refused frame: {verdict.reason}"
+        if status is None and reading.points is None:
             status = reading.reason
-        else:
+        elif status is None:
             try:
                 proposal = self.controller.step(row.index, reading.points)
             except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
@@ -395,6 +418,8 @@ class Runner:
             self.missing.note(row.index, None)
             info["status"] = "corrected"
         info["compute_s"] = self.clock() - t_start
+        if judge is not None:
+            info.update(judge.measures)
         currents = self.rig.coil.currents_A(field_T * 1e3)
         return tuple(float(b) for b in field_T), tuple(float(c) for c in currents), info
 
@@ -403,6 +428,26 @@ class Runner:
         bad = None if np.all(np.isfinite(field_T)) else (0, "not finite")
         bad = bad or check_field(field_T * 1e3, self.rig)
         return bad[1] if bad else check_currents(self.rig.coil.currents_A(field_T * 1e3), self.rig)
+
+    def _check_position(self, entry: dict) -> None:
+        """The inserter's reported position against every step sent so far (from where it
+        was at the probe), polled for at most ``reply_timeout_s``: an ``OK`` confirms a
+        move's receipt, not its end, and a move that did not complete is a fault before
+        the next row's field goes out."""
+        if self._position_origin is None:
+            return
+        want = self._position_origin + self._inserted_steps
+        end = self.clock() + self.rig.reply_timeout_s
+        while True:
+            got = self.inserter.position()
+            if got == want:
+                entry["inserter_steps"] = got - self._position_origin
+                return
+            if self.clock() > end:
+                raise RigFault(f"inserter: reports {got - self._position_origin} steps, "
+                               f"{self._inserted_steps} were sent: the move did not complete "
+                               f"within reply_timeout_s {self.rig.reply_timeout_s:g} s")
+            self.sleep(0.005)
 
     def _read_back(self, currents) -> list[float]:
         values = [supply.read_current() for supply in self.supplies]
@@ -437,6 +482,11 @@ class Runner:
         return result
 
 
+def dwell_rows(rows) -> list[dict]:
+    """The rows held longer than a period (docs/rig.md, feasibility), for the log and the user."""
+    return [{"row": r.index, "dwell_s": r.dwell_s, "why": r.dwell_why} for r in rows if r.dwell_s]
+
+
 class VirtualClock:
     """Time that passes only when slept: a dry run prints the schedule's times at once."""
 
@@ -459,6 +509,9 @@ def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
     robot = StraightPlant(rig.steps_per_mm)  # what the simulated tracker sees
     responders = {dev.name: dev.protocol.responder(dev.name) for dev in rig.devices if dev.protocol.responder}
     wire_responders(responders)
+    if rig.teslameter is not None and hasattr(responders.get("teslameter"), "P"):
+        meter, model = responders["teslameter"], rig.teslameter.field_model or rig.coil
+        meter.P, meter.M, meter.offset_mT = rig.teslameter.probe_axes, model.mT_per_A, model.offset_mT
 
     def links(dev):
         if dev.name not in responders:
@@ -471,5 +524,9 @@ def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
             sim.plant = robot
         return DryLink(dev.name, sim, clock, out)
 
+    if controller is not None:
+        # the dry run's robot is straight whatever the field: judged against the
+        # controller's predicted shape it would be refused; the stream is what is shown
+        controller.frame_check = None
     print(f"# {'t_s':>7}  {'device':<9}command", file=out)
     return Runner(rig, rows, links, clock=clock, sleep=clock.sleep, controller=controller).run()

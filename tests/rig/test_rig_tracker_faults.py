@@ -54,9 +54,10 @@ def assert_row_limit(entries, sol):
     assert np.max(jumps, initial=0.0) <= STEP_T + 1e-12, np.max(jumps)
 
 
-def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, from_row=5):
+def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, from_row=5, **rig_keys):
     """A closed-loop run whose tracker's replies from ``from_row`` on pass through
-    ``corrupt(reply, row, previous_reply)``; the coils must end safe whatever it does."""
+    ``corrupt(reply, row, previous_reply)``; the coils must end safe whatever it does.
+    ``rig_keys``: more keys of the rig file (SimulatedRig.rig_toml)."""
     sol = small_solution(tmp_path)
     sim, plant = plant_rig(sol, condition)
     with sim:
@@ -73,8 +74,8 @@ def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, fro
 
         sim.tracker.responder.respond = respond
         log = tmp_path / "run.jsonl"
-        code = run(sol, write_rig(sim, tmp_path, tracker_keys=tracker_keys, rate_hz=RATE_HZ), log, "--closed-loop",
-                   sim=sim)
+        code = run(sol, write_rig(sim, tmp_path, tracker_keys=tracker_keys, rate_hz=RATE_HZ, **rig_keys), log,
+                   "--closed-loop", sim=sim)
         assert_switched_off(sim)
         commands = {axis: inst.commands() for axis, inst in sim.supplies.items()}
     entries = strict_log(log)
@@ -86,7 +87,6 @@ def faulty_run(tmp_path, corrupt, condition=None, tracker_keys=TRACKER_KEYS, fro
 FAULTS = {
     "huge coordinates": (lambda reply, row, prev: fmt(parse(reply) * 1e154), "implausible frame: first point"),
     "tip first": (lambda reply, row, prev: fmt(parse(reply)[::-1]), "implausible frame: first point"),
-    "stale frame": (lambda reply, row, prev: prev, "implausible frame: 11 points with 12.000 mm"),
     "blind, OK 0": (lambda reply, row, prev: "OK 0", "implausible frame: 0 points with 12.000 mm"),
     "a metre away": (lambda reply, row, prev: fmt(parse(reply) + 1e6), "implausible frame: first point"),
     "a second object": (lambda reply, row, prev: fmt(np.vstack([parse(reply)[:-2], [[30.0, 0, 40.0]] * 2])),
@@ -247,13 +247,14 @@ def test_plausibility_passes_every_true_frame_and_refuses_each_wrong_one(tmp_pat
     assert refused == 0
     pts, ins = frames[-1], loaded.schedule[-1][0] * 1e3
     assert check.reason(pts, ins) is None and len(pts) == 20
-    wrong = {"points": pts[:-1], "first point": pts[::-1], "not a finite": np.where(pts > 5, np.inf, pts),
+    wrong = {"points": pts[:-2], "first point": pts[::-1], "not a finite": np.where(pts > 5, np.inf, pts),
              "beyond its arc": np.vstack([pts[:-1], pts[-1:] * 1e154]),
              "apart": np.vstack([pts[:10], pts[10:] + [5.0, 0, 0]]), "mean spacing": pts * 0.4}
     for reason, frame in wrong.items():
         why = check.reason(frame, ins)
         assert why is not None and reason in why, (reason, why)
-    assert check.reason(pts, ins + 1.0) is not None  # a frame one row old
+    assert check.reason(pts, ins + 2.0) is not None  # two rows old (one row old has a hair-short length's
+    # count: the closed loop finds it frozen, test_rig_frames.py)
     assert FramePlausibility.expected_count(5.9999999) == 6 and FramePlausibility.expected_count(5.99) == 5
     with pytest.raises(ValueError):
         FramePlausibility(first_point_mm=math.nan)
