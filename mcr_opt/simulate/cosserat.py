@@ -5,7 +5,7 @@ The robot is one PyElastica ``CosseratRod`` of ``n_links * S`` elements (S =
 straight sleeve behind the insertion point. A row of the schedule is executed as the rig
 does it: the field is ramped to the row's value, then the sleeve pushes the rod out to
 the row's insertion at a constant speed, then the rod relaxes until it is at rest
-(:class:`RestCriterion`). The sleeve is a moving boundary condition
+(:meth:`CosseratReplayer._relax`). The sleeve is a moving boundary condition
 (:class:`SleeveBC`): every node behind the insertion point is held on the base axis and
 every element whose proximal node is behind it keeps the base frame's directors, so the
 rod is clamped straight at the insertion point and slides out of it.
