@@ -40,7 +40,15 @@ def add_arguments(p):
     p.add_argument("solution", metavar="SOLUTION.json", help="a solution written by mcr-opt solve")
     p.add_argument("-o", "--out", metavar="SIM.json", required=True, help="simulation output")
     p.add_argument("--segments-per-link", type=int, default=10, metavar="S",
-                   help="segments each link is split into (default 10: 1 mm on 10 mm links)")
+                   help="segments (chain) or rod elements (cosserat) each link is split into "
+                        "(default 10: 1 mm on 10 mm links)")
+    from .models import DEFAULT_MODEL, REPLAY_MODELS
+
+    p.add_argument("--model", choices=sorted(REPLAY_MODELS), default=DEFAULT_MODEL,
+                   help="the replay model: the rigid-link chain (default) or a Cosserat rod (PyElastica, "
+                        "docs/cosserat.md)")
+    p.add_argument("--friction", type=float, default=0.0, metavar="MU",
+                   help="Coulomb friction coefficient against the lumen's wall (cosserat model; default 0)")
     p.add_argument("--wall", choices=("soft", "rigid", "none"), default=None,
                    help="the lumen wall's law (default: the solution's; none: clearance measured, no wall force)")
     p.add_argument("--lumen", metavar="PROBLEM.toml", default=None,
@@ -187,6 +195,7 @@ def run(args) -> int:
     check_options(args)
     sol = load_solution(args.solution)
     if args.retract:
+        replay_model(sol, args)  # refuses a model that cannot retract
         return _run_retraction(args, *prepare(sol, args))
     doc, result, contact, design, path_points = simulate_document(sol, args)
     atomic_write_json(args.out, doc)
@@ -233,6 +242,21 @@ def check_options(args) -> None:
         raise InputError("--segments-per-link", None, f"must be 1..200, got {args.segments_per_link}")
     if not _finite_within(args.perturb_deg, 0.0, 10.0):
         raise InputError("--perturb-deg", None, f"must be 0..10, got {args.perturb_deg}")
+    if not _finite_within(args.friction, 0.0, 2.0):
+        raise InputError("--friction", None, f"must be 0..2, got {args.friction}")
+    from .models import model_for
+
+    model_for(args.model)  # the name
+
+
+def replay_model(sol, args):
+    """The :class:`~mcr_opt.simulate.models.ReplayModel` ``--model`` names, set up for
+    ``sol`` and checked against it and the flags (InputError names the flag or key)."""
+    from .models import model_for
+
+    model = model_for(args.model, sol, args.friction, math.radians(args.perturb_deg))
+    model.check(sol, sol.file or "solution", args.friction, args.retract)
+    return model
 
 
 def prepare(sol, args):
@@ -255,14 +279,17 @@ def simulate_document(sol, args):
     """Replay a :class:`~mcr_opt.solution.Solution` as the flags in ``args`` say (the
     parser's names; ``mcr_opt.simulate`` passes its keywords through the same):
     (SIM.json document, replay result, contact, design, path points)."""
-    from .replay import design_from_solution, replay
+    from .replay import design_from_solution
 
     check_options(args)
     sol, placed, rest, condition, contact = prepare(sol, args)
+    model = replay_model(sol, args)
+    if args.friction and (contact is None or contact.wall_N_per_m2 is None):
+        raise InputError("--friction", None, f"needs a wall: {sol.file or 'the solution'} replays without one "
+                         "(a lumen, --lumen PROBLEM.toml, and not --wall none)")
     design, schedule, path_points = design_from_solution(sol)
-    result = replay(placed, schedule, args.segments_per_link, path_points,
-                    perturbation_rad=math.radians(args.perturb_deg), condition=rest, contact=contact)
-    doc = result.to_json()
+    result, extra = model.replay(placed, schedule, args.segments_per_link, path_points, rest, contact)
+    doc = {**result.to_json(), "model": model.name, **extra}
     if not condition.is_nominal:
         doc["rig_condition"] = condition.to_json()  # what the frames were replayed under
     if args.perturb_deg:
@@ -278,6 +305,8 @@ def print_summary(doc, sol, args) -> None:
     where = "" if label == "nominal" else f" ({label})"
     if sol.environment.active:
         where += f" (gravity {list(sol.environment.gravity_m_per_s2)} m/s^2)"
+    if doc.get("model", "chain") != "chain":
+        where += f" ({doc['model']}{f', friction {args.friction:g}' if args.friction else ''})"
     print(f"{len(doc['frames'])} frames at {args.segments_per_link} segments/link{where}: mean error "
           f"{m['mean_spatial_error_mm']:.3f} mm, steps {np.round(m['step_mean_error_mm'], 2).tolist()}, "
           f"stable throughout: {m['stable_throughout']}, max twist {m['max_twist_deg']:.2f} deg")
