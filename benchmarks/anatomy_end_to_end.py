@@ -129,7 +129,7 @@ def main():
         z_err_deg = float(np.degrees(np.arccos(np.clip(R[:, 2] @ rot[:, 2], -1, 1))))
         plan_out, plan_time = mcr_opt("plan", "centerline.csv", "--problem", "duct3d.toml", "-o", "path.toml",
                                       cwd=tmp)
-        from mcr_opt.problem_files import load_problem
+        from mcr_opt.problem_reader import load_problem
 
         problem = load_problem(tmp / "duct3d.toml", check_solver_options=False)
         planned_points = model.chain_points(problem.path_joint_angles_rad, LINK_MM)

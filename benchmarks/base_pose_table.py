@@ -24,7 +24,7 @@ import numpy as np
 
 from closed_loop_table import one_run
 from mcr_opt.fileio import atomic_write_json
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.rig_conditions import RigCondition
 
 ROOT = Path(__file__).resolve().parents[1]
 DEG = float(np.radians(1.0))

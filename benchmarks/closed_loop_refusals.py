@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from mcr_opt.cli import main
-from mcr_opt.rig.simulator import Plant, SimulatedRig
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.rig.instrument_sims import Plant, SimulatedRig
+from mcr_opt.rig_conditions import RigCondition
 from mcr_opt.simulate.replay import ChainDesign
 from mcr_opt.solution import load_solution
 

@@ -50,7 +50,7 @@ from mcr_opt.design import nlp_cache
 from mcr_opt.design.fields import Steps
 from mcr_opt.design.magnetization import profile_for
 from mcr_opt.design.residual import ResidualNLP
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 
 from common import write_result
 

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from mcr_opt.design import multistart as ms
 from mcr_opt.design.formulations import FORMULATIONS, settle
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 
 from common import recorded_path, write_result
 

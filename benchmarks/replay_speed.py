@@ -107,7 +107,7 @@ print(json.dumps({"wall": wall, "rows": rows_n, "joints": 30 * n_links,
 CONTACT_SNIPPET = """
 import sys, time, json
 import numpy as np
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 from mcr_opt.simulate.contact import lumen_contact
 from mcr_opt.simulate.replay import ChainDesign, replay
 from mcr_opt.solution import load_solution

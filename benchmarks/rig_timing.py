@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from mcr_opt.rig.lab_sims import SWITCH_FRACTION
-from mcr_opt.rig.simulator import SUPPLY_KINDS, SimulatedRig
+from mcr_opt.rig.instrument_sims import SUPPLY_KINDS, SimulatedRig
 
 BILE_DUCT = Path(__file__).resolve().parent / "results" / "bile_duct_no_robust.solution.json"
 

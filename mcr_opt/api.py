@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from .errors import InputError
 from .problem import Problem
-from .problem_files import load_problem as _load_problem
+from .problem_reader import load_problem as _load_problem
 from .simulation import Simulation, load_simulation
 from .solution import Solution, load_solution
 

@@ -4,7 +4,7 @@ This module parses and validates *text* only, and imports nothing above the core
 (fileio, robot). Two keys name other files whose resolution needs higher layers:
 ``[robot] material = "file.toml"`` (calibration) and ``[path] centerline = "file.csv"``
 (path planning). :func:`parse_problem` takes them as resolvers passed in; the usual
-entry point, :func:`mcr_opt.problem_files.load_problem`, passes the toolkit's own, so
+entry point, :func:`mcr_opt.problem_reader.load_problem`, passes the toolkit's own, so
 the dependency arrows point down only.
 
 Beyond the binding keys (docs/file-formats.md; all of them mean exactly what it says) a problem may hold:
@@ -19,13 +19,13 @@ or max_mT if smaller; used with "rows"); ``[path] design_steps = "all" | "final"
 ``[path] centerline`` beside ``joint_angles_deg`` (then the centerline is planned and must
 agree within ``centerline_tolerance_deg``, default 1); ``[solver] options`` (passed to
 IPOPT unchanged, over our defaults; strings and numbers only, checked against IPOPT by
-:func:`mcr_opt.problem_files.load_problem`), ``workers`` (processes; 0 = one per core) and
+:func:`mcr_opt.problem_reader.load_problem`), ``workers`` (processes; 0 = one per core) and
 ``max_evaluations`` (the budget of a start: IPOPT iterations of stage 2 for ``insertion``, default 30;
 evaluations for ``least_squares``, 60; iterations for ``residual``, 500);
 ``[report] compare_moduli_kPa, compare_core_diameter_mm, ramp_rows, perturbation_deg``
 (the free-space ramp comparison: one [Ex, Ey, Ez] or a list of them, with one core
 diameter or a list); ``[robust]`` (field-error scenarios to design against; its keys are
-read by :func:`mcr_opt.rig_errors.robust_spec_from_section`); ``[environment]`` (gravity and
+read by :func:`mcr_opt.rig_conditions.robust_spec_from_section`); ``[environment]`` (gravity and
 buoyancy, read by :func:`mcr_opt.environment.environment_from_section`; absent: left out);
 ``[lumen]`` (the duct around
 the path, :class:`mcr_opt.lumen.Lumen`: ``radius_mm`` a number, one per path link point,
@@ -144,7 +144,7 @@ class Problem(Record):
     planning_report: dict | None = None  # set when the path came from a centerline
     field_parametrization: str | None = None  # None: the design's default (docs/file-formats.md, design)
     max_field_change_T: float = DEFAULT_MAX_CHANGE_MT_PER_ROW * 1e-3  # per component, per row
-    robust: Any = None  # rig_errors.RobustSpec (the default table without [robust]), None: nominal
+    robust: Any = None  # rig_conditions.RobustSpec (the default table without [robust]), None: nominal
     environment: Environment = NO_ENVIRONMENT  # gravity and buoyancy; default: left out
 
     @property
@@ -320,7 +320,7 @@ def _path(top: Section, path: Path, robot: Robot, plan_centerline: CenterlinePla
         centerline = sec.string("centerline")
         if plan_centerline is None:
             raise sec.error("centerline", "this reader cannot plan centerlines "
-                            "(use mcr_opt.problem_files.load_problem)")
+                            "(use mcr_opt.problem_reader.load_problem)")
         planned, planning_report = plan_centerline(path.parent / centerline, robot)
         if q is None:
             q = planned
@@ -404,12 +404,12 @@ def _report(top: Section, path: Path, robot: Robot, fixed_field_T) -> dict:
 
 
 def _robust(top: Section) -> dict:
-    """[robust]: field-error scenarios to design against (read by :mod:`mcr_opt.rig_errors`).
-    Without the table, the default rig-error table (``rig_errors.DEFAULT_ROBUST``): a new
+    """[robust]: field-error scenarios to design against (read by :mod:`mcr_opt.rig_conditions`).
+    Without the table, the default rig-error table (``rig_conditions.DEFAULT_ROBUST``): a new
     path is designed against the rig's errors unless ``solve --no-robust`` says otherwise."""
-    # rig_errors sits beside problem in the core (it knows coil errors, not planning or
+    # rig_conditions sits beside problem in the core (it knows coil errors, not planning or
     # calibration); imported here so that problems without the table never need it
-    from .rig_errors import default_robust_spec, robust_spec_from_section
+    from .rig_conditions import default_robust_spec, robust_spec_from_section
 
     if not top.has("robust"):
         return {"robust": default_robust_spec()}
@@ -434,7 +434,7 @@ def _lumen(top: Section, path: Path, robot: Robot, q_path, read_radius: RadiusRe
                             "column in the [path] centerline CSV)")
         if read_radius is None:
             raise sec.error("radius_mm", "this reader cannot read centerline files "
-                            "(use mcr_opt.problem_files.load_problem)")
+                            "(use mcr_opt.problem_reader.load_problem)")
         csv = path.parent / top.sub("path").string("centerline")
         points = model.chain_points(q_path, robot.link_length_m)
         radius_mm = np.asarray(read_radius(csv, points, path, sec.key("radius_mm")), dtype=float) * 1e3

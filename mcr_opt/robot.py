@@ -81,7 +81,7 @@ class Robot(Record):
         """``[robot]`` of a problem (a :class:`mcr_opt.fileio.Section`): geometry,
         magnetization and moduli, inline or from a material file. ``resolve_material(file,
         group, problem file, key) -> (Ex, Ey, Ez) kPa`` reads a ``material`` reference
-        (:func:`mcr_opt.problem_files.material_moduli_kPa`); without it one is refused."""
+        (:func:`mcr_opt.problem_reader.material_moduli_kPa`); without it one is refused."""
         from pathlib import Path
 
         values = {name: sec.raw(name, required=True)
@@ -98,7 +98,7 @@ class Robot(Record):
             group = sec.string("material_group", default_group)
             if resolve_material is None:
                 raise sec.error("material", "this reader cannot resolve material files "
-                                "(use mcr_opt.problem_files.load_problem)")
+                                "(use mcr_opt.problem_reader.load_problem)")
             problem_file = Path(sec.file)
             moduli_kPa = resolve_material(problem_file.parent / material, group, problem_file, sec.key("material"))
             # a material file is input too: its moduli get the same range as inline ones

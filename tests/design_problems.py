@@ -1,7 +1,7 @@
 """Small problems for the design tests (the paper's braided robot, two links)."""
 
 from mcr_opt.design.formulations import settle
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 from problem_text import braided_problem
 
 

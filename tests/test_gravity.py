@@ -315,7 +315,7 @@ def test_bad_environment_exits_2_naming_key(capsys, tmp_path, label, key, line):
 
 
 def test_environment_defaults_and_reading(tmp_path):
-    from mcr_opt.problem_files import load_problem
+    from mcr_opt.problem_reader import load_problem
 
     (tmp_path / "none.toml").write_text(_problem_text(""))
     (tmp_path / "air.toml").write_text(_problem_text("[environment]\ngravity_m_per_s2 = [0, 0, 9.81]\n"))
@@ -423,7 +423,7 @@ def test_zero_load_through_the_gravity_path_is_the_plain_replay(tmp_path):
     import importlib
 
     from mcr_opt.design.chain import chain_design
-    from mcr_opt.problem_files import load_problem
+    from mcr_opt.problem_reader import load_problem
 
     replay_module = importlib.import_module("mcr_opt.simulate.replay")
     path = tmp_path / "p.toml"

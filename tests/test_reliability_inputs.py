@@ -17,7 +17,7 @@ from mcr_opt.cli import main
 from mcr_opt.errors import InputError, OutputError
 from mcr_opt.fileio import OutputFolder, atomic_write_json, refuse_overwrite
 from mcr_opt.design.formulations import settle
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 from problem_text import braided_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -333,7 +333,7 @@ def test_field_keys_and_override(tmp_path, capsys):
 
 
 def test_robust_table_is_read_by_rig_errors(tmp_path):
-    from mcr_opt.rig_errors import RobustSpec
+    from mcr_opt.rig_conditions import RobustSpec
 
     prob = tmp_path / "p.toml"
     prob.write_text(TINY.replace("[solver]", "[robust]\nstray_field_mT = 0.5\n[solver]"))

@@ -20,7 +20,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from ..problem_files import load_problem
+    from ..problem_reader import load_problem
     from .phantom import build_phantom
 
     out = Path(args.output)

@@ -1,6 +1,6 @@
 """The top-view camera of a simulated rig (``mcr-opt rig-sim --camera``, docs/camera.md).
 
-:class:`CameraSim` renders the simulated plant's robot (:class:`mcr_opt.rig.simulator.Plant`)
+:class:`CameraSim` renders the simulated plant's robot (:class:`mcr_opt.rig.instrument_sims.Plant`)
 into a folder of frames with :class:`~mcr_opt.camera.render.Renderer`: one frame when it
 starts (nothing inserted) and one after every move of the inserter, written before the
 inserter answers (so the runner's next tracker read sees the robot as the move left it),

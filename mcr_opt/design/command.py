@@ -40,7 +40,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     from ..errors import InputError
-    from ..problem_files import load_problem
+    from ..problem_reader import load_problem
     from .outcome import design_problem
 
     for name, least in (("starts", 1), ("workers", 0), ("max_evaluations", 1)):

@@ -13,7 +13,7 @@ import dataclasses
 
 from ..errors import InputError
 from .fields import DEFAULT_FIELD_PARAMETRIZATION, SELECTABLE
-from .formulation import Formulation
+from .formulation_base import Formulation
 from .magnetization import profile_class
 from .insertion import InsertionFormulation
 from .least_squares import LeastSquaresFormulation

@@ -7,7 +7,7 @@
                  condition designed against (:class:`.insertion_model.InsertionModel`);
     objective    the path error over the whole insertion, E = 1/2 |r|^2 [mm^2] (robust:
                  the worst, mean or CVaR of E over the conditions,
-                 :class:`mcr_opt.rig_errors.RobustObjective`), plus, with a field per
+                 :class:`mcr_opt.rig_conditions.RobustObjective`), plus, with a field per
                  row, a smoothness term (1.5 mT of change costs as much as 1 mm);
     constraints  at every row and under every condition the soft minimum of the
                  energy Hessian's LDL^T pivots >= ``margin`` (stable, away from the folds
@@ -38,8 +38,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..rig_errors import NOMINAL, WorstCase
-from .formulation import DesignResult
+from ..rig_conditions import NOMINAL, WorstCase
+from .formulation_base import DesignResult
 from .gauge import RotationGauge
 from .insertion_model import InsertionModel
 from .two_stage import TwoStageFormulation

@@ -3,7 +3,7 @@
 For design variables theta = (p, b) (magnetization, :mod:`.magnetization`; fields,
 :mod:`.fields`) the model replays the rig's schedule on the chain of S = link length /
 increment segments per link (the replay's own resolution: design on the chain you
-verify on), under one or more rig conditions (:mod:`mcr_opt.rig_errors`). Every row's
+verify on), under one or more rig conditions (:mod:`mcr_opt.rig_conditions`). Every row's
 shape is the stable equilibrium that continuation reaches from the previous row, which
 is the branch the real robot follows; no formulation that treats the row equilibria as
 free unknowns can guarantee that (it may land on another root of the same equations).
@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import model
-from ..rig_errors import NOMINAL, base_pose_matrix
+from ..rig_conditions import NOMINAL, base_pose_matrix
 from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
 from .pivots import pivot_softmin

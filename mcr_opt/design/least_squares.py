@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from .formulation import DesignResult
+from .formulation_base import DesignResult
 from .insertion import FIELD_STEP_MT_PER_MM, JUMP_LIMIT_RAD, row_margin
 from .insertion_model import InsertionModel
 from .two_stage import TwoStageFormulation

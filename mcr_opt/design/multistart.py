@@ -25,11 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import qmc
 
-from ..rig_errors import NOMINAL
+from ..rig_conditions import NOMINAL
 from ..simulate.replay import ReplayResult, replay
 from ..workers import init_worker, terminate
 from .chain import chain_design
-from .formulation import DROPPED, DesignResult
+from .formulation_base import DROPPED, DesignResult
 from .formulations import formulation_for
 from .paths import path_points_world
 

@@ -33,7 +33,7 @@ from .. import model, model_symbolic
 from . import nlp_cache
 from .affine import affine
 from .fields import FixedField, Steps
-from .formulation import DesignResult, Formulation
+from .formulation_base import DesignResult, Formulation
 from .magnetization import profile_for
 from .solver_options import ipopt_options
 

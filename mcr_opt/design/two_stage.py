@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rig_errors import NOMINAL
+from ..rig_conditions import NOMINAL
 from .fields import field_parametrization_for
-from .formulation import Formulation
+from .formulation_base import Formulation
 from .residual import ResidualNLP
 
 STAGE1_MARGIN = 0.05  # link-level stability margin of the starting design (units of k_bar)

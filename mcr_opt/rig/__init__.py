@@ -8,7 +8,7 @@ Layers, each replaceable on its own (hardware behind an adapter: transport apart
 :mod:`.slew` (the RL slew bound), :mod:`.teslameter` (the field cross-check),
 :mod:`.runner` (the schedule loop on absolute deadlines and the shutdown), with
 :mod:`.config` reading the rig file and checking the schedule, :mod:`.coil` the coil
-model and its fit, :mod:`.simulator` and :mod:`.lab_sims` the simulated instruments.
+model and its fit, :mod:`.instrument_sims` and :mod:`.lab_sims` the simulated instruments.
 User documentation: docs/rig.md.
 """
 

@@ -2,7 +2,7 @@
 
 The tracker reports in the *nominal* base frame (a camera calibrated to where the
 insertion point should be). The robot's true base frame is that frame moved by an
-offset ``o`` and turned by ``R`` (:func:`mcr_opt.rig_errors.base_pose_matrix`): a point
+offset ``o`` and turned by ``R`` (:func:`mcr_opt.rig_conditions.base_pose_matrix`): a point
 ``p`` of the chain in its own base frame is seen at ``y = o + R p``.
 
 :class:`BasePose` is the estimate: the mean (``o``, ``R``) and the conventions of its
@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rig_errors import base_pose_angles
+from ..rig_conditions import base_pose_angles
 
 
 def skew(v) -> np.ndarray:
@@ -82,7 +82,7 @@ class BasePose:
     # ------------------------------------------------------------------ reports
     @property
     def angles_rad(self) -> np.ndarray:
-        """The rotation as :func:`mcr_opt.rig_errors.base_pose_matrix` angles."""
+        """The rotation as :func:`mcr_opt.rig_conditions.base_pose_matrix` angles."""
         return base_pose_angles(self.rotation)
 
     def to_log(self, covariance=None) -> dict:

@@ -24,7 +24,7 @@ import time
 
 from ..errors import InputError
 from .protocols import PointsV1Tracker, register
-from .simulator import PointsTrackerSim
+from .instrument_sims import PointsTrackerSim
 from .transport import DeviceLost, DeviceTimeout
 
 

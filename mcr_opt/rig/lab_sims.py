@@ -2,8 +2,8 @@
 Genesys, polarity relay and Lake Shore teslameters that drive and watch it.
 
 Each class is a *responder* (``respond(line) -> reply or None``, see
-:mod:`mcr_opt.rig.simulator`), usable in-process (``--dry-run``, tests) or behind a
-pseudo-terminal (:class:`~mcr_opt.rig.simulator.PtyInstrument`). The supplies drive a
+:mod:`mcr_opt.rig.instrument_sims`), usable in-process (``--dry-run``, tests) or behind a
+pseudo-terminal (:class:`~mcr_opt.rig.instrument_sims.PtyInstrument`). The supplies drive a
 :class:`CoilCircuit`, whose current follows the exact RL response under the supply's
 compliance, so read-backs, polarity switches and the teslameter see what a real coil
 would do, at real (``time.monotonic``) time.

@@ -22,7 +22,7 @@ Adding a protocol (for example the Dexing DXKDP supplies of the paper)::
 and name it in the rig file as ``protocol = "mylab.dxkdp:DxkdpSupply"`` (imported on
 reading), or import the module yourself before calling the runner and use
 ``protocol = "dxkdp"``. Set ``responder`` to a simulated instrument class
-(see :mod:`mcr_opt.rig.simulator`) to make ``--dry-run`` work with it.
+(see :mod:`mcr_opt.rig.instrument_sims`) to make ``--dry-run`` work with it.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import math
 from abc import ABC, abstractmethod
 
 from ..errors import InputError
-from .simulator import PointsTrackerSim, ScpiSupplySim, UStepperSim
+from .instrument_sims import PointsTrackerSim, ScpiSupplySim, UStepperSim
 from .transport import BadReply
 
 

@@ -503,7 +503,7 @@ class VirtualClock:
 def dry_run(rig: RigConfig, rows, out, controller=None) -> Outcome:
     """Walk the real loop with printing links and simulated answers; open no port."""
     from .lab_sims import wire_responders
-    from .simulator import StraightPlant
+    from .instrument_sims import StraightPlant
 
     clock = VirtualClock()
     robot = StraightPlant(rig.steps_per_mm)  # what the simulated tracker sees

@@ -1,5 +1,5 @@
 """The simulated generic SCPI supply (``scpi``), the base of the lab supplies' simulators
-(:mod:`.lab_sims`) and one of :class:`~mcr_opt.rig.simulator.SimulatedRig`'s instruments."""
+(:mod:`.lab_sims`) and one of :class:`~mcr_opt.rig.instrument_sims.SimulatedRig`'s instruments."""
 
 from __future__ import annotations
 

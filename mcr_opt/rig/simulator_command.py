@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import atomic_write_text
-from .simulator import SIM_ELECTRICS, SUPPLY_KINDS, TESLAMETER_KINDS, Plant, SimulatedRig
+from .instrument_sims import SIM_ELECTRICS, SUPPLY_KINDS, TESLAMETER_KINDS, Plant, SimulatedRig
 
 
 def add_arguments(parser) -> None:
@@ -223,7 +223,7 @@ def make_plant(args, sol=None):
         return None
     import numpy as np
 
-    from ..rig_errors import RigCondition
+    from ..rig_conditions import RigCondition
     from ..simulate.replay import design_from_solution
     from ..solution import load_solution
 

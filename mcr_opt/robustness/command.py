@@ -6,7 +6,7 @@ within its size, plus the robot's random imperfections), and writes
 ``OUT/robustness.json``, ``OUT/robustness.txt`` and ``OUT/robustness.png``.
 
 Which errors: ``--robust-from PROBLEM.toml`` (its ``[robust]`` table) when given, else the
-solution's own ``design.robust``, else :data:`mcr_opt.rig_errors.DEFAULT_ROBUST`. The
+solution's own ``design.robust``, else :data:`mcr_opt.rig_conditions.DEFAULT_ROBUST`. The
 explicit flag wins over the file so that a design can be judged against another spec
 than the one it was designed for (a robust design against the baseline's spec).
 
@@ -60,7 +60,7 @@ def _check_args(args):
         raise InputError("--draws", None, f"must be 0..{MAX_DRAWS}, got {args.draws}")
     if args.seed is not None and args.seed < 0:
         raise InputError("--seed", None, f"must be >= 0, got {args.seed}")
-    from ..rig_errors import Imperfection
+    from ..rig_conditions import Imperfection
 
     if args.imperfection_deg is not None and not (np.isfinite(args.imperfection_deg)
                                                   and 0 <= args.imperfection_deg <= Imperfection.max_size):
@@ -79,7 +79,7 @@ def _check_args(args):
 def spec_from_problem_file(path):
     """The ``[robust]`` table of a problem file (only that table is read and checked)."""
     from ..fileio import Section, read_toml
-    from ..rig_errors import robust_spec_from_section
+    from ..rig_conditions import robust_spec_from_section
 
     doc = read_toml(path)
     table = doc.get("robust")
@@ -91,7 +91,7 @@ def spec_from_problem_file(path):
 def spec_from_solution(sol):
     """``(spec, listed scenarios)`` of a solution's ``design.robust``; ``(None, None)``
     when the solution has none (a design made without a robust spec)."""
-    from ..rig_errors import robust_spec_from_json
+    from ..rig_conditions import robust_spec_from_json
 
     if sol.design is None:
         return None, None
@@ -100,14 +100,14 @@ def spec_from_solution(sol):
 
 def choose_spec(args, sol):
     """(spec, declared scenarios or None, source) by the precedence in the module doc."""
-    from ..rig_errors import default_robust_spec
+    from ..rig_conditions import default_robust_spec
 
     if args.robust_from:
         return spec_from_problem_file(args.robust_from), None, str(args.robust_from)
     spec, scenarios = spec_from_solution(sol)
     if spec is not None:
         return spec, scenarios, f"{args.solution} (design.robust)"
-    return default_robust_spec(), None, "default (mcr_opt.rig_errors.DEFAULT_ROBUST)"
+    return default_robust_spec(), None, "default (mcr_opt.rig_conditions.DEFAULT_ROBUST)"
 
 
 def run(args) -> int:

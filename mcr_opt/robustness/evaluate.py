@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..rig_errors import Imperfection, RigCondition, RobustSpec
+from ..rig_conditions import Imperfection, RigCondition, RobustSpec
 from ..workers import init_worker, terminate
 from ..simulate.replay import ChainDesign, replay, whole_link_frames
 

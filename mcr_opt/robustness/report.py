@@ -3,7 +3,7 @@ that ``solve`` prints after every design (:func:`short_report`)."""
 
 from __future__ import annotations
 
-from ..rig_errors import RobustSpec, RowOrder, default_robust_spec
+from ..rig_conditions import RobustSpec, RowOrder, default_robust_spec
 from .evaluate import DEFAULT_IMPERFECTION_DEG, Robustness, evaluate
 
 
@@ -103,7 +103,7 @@ def short_report(chain_design, schedule, path_points_world, spec: RobustSpec | N
 
     Replays ``chain_design`` (a :class:`~mcr_opt.simulate.replay.ChainDesign`) with
     ``schedule`` (rows of (insertion_m, field_T world)) under every scenario of ``spec``
-    (default :data:`~mcr_opt.rig_errors.DEFAULT_ROBUST`), plus ``draws`` Monte-Carlo draws
+    (default :data:`~mcr_opt.rig_conditions.DEFAULT_ROBUST`), plus ``draws`` Monte-Carlo draws
     (0: scenarios only, about 16 replays), in a process pool over ``workers`` processes.
     Returns ``(summary dict, text of 2-3 lines)``; the dict is JSON-able (finite numbers
     when the path is given) and can go into ``solution.json``.

@@ -1,7 +1,7 @@
 """``mcr-opt simulate SOLUTION.json -o SIM.json [--segments-per-link S] [rig errors]`` (docs/file-formats.md).
 
 The rig-error flags replay the schedule on a rig that is not the model, as one
-:class:`~mcr_opt.rig_errors.RigCondition` (the same one the robustness report and the
+:class:`~mcr_opt.rig_conditions.RigCondition` (the same one the robustness report and the
 rig-sim plant use): the coils make ``gain * R_mis @ B + offset`` for each commanded field
 B (``--field-scale``, ``--misalignment-deg``, ``--field-offset-mT``), the moduli are
 scaled (``--stiffness-scale``), a row advances before it sets its field
@@ -95,7 +95,7 @@ def _finite_within(value, lo, hi) -> bool:
 
 def rig_condition(args):
     """The :class:`RigCondition` the flags describe (checked: InputError names the flag)."""
-    from ..rig_errors import RigCondition
+    from ..rig_conditions import RigCondition
 
     if not (math.isfinite(args.field_scale) and 0 < args.field_scale <= 10):
         raise InputError("--field-scale", None, f"must be in (0, 10], got {args.field_scale}")
@@ -357,7 +357,7 @@ def _contact(args, sol, design):
 
     lumen = sol.lumen
     if args.lumen:
-        from ..problem_files import load_problem
+        from ..problem_reader import load_problem
 
         problem = load_problem(args.lumen, check_solver_options=False)
         if problem.lumen is None:

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..rig_errors import NOMINAL, RigCondition
+from ..rig_conditions import NOMINAL, RigCondition
 from .replay import ChainDesign, Frame, ReplayResult, _Chain, path_errors
 from .wall_friction import WallFriction
 

@@ -32,7 +32,7 @@ from dataclasses import replace as dc_replace
 import numpy as np
 
 from .. import model
-from ..rig_errors import NOMINAL, RigCondition
+from ..rig_conditions import NOMINAL, RigCondition
 from .contact import ContactChain, LumenContact, frame_contact
 from .kernel import load as load_kernel
 from .lapack import DenseChain, DenseHessian
@@ -512,7 +512,7 @@ def replay(design: ChainDesign, schedule, segments_per_link: int = 10,
     ``start_inserted_m`` out (straight, no field) serves the free-space ramp of paper
     Sec. II-D; ``perturbation_rad`` gives every segment a small asymmetric starting angle
     as it emerges (an imperfect robot), so that an instability hidden by symmetry shows.
-    ``condition`` replays on a rig that is not the model (:mod:`mcr_opt.rig_errors`): the
+    ``condition`` replays on a rig that is not the model (:mod:`mcr_opt.rig_conditions`): the
     coils make ``condition.applied_field`` of each row's field, the moduli are scaled,
     the row's two operations may come in the other order, and emerging segments may start
     at random angles. Frames keep the *commanded* field; eigenvalues stay in units of the

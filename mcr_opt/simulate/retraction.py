@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..model import polyline_point
-from ..rig_errors import RigCondition
+from ..rig_conditions import RigCondition
 from .replay import ChainDesign, ReplayResult, Replayer, run_rows
 
 REVERSED, DESIGNED = "reversed", "designed"

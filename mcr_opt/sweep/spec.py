@@ -32,7 +32,7 @@ from ..errors import InputError
 from ..fileio import Section, check_number, read_toml
 from ..design.formulations import FORMULATIONS, settle
 from ..problem import MAX_FIELD_MT, MODULI_KPA, STARTS, Problem
-from ..problem_files import load_problem
+from ..problem_reader import load_problem
 
 # every metric is written to the CSV; these names can be mapped
 METRICS = {
@@ -153,7 +153,7 @@ def load_sweep(path) -> SweepSpec:
     problem = load_problem(base_path)
     if score is not None:
         # judged against the base problem's declared errors (or the rig's defaults)
-        from ..rig_errors import default_robust_spec
+        from ..rig_conditions import default_robust_spec
 
         score["robust"] = problem.robust or default_robust_spec()
     # applied here, not through load_problem's overrides: a [solver] formulation in the

@@ -17,7 +17,7 @@ from mcr_opt.anatomy.voxels import grid_for, inside_mask
 from mcr_opt.cli import main
 from mcr_opt.errors import InputError
 from mcr_opt.planning.cloud import read_centerline_columns
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 
 CAP_SKIP_MM = 2.5  # beyond one radius (2.3 mm at most here) of the capped ends
 

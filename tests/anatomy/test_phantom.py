@@ -10,7 +10,7 @@ import trimesh
 from mcr_opt import model
 from mcr_opt.anatomy.phantom import EXTEND_MM
 from mcr_opt.cli import main
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 
 from problem_text import braided_problem
 

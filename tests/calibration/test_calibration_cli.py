@@ -10,7 +10,7 @@ from mcr_opt.calibration.material import load_material_moduli
 from mcr_opt.calibration.synthetic import ramps_csv, specimens_toml, make_example, write_example
 from mcr_opt.cli import main
 from mcr_opt.errors import InputError
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 
 
 @pytest.fixture(scope="module")

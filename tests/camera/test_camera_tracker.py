@@ -18,8 +18,8 @@ from mcr_opt.rig.camera_tracker import CameraTracker
 from mcr_opt.rig.closed_loop import resample_arcs
 from mcr_opt.rig.config import read_rig
 from mcr_opt.rig.protocols import TRACKER_PROTOCOLS
-from mcr_opt.rig.simulator import Plant, SimulatedRig
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.rig.instrument_sims import Plant, SimulatedRig
+from mcr_opt.rig_conditions import RigCondition
 from small_solutions import design_of, small_solution
 
 

@@ -10,7 +10,7 @@ import pytest
 from mcr_opt.design.formulations import settle
 from mcr_opt.design.insertion import InsertionFormulation, InsertionNLP
 from mcr_opt.design.residual import ResidualNLP
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 from problem_text import braided_problem
 
 CLEAN = "No errors detected by derivative checker."

@@ -12,8 +12,8 @@ from mcr_opt.cli import main
 from mcr_opt.design.formulations import formulation_for, settle
 from mcr_opt.design.insertion import InsertionFormulation
 from mcr_opt.design.multistart import multistart
-from mcr_opt.problem_files import load_problem
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.problem_reader import load_problem
+from mcr_opt.rig_conditions import RigCondition
 from design_problems import small, small_text
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -137,7 +137,7 @@ def test_robust_objective_epigraphs_solve_a_known_min_max(name, expected):
     in IPOPT finds it; each objective's value() agrees with the NLP's optimum."""
     import casadi as ca
 
-    from mcr_opt.rig_errors import OBJECTIVES
+    from mcr_opt.rig_conditions import OBJECTIVES
 
     obj = OBJECTIVES[name](0.5)
     x = ca.MX.sym("x")

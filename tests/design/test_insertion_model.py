@@ -6,7 +6,7 @@ import pytest
 from mcr_opt.design.fields import Rows, Steps
 from mcr_opt.design.insertion_model import InsertionModel
 from mcr_opt.design.magnetization import profile_for
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.rig_conditions import RigCondition
 from design_problems import small
 
 JACOBIAN_RTOL = 2e-4  # central differences of a replay (equilibria solved to 1e-10 torque)
@@ -61,7 +61,7 @@ def test_insertion_model_jacobians_with_gravity(tmp_path, gravity):
     load depends on no design variable but changes every equilibrium and its Hessian."""
     from design_problems import small_text
     from mcr_opt.design.formulations import settle
-    from mcr_opt.problem_files import load_problem
+    from mcr_opt.problem_reader import load_problem
 
     path = tmp_path / "gravity.toml"
     path.write_text(small_text("free", "insertion", 2) + "[environment]\n"

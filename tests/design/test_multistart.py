@@ -34,7 +34,7 @@ def test_robust_design_same_on_one_and_three_workers(tmp_path):
 
 def test_problem_without_robust_table_is_designed_against_the_default(tmp_path):
     from mcr_opt.design.report import designed_against
-    from mcr_opt.rig_errors import DEFAULT_ROBUST
+    from mcr_opt.rig_conditions import DEFAULT_ROBUST
 
     problem = small(tmp_path, "free", "insertion", starts=1)
     assert {c.key: c.size for c in problem.robust.classes} == {

@@ -10,7 +10,7 @@ import pytest
 from mcr_opt.design import nlp_cache
 from mcr_opt.design.formulations import settle
 from mcr_opt.design.residual import ResidualNLP
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 
 ROOT = Path(__file__).resolve().parents[2]
 

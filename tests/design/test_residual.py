@@ -6,7 +6,7 @@ import numpy as np
 
 from mcr_opt.design.formulations import settle
 from mcr_opt.design.residual import ResidualNLP, step_diagnostics
-from mcr_opt.problem_files import load_problem
+from mcr_opt.problem_reader import load_problem
 from design_problems import small
 
 ROOT = Path(__file__).resolve().parents[2]

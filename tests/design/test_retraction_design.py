@@ -79,7 +79,7 @@ def test_solve_retract_writes_the_retraction_that_simulate_replays(tmp_path, cap
 def test_fixed_field_writes_the_reversed_insertion(tmp_path):
     from mcr_opt.design.formulations import settle
     from mcr_opt.design.retraction import retraction_table
-    from mcr_opt.problem_files import load_problem
+    from mcr_opt.problem_reader import load_problem
     from problem_text import braided_problem
 
     prob = tmp_path / "fixed.toml"

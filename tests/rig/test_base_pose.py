@@ -19,7 +19,7 @@ from mcr_opt.rig.base_pose import BasePose, rotation_vector_matrix
 from mcr_opt.rig.closed_loop import ClosedLoopController, resample_arcs
 from mcr_opt.rig.replan import PlanTwin, path_targets, replan
 from mcr_opt.rig.simulator_command import make_plant
-from mcr_opt.rig_errors import (ERROR_CLASSES, RigCondition, base_pose_angles, base_pose_matrix,
+from mcr_opt.rig_conditions import (ERROR_CLASSES, RigCondition, base_pose_angles, base_pose_matrix,
                                 robust_spec_from_json, robust_spec_from_sizes)
 from mcr_opt.robustness.evaluate import replay_condition
 from mcr_opt.simulate.replay import ChainDesign, Replayer, path_errors, replay

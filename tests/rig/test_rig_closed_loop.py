@@ -14,9 +14,9 @@ import pytest
 from mcr_opt.cli import main
 from mcr_opt.rig.closed_loop import ClosedLoopController, resample_arcs
 from mcr_opt.rig.protocols import PointsV1Tracker
-from mcr_opt.rig.simulator import Plant, SimulatedRig
+from mcr_opt.rig.instrument_sims import Plant, SimulatedRig
 from mcr_opt.rig.transport import BadReply
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.rig_conditions import RigCondition
 from mcr_opt.simulate.replay import replay
 from small_solutions import design_of, small_solution
 from test_rig_runner import LATENCY_SLACK_S, assert_log_complete, assert_switched_off, read_log

@@ -320,7 +320,7 @@ def test_query_cut_short_by_a_signal_never_takes_its_late_reply_for_the_next(kin
     the shutdown's, must get its own reply, not the late one."""
     import signal
 
-    from mcr_opt.rig.simulator import PtyInstrument
+    from mcr_opt.rig.instrument_sims import PtyInstrument
     from mcr_opt.rig.transport import SerialLink
 
     inst = PtyInstrument("dev", Echo())
@@ -367,7 +367,7 @@ def test_shipped_example_rigs_rehearse_on_pyvisa_sim(tmp_path, example):
 
 def test_visa_serial_resource_is_not_shared():
     """Like the raw serial link, a VISA serial resource is held exclusively."""
-    from mcr_opt.rig.simulator import PtyInstrument
+    from mcr_opt.rig.instrument_sims import PtyInstrument
     from mcr_opt.rig.transport import DeviceLost, SerialLink
 
     inst = PtyInstrument("dev", Echo())

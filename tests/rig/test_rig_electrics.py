@@ -16,7 +16,7 @@ from mcr_opt.errors import InputError
 from mcr_opt.rig.config import Row
 from mcr_opt.rig.lab_sims import SWITCH_FRACTION, CoilCircuit
 from mcr_opt.rig.runner import VirtualClock
-from mcr_opt.rig.simulator import SimulatedRig
+from mcr_opt.rig.instrument_sims import SimulatedRig
 from mcr_opt.rig.slew import SWITCH_OVERHEAD_S, Electrics, plan_row_times
 from test_rig_instruments import assert_coils_off
 from test_rig_runner import assert_log_complete, assert_switched_off, ramp, read_log, run_cli, write_solution

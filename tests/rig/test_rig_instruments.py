@@ -19,7 +19,7 @@ from mcr_opt.errors import InputError
 from mcr_opt.rig.config import read_rig
 from mcr_opt.rig.lab_sims import SWITCH_FRACTION
 from mcr_opt.rig.runner import _STOP_SIGNAL_NAMES
-from mcr_opt.rig.simulator import SimulatedRig
+from mcr_opt.rig.instrument_sims import SimulatedRig
 from test_rig_runner import (FAST_HZ, TIMEOUT_S, assert_log_complete, read_log, rig_sim_rehearsal, run_cli,
                              write_solution)
 

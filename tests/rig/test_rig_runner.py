@@ -1,5 +1,5 @@
 """The rig runner end to end: the real `mcr-opt run` through real pyserial on
-pseudo-terminals against simulated instruments (mcr_opt.rig.simulator); nothing of the
+pseudo-terminals against simulated instruments (mcr_opt.rig.instrument_sims); nothing of the
 runner is mocked. Most runs are at 20 Hz to keep the suite short; 2 Hz only where the
 timing is the point."""
 
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mcr_opt.cli import main
-from mcr_opt.rig.simulator import SimulatedRig
+from mcr_opt.rig.instrument_sims import SimulatedRig
 from mcr_opt.rig.transport import SerialLink
 
 FAST_HZ = 10.0  # a row may be one period late before the run stops: 0.1 s holds on a loaded machine

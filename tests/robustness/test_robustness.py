@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mcr_opt.cli import main
-from mcr_opt.rig_errors import DEFAULT_ROBUST, default_robust_spec, robust_spec_from_sizes
+from mcr_opt.rig_conditions import DEFAULT_ROBUST, default_robust_spec, robust_spec_from_sizes
 from mcr_opt.robustness.evaluate import draw_conditions, run_conditions
 from mcr_opt.robustness.report import short_report
 from mcr_opt.simulate.replay import design_from_solution

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mcr_opt.cli import main
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.rig_conditions import RigCondition
 from mcr_opt.simulate.cosserat import replay_rod
 from small_solutions import solution_doc
 

@@ -229,7 +229,7 @@ def test_bad_lumen_table_exits_2(capsys, tmp_path, table, key):
 def test_centerline_radius_column(capsys, tmp_path):
     """The radius from the centerline CSV's radius_mm column; a CSV without it, or with a
     bad radius, is refused naming the CSV and the line."""
-    from mcr_opt.problem_files import load_problem
+    from mcr_opt.problem_reader import load_problem
 
     arc = np.linspace(0, 21, 169)  # a straight 10 mm, then a 30 degree turn; the radius 1.5 + arc / 20 mm
     z = np.where(arc > 10, 10 + (arc - 10) * math.cos(math.radians(30)), arc)
@@ -260,8 +260,8 @@ def test_clearance_rows_jacobian_matches_finite_differences(tmp_path):
     from mcr_opt.design.fields import Steps
     from mcr_opt.design.insertion_model import InsertionModel
     from mcr_opt.design.magnetization import profile_for
-    from mcr_opt.problem_files import load_problem
-    from mcr_opt.rig_errors import RigCondition
+    from mcr_opt.problem_reader import load_problem
+    from mcr_opt.rig_conditions import RigCondition
 
     from design_problems import settle
 

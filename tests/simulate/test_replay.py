@@ -452,7 +452,7 @@ def test_field_step_predictor_reaches_the_same_equilibria(order, monkeypatch):
     on a non-planar design whose field swings by several mT per row (several sub-steps)."""
     import importlib
 
-    from mcr_opt.rig_errors import RigCondition
+    from mcr_opt.rig_conditions import RigCondition
 
     replay_module = importlib.import_module("mcr_opt.simulate.replay")
     n = 3

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from mcr_opt.cli import main
-from mcr_opt.rig_errors import RigCondition
+from mcr_opt.rig_conditions import RigCondition
 from mcr_opt.simulate.replay import Replayer, replay
 
 from small_solutions import K, MOMENTS, ROWS, design, solution_doc

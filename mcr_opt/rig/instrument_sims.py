@@ -110,7 +110,7 @@ class PointsTrackerSim:
 
 class Plant:
     """The simulated robot behind a simulated rig: the quasi-static replay
-    (:class:`mcr_opt.simulate.replay.Replayer`, under a :class:`~mcr_opt.rig_errors.RigCondition`)
+    (:class:`mcr_opt.simulate.replay.Replayer`, under a :class:`~mcr_opt.rig_conditions.RigCondition`)
     driven by what the instruments actually received, in the rig's real order: the
     field changes when the currents do (through the coil model ``B_mT = mT_per_A @ I +
     offset_mT``; a supply with its output off drives 0 A), the robot advances when the

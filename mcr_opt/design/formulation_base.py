@@ -1,4 +1,4 @@
-"""The interface every design formulation implements, and the registry that names them.
+"""The interface every design formulation implements (the registry that names them is :mod:`.formulations`).
 
 A formulation is built once per problem shape (in each worker process of the multistart)
 and solved from many starts:
