@@ -406,7 +406,9 @@ def _report(top: Section, path: Path, robot: Robot, fixed_field_T) -> dict:
 def _robust(top: Section) -> dict:
     """[robust]: field-error scenarios to design against (read by :mod:`mcr_opt.rig_conditions`).
     Without the table, the default rig-error table (``rig_conditions.DEFAULT_ROBUST``): a new
-    path is designed against the rig's errors unless ``solve --no-robust`` says otherwise."""
+    path is designed against the rig's errors unless ``solve --no-robust`` says otherwise, or
+    the file says ``[robust] nominal = true`` (a problem that is nominal on purpose, alone in
+    its table)."""
     # rig_conditions sits beside problem in the core (it knows coil errors, not planning or
     # calibration); imported here so that problems without the table never need it
     from .rig_conditions import default_robust_spec, robust_spec_from_section
@@ -414,7 +416,11 @@ def _robust(top: Section) -> dict:
     if not top.has("robust"):
         return {"robust": default_robust_spec()}
     sec = top.sub("robust")
-
+    if sec.has("nominal"):
+        if not sec.boolean("nominal"):
+            raise sec.error("nominal", "must be true or left out (false is what a table of error sizes says)")
+        sec.finish()  # nominal = true alone: any error size beside it is a contradiction
+        return {"robust": None}
     return {"robust": robust_spec_from_section(sec, present=True)}  # an empty table is an error
 
 

@@ -341,6 +341,19 @@ def test_robust_table_is_read_by_rig_errors(tmp_path):
     assert isinstance(spec, RobustSpec) and len(spec.classes) == 1
 
 
+def test_robust_nominal_on_purpose(tmp_path):
+    """``[robust] nominal = true`` alone: a nominal design; beside an error size, or false, refused by key."""
+    prob = tmp_path / "p.toml"
+    prob.write_text(TINY.replace("[solver]", "[robust]\nnominal = true\n[solver]"))
+    assert load_problem(prob).robust is None
+    for body, key in (("nominal = true\nstray_field_mT = 0.5", "robust.stray_field_mT"),
+                      ("nominal = false", "robust.nominal")):
+        prob.write_text(TINY.replace("[solver]", f"[robust]\n{body}\n[solver]"))
+        with pytest.raises(InputError) as err:
+            load_problem(prob)
+        assert err.value.key == key
+
+
 def test_material_file_moduli_out_of_range(tmp_path, capsys):
     material = tmp_path / "m.toml"
     material.write_text('format = "mcr-opt/material"\nversion = 1\n[groups.reinforced]\n'

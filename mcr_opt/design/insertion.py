@@ -50,9 +50,10 @@ from .solver_options import ipopt_options
 # stiffness it has without a field, in every row. (Stated in units of k_bar it would be
 # 1 % of that eigenvalue, a margin that never binds.)
 MARGIN_FRACTION = 0.1
-# Branch continuity per joint and row. The shipped designs' replays move no joint by more
-# than 2.2 deg in a row (docs/design.md, "Continuity"): the bound leaves them twice that,
-# and a change past the snap limit is another branch, never a step IPOPT may take.
+# Branch continuity per joint and row, over the joints already out (the segment that has
+# just emerged bends from straight). The shipped designs' replays move no such joint by
+# more than 0.9 deg in a row (docs/design.md): the bound leaves them 4x that, and a change
+# past the snap limit is another branch, never a step IPOPT may take.
 JUMP_LIMIT_RAD = np.radians(4.0)
 SNAP_LIMIT_RAD = np.radians(8.0)
 FIELD_STEP_MT_PER_MM = 1.5  # rows parametrization: field change that costs like 1 mm

@@ -17,10 +17,12 @@ What it returns, per condition:
 - ``pivot``: every row's stability, the soft minimum of its energy Hessian's LDL^T
   pivots / k_bar (:mod:`.pivots`: smooth where the smallest eigenvalue is not, and never
   above any pivot, so ``pivot >= margin`` keeps every pivot above the margin);
-- ``jump``: per row, the soft maximum over its joints of the squared joint-angle change
-  from the previous row, with a new segment emerging at zero [rad^2]: never below the
-  largest, so a bound on it bounds every joint's change (a max-norm, not an average over
-  a link, which a snap of one segment could pass); a snap onto another branch is a jump;
+- ``jump``: per row, the soft maximum over the joints that were already out of the
+  squared joint-angle change from the previous row [rad^2]: never below the largest, so a
+  bound on it bounds every joint's change (a max-norm, not an average over a link, which a
+  snap of one segment could pass); a snap onto another branch is a jump. The segment that
+  has just emerged is left out: it has no previous angle, and in a strong field it bends
+  from straight by 10 deg in its first row (the free-space bend) without any snap;
 - ``clear`` (with a designed ``[lumen]``): per row, a soft minimum over the free chain's
   segment ends of the room each has left, ``A - d`` [mm]: d its distance from the
   lumen's centerline (:mod:`mcr_opt.lumen`),
@@ -159,7 +161,9 @@ class InsertionModel:
         result = replay(chain_design(pr, u), self.fields.schedule(b), self.S, self.path_world, condition=cond)
         frames = result.frames
         res = path_residuals(frames, self.targets, self.n_res)
-        deltas = [(frames[r - 1].joint_angles_rad - _emerged(frames[r - 2].joint_angles_rad, r)).reshape(-1)
+        # the joints that were out in the previous row (the segment that has just emerged at
+        # the base has no previous angle: it bends from straight under the field it meets)
+        deltas = [(frames[r - 1].joint_angles_rad - _emerged(frames[r - 2].joint_angles_rad, r)).reshape(-1)[3:]
                   for r in range(2, self.rows + 1)]
         jump_soft = [_soft_max(d ** 2, JUMP_TAU_RAD2) for d in deltas]
         rows = self._row_inputs(frames, u, cond)
@@ -254,7 +258,7 @@ class InsertionModel:
                 J_clear[r - 1] = _weighted_point_gradient(axes, points, (weights[:, None] * grad_world) @ R0, dq) / MM
             if dq_prev is not None:  # d(soft max of delta^2): 2 delta . (this row's dq - the previous row's, shifted)
                 delta, weights = jumps[r - 2]
-                d_delta = dq - np.vstack([np.zeros((3 * r - len(dq_prev), n_theta)), dq_prev])
+                d_delta = (dq - np.vstack([np.zeros((3 * r - len(dq_prev), n_theta)), dq_prev]))[3:]
                 J_jump[r - 2] = (2.0 * weights * delta) @ d_delta
             dq_prev = dq
         ev.J_residuals, ev.J_pivot, ev.J_jump = J_res, J_pivot, J_jump

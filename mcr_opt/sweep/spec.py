@@ -169,8 +169,9 @@ def load_sweep(path) -> SweepSpec:
     if seed is not None:
         changes["seed"] = seed
     problem = settle(dataclasses.replace(problem, **changes))
-    if keep_robust and problem.robust is None:
-        raise InputError(path, "solver.robust", f"the base problem {base_path} has no [robust] table")
+    if keep_robust and (problem.robust is None or not problem.robust.declared):
+        raise InputError(path, "solver.robust", f"the base problem {base_path} declares no [robust] table "
+                         "(robust = true keeps a declared one)")
     for ex_kPa in ex_values or (problem.robot.moduli_Pa[0] * 1e-3,):
         for i, r in enumerate(ratios):
             if not MODULI_KPA[0] <= r * ex_kPa <= MODULI_KPA[1]:
