@@ -96,16 +96,17 @@ def test_closed_loop_with_the_camera_matches_points_v1(tmp_path):
     for kind in ("points-v1", "camera"):
         design, _ = design_of(sol)
         plant = Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)
-        # a half-size sensor (0.063 mm/px) keeps the rehearsal quick: 20 rows at 4 Hz
+        # a half-size sensor (0.063 mm/px) keeps the rehearsal quick: 20 rows at 2 Hz
         small = Renderer(Scene(image_size_px=(1024, 768), focal_px=5072.5, principal_px=(515.5, 385.5)))
         camera = CameraSim(tmp_path / "frames", tmp_path / "camera.toml", renderer=small) if kind == "camera" else None
         if camera is not None:
             camera.prepare()
         with SimulatedRig(plant=plant, tracker_noise_mm=0.0, camera=camera) as sim:
             rig = tmp_path / f"rig-{kind}.toml"
-            # a rendered frame takes ~0.05 s, on a loaded machine up to 0.2 s: a budget of
-            # nearly the period, so the test measures the loop, not the machine's load
-            rig.write_text(sim.rig_toml(rate_hz=4.0, reply_timeout_s=1.0, tracker_keys={"answer_budget_s": 0.24}))
+            # a rendered frame takes ~0.05 s, on a loaded machine up to 0.3 s (a row then
+            # ran 0.3 s late at 4 Hz): the rig's 2 Hz and a budget of nearly the period, so
+            # the test measures the loop, not the machine's load
+            rig.write_text(sim.rig_toml(rate_hz=2.0, reply_timeout_s=1.0, tracker_keys={"answer_budget_s": 0.45}))
             log = tmp_path / f"run-{kind}.jsonl"
             assert main(["run", str(sol), "--rig", str(rig), "--log", str(log), "--closed-loop"]) == 0
             sim.settle()
