@@ -129,34 +129,28 @@ def probe_start(problem, index: int, sample: np.ndarray) -> Probe:
     return Probe(index, form.probe(form.start(sample)), time.perf_counter() - t0)
 
 
-def resume_start(problem, probe: Probe) -> StartResult:
-    """A probed start carried on to the solver's tolerances, then checked by replay."""
+def finish_start(problem, probe: Probe, dropped: bool) -> StartResult:
+    """A probed start carried on to the solver's tolerances, or, ``dropped`` (far behind the
+    best), left where it is; either way checked by replay."""
     t0 = time.perf_counter()
-    result = _checked(problem, probe.index, _formulation(problem).resume(probe.design), t0)
-    result.seconds += probe.seconds
-    return result
-
-
-def drop_start(problem, probe: Probe) -> StartResult:
-    """A probed start left where it is (far behind the best), checked by replay like the rest."""
-    t0 = time.perf_counter()
-    design = dataclasses.replace(probe.design, converged=False, status=DROPPED,
-                                 info={**(probe.design.info or {}), "dropped": True})
+    if dropped:
+        design = dataclasses.replace(probe.design, converged=False, status=DROPPED,
+                                     info={**(probe.design.info or {}), "dropped": True})
+    else:
+        design = _formulation(problem).resume(probe.design)
     result = _checked(problem, probe.index, design, t0)
     result.seconds += probe.seconds
     return result
 
 
-def kept_probes(probes: list, drop_ratio: float | None) -> tuple[list, list]:
-    """(resumed, dropped): a probe is dropped when its objective is more than ``drop_ratio``
-    times the best probe's (never, with None). Decided on all probes, in index order: the
-    same on any number of workers."""
-    finite = [p.design.objective for p in probes if np.isfinite(p.design.objective)]
-    best = min(finite, default=np.inf)
-    keep = [p for p in probes if drop_ratio is None or p.design.converged
-            or p.design.objective <= drop_ratio * best]
-    kept = {p.index for p in keep}
-    return keep, [p for p in probes if p.index not in kept]
+def dropped_probes(probes: list, drop_ratio: float | None) -> set[int]:
+    """The indices of the probes to drop: those not converged whose objective is more than
+    ``drop_ratio`` times the best probe's (none, with None). Decided on all probes at once:
+    the same on any number of workers."""
+    best = min((p.design.objective for p in probes if np.isfinite(p.design.objective)), default=np.inf)
+    if drop_ratio is None:
+        return set()
+    return {p.index for p in probes if not p.design.converged and not p.design.objective <= drop_ratio * best}
 
 
 def robustify_start(problem, start: StartResult) -> StartResult:
@@ -194,7 +188,7 @@ def _probe_indexed(args):
 
 def _finish_indexed(args):
     problem, probe, dropped = args
-    return drop_start(problem, probe) if dropped else resume_start(problem, probe)
+    return finish_start(problem, probe, dropped)
 
 
 def _robustify_indexed(args):
@@ -238,8 +232,7 @@ def multistart(problem, progress=True):
         probes: list[Probe] = []
         _run(_probe_indexed, jobs, workers, probes, None)
         probes.sort(key=lambda p: p.index)
-        keep, drop = kept_probes(probes, _formulation(problem).drop_ratio)
-        dropped = {p.index for p in drop}
+        dropped = dropped_probes(probes, _formulation(problem).drop_ratio)
         _run(_finish_indexed, [(problem, p, p.index in dropped) for p in probes], workers, results, bar)
         if problem.robust is not None:
             # the robust stage costs several nominal solves: only the best nominal
