@@ -40,10 +40,14 @@ from ..simulate.retraction import REVERSED, DESIGNED, Retraction, reversed_sched
 from ..solution import retraction_document
 from .chain import chain_design
 from .eigen import eigen_directional
-from .insertion import INSERTION_IPOPT, JUMP_LIMIT_RAD, TIKHONOV, _ModelFunction, row_margin
+from .insertion import INSERTION_IPOPT, TIKHONOV, _ModelFunction, row_margin
 from .insertion_model import _gradient_sensitivity, _point_sensitivity, link_slices, path_residuals, row_targets
 from .paths import path_points_base, path_points_world
 from .solver_options import ipopt_options
+
+# The retraction still bounds the RMS joint-angle change per link and row (its model was
+# not moved to the insertion's per-joint bound): the 6 deg it was designed and measured with.
+RMS_JUMP_LIMIT_RAD = np.radians(6.0)
 
 MM = 1e-3
 W_BETWEEN = 0.3  # weight of the rows between whole links (the insertion model's)
@@ -196,7 +200,7 @@ class RetractionModel:
 class RetractionNLP:
     """The retraction's fields as one IPOPT NLP (the insertion NLP's kind)."""
 
-    def __init__(self, model: RetractionModel, *, margin: float, jump_limit_rad: float = JUMP_LIMIT_RAD,
+    def __init__(self, model: RetractionModel, *, margin: float, jump_limit_rad: float = RMS_JUMP_LIMIT_RAD,
                  max_iter: int | None = None):
         self.model = m = model
         n_eig = len(m.eig_rows)
