@@ -10,8 +10,9 @@
                  :class:`mcr_opt.rig_conditions.RobustObjective`), plus, with a field per
                  row, a smoothness term (1.5 mT of change costs as much as 1 mm);
     constraints  at every row and under every condition the soft minimum of the
-                 energy Hessian's eigenvalues >= ``margin`` (stable, away from the folds
-                 where the robot snaps; :mod:`.stability`) and a soft maximum over the
+                 energy Hessian's eigenvalues >= ``margin``, as a smooth spectral
+                 penalty <= 1 (stable, away from the folds where the robot snaps;
+                 :mod:`.stability`) and a soft maximum over the
                  joints of the angle change from the previous row <= ``jump_limit``
                  (branch continuity per joint: a snap is a jump); with a ``[lumen]`` designed for, the room every row's segment
                  ends have left in it (a soft minimum, :mod:`.insertion_model`) >= 0,
@@ -77,7 +78,10 @@ SLACK_START_MM = 0.01
 LUMEN_MAX_ITER = 60
 ACTIVE_FIRST = 3  # worst conditions added to nominal in the first pass
 ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
-ROBUST_MAX_ITER = 15  # IPOPT iterations per pass (from a good nominal design)
+# IPOPT iterations per robust pass (from a good nominal design): at 15 the pancreatic
+# duct's passes stopped at 0.63 mm worst rig error, at 30 they reach 0.57 (bile unchanged,
+# 0.50), docs/design.md "Robust design"
+ROBUST_MAX_ITER = 30
 # IPOPT's iteration cap per start: a guard, not the budget. Measured on the ducts' 8 seeded
 # starts (docs/design.md, "Convergence"): the starts that converge do so in 16-31
 # iterations; those that do not are still not converged at 100.
@@ -251,9 +255,9 @@ class InsertionNLP:
         cons = []
         for s in range(K):
             o = s * self.block
-            stability = y[o + m.n_res:o + m.n_res + m.rows]
+            softness = y[o + m.n_res:o + m.n_res + m.rows]
             jump = y[o + m.n_res + m.rows:o + m.n_res + m.rows + m.n_jump]
-            cons += [(stability, margin, np.inf), (jump, -np.inf, jump_limit_rad ** 2)]
+            cons += [(softness, -np.inf, 1.0), (jump, -np.inf, jump_limit_rad ** 2)]
         # the lumen: every row's soft-min room + its slack >= 0 (insertion_model), the slacks
         # (how far a row is out, mm) at an exact L1 penalty in the objective: an elastic
         # constraint, so that a start far out of the lumen is not a restoration problem
@@ -293,14 +297,14 @@ class InsertionNLP:
             ev = self.model.evaluate(theta, s)
             if self._on_branch[s] and not on_branch(ev):
                 return np.full(self.n_out, np.nan)  # an evaluation error: IPOPT cuts the step
-            out += [ev.residuals, ev.stability, ev.jump] + ([ev.clear] if self.model.n_clear else [])
+            out += [ev.residuals, ev.softness, ev.jump] + ([ev.clear] if self.model.n_clear else [])
         return np.concatenate(out)
 
     def jacobian(self, theta) -> np.ndarray:
         out = []
         for s in range(len(self.conditions)):
             ev = self.model.evaluate(theta, s, jacobian=True)
-            out += [ev.J_residuals, ev.J_stability, ev.J_jump] + ([ev.J_clear] if self.model.n_clear else [])
+            out += [ev.J_residuals, ev.J_softness, ev.J_jump] + ([ev.J_clear] if self.model.n_clear else [])
         return np.vstack(out)
 
     def solve(self, theta0: np.ndarray):

@@ -14,10 +14,10 @@ What it returns, per condition:
   between design steps, the points one link length apart back from the tip on the path
   polyline (weight ``w_between``: follow-the-leader, the body should slide along the
   duct), in mm;
-- ``stability``: every row's stability, the soft minimum of its energy Hessian's
-  eigenvalues / k_bar (:mod:`.stability`: smooth where the smallest eigenvalue alone is
-  not, and never above it, so ``stability >= margin`` keeps every eigenvalue above the
-  margin);
+- ``softness``: every row's stability as a spectral penalty (:mod:`.stability`): the sum
+  over the Hessian's eigenvalues below twice the margin of ((2 margin - lambda) /
+  margin)^3, twice differentiable also where eigenvalues cross, so ``softness <= 1``
+  keeps every eigenvalue at or above the margin;
 - ``jump``: per row, the soft maximum over the joints that were already out of the
   squared joint-angle change from the previous row [rad^2]: never below the largest, so a
   bound on it bounds every joint's change (a max-norm, not an average over a link, which a
@@ -34,8 +34,8 @@ What it returns, per condition:
 
 Derivatives are exact, by the implicit-function theorem at each row's equilibrium
 g(q*, theta) = 0: dq*/dtheta = -H^-1 dg/dtheta, with H the (positive definite) Hessian.
-The stability's gradient is sum_i w_i v_i^T dH v_i over the eigenpairs it weighs (CasADi,
-:func:`.stability.stability_gradients`), chained through dq*/dtheta like the points. The rig condition enters as the
+The softness's gradient is sum_i psi'(lambda_i) v_i^T dH v_i over the eigenpairs it counts
+(CasADi, :func:`.stability.spectral_gradients`), chained through dq*/dtheta like the points. The rig condition enters as the
 applied field A B + offset, scaled stiffness and the order of a row's two operations;
 the sensitivities hold at each row's final equilibrium whatever the order was.
 
@@ -54,17 +54,17 @@ from .. import model
 from ..rig_conditions import NOMINAL, base_pose_matrix
 from ..simulate.replay import ReplayResult, new_evaluator, replay
 from .chain import chain_design
-from .stability import spectral_soft_min, stability_gradients
+from .stability import softness, spectral_gradients
 from ..model import polyline_point
 from .paths import path_points_base, path_points_world
 
 MM = 1e-3
 CLEAR_TAU_MM = 0.02  # the clearance soft minimum's temperature: at most tau ln(n) (0.08 mm at 50) below the minimum
-# The stability's soft-minimum temperature as a fraction of the margin: the eigenvalues
-# near the smallest (in a row of 150 joints, a few) pull the soft minimum at most
-# tau ln(their number) below it, so the margin holds with room to spare, and the soft
-# minimum's curvature (~1/tau) stays moderate.
-STABILITY_TAU_FRACTION = 0.25
+# The top of the band of eigenvalues the softness counts, as a multiple of the margin: an
+# eigenvalue at the margin scores 1, one at the top 0 (smoothly, C^2), so a row enters the
+# constraint once its smallest eigenvalue is within one margin of it, and the many rows far
+# from any fold cost nothing.
+STABILITY_BAND = 2.0
 # The jumps' soft-maximum temperature [rad^2]: 1/20 of the square of a 4 deg change, so the
 # soft maximum is within tau ln(joints) of the largest squared change and smooth.
 JUMP_TAU_RAD2 = np.radians(4.0) ** 2 / 20
@@ -75,13 +75,13 @@ class ConditionEval:
     """The model's values (and Jacobians, when asked) under one rig condition."""
 
     residuals: np.ndarray  # (n_res,) [mm]
-    stability: np.ndarray  # (rows,) spectral soft minimum of the Hessian's eigenvalues / k_bar
+    softness: np.ndarray  # (rows,) the Hessian's spectral penalty (:mod:`.stability`): <= 1 keeps every eigenvalue >= the margin
     jump: np.ndarray  # (n_jump,) per row 2.., soft maximum over its joints of the squared change from the previous row [rad^2]
     replay: ReplayResult
     max_jump_rad: float = 0.0  # the largest change of any joint from one row to the next
     linearisation: tuple = ()  # what the Jacobians are computed from, kept so that they can follow the values
     J_residuals: np.ndarray | None = None  # (n_res, n_theta)
-    J_stability: np.ndarray | None = None  # (rows, n_theta)
+    J_softness: np.ndarray | None = None  # (rows, n_theta)
     J_jump: np.ndarray | None = None  # (n_jump, n_theta)
     clear: np.ndarray | None = None  # (rows,) soft-min room left in the lumen [mm], with a designed lumen
     J_clear: np.ndarray | None = None  # (rows, n_theta)
@@ -109,7 +109,7 @@ class InsertionModel:
         self.targets = self._targets(w_between)
         # every row's soft maximum of its joints' squared changes from the previous row, rows 2..
         self.n_jump = max(self.rows - 1, 0)
-        self.stability_tau = STABILITY_TAU_FRACTION * margin * self.k_bar  # [N m/rad]
+        self.band_top = STABILITY_BAND * margin * self.k_bar  # [N m/rad]: the softness counts the eigenvalues below
         self.n_res = sum(3 * len(t) for t in self.targets)
         # the tube of allowed centerline offsets (world frame), with a lumen designed for
         self.allowed = (problem.lumen.allowed_tube(self.path_world, robot.diameter_m / 2)
@@ -170,9 +170,9 @@ class InsertionModel:
         chain = new_evaluator()
         hessians = [chain.derivatives(q, k, m, B, *self._gravity_extra(len(q), cond))[2]
                     for (_, k, m, B, q) in rows]
-        spectra = [spectral_soft_min(H, self.stability_tau) for H in hessians]
-        stability = np.array([s for s, _, _ in spectra]) / self.k_bar
-        ev = ConditionEval(res, stability, np.array([v for v, _ in jump_soft]), result,
+        spectra = [softness(H, self.margin * self.k_bar, self.band_top, lowest=f.min_hessian_eig * self.k_bar)
+                   for H, f in zip(hessians, frames)]
+        ev = ConditionEval(res, np.array([c for c, _, _ in spectra]), np.array([v for v, _ in jump_soft]), result,
                            max_jump_rad=max((float(np.max(np.abs(d))) for d in deltas), default=0.0))
         if self.allowed is not None:
             ev.clear = np.array([_soft_min(self._room(f.points_m[1:])[0])[0] for f in frames])
@@ -214,15 +214,15 @@ class InsertionModel:
         m_mag = robot.link_moment_Am2 / S
         A = cond.field_matrix
         J_res = np.zeros((self.n_res, n_theta))
-        J_stability = np.zeros((self.rows, n_theta))
+        J_softness = np.zeros((self.rows, n_theta))
         J_jump = np.zeros((self.n_jump, n_theta))
         J_clear = np.zeros((self.n_clear, n_theta)) if self.allowed is not None else None
         i = 0
         dq_prev = None
-        stability_grads = stability_gradients(self.n_total, self.gravity, rows, spectra,
-                                              lambda r: self._gravity_extra(r, cond))
+        softness_grads = spectral_gradients(self.n_total, self.gravity, rows, spectra,
+                                            lambda r: self._gravity_extra(r, cond))
         for r, (frame, targets, (links, k, m, B_base, q), H, (ds_dq, ds_dm, ds_dB)) in enumerate(
-                zip(ev.replay.frames, self.targets, rows, hessians, stability_grads), start=1):
+                zip(ev.replay.frames, self.targets, rows, hessians, softness_grads), start=1):
             dm_dtheta = np.zeros((3 * r, n_theta))
             if self.n_p:
                 dm_dtheta[:, :self.n_p] = m_mag * du_dp[links].reshape(-1, self.n_p)
@@ -237,7 +237,7 @@ class InsertionModel:
             for col, world, w in targets:
                 J_res[i:i + 3] = w * (R0 @ _point_sensitivity(axes, points, col, dq)) / MM
                 i += 3
-            J_stability[r - 1] = (ds_dq @ dq + ds_dm @ dm_dtheta + ds_dB @ dB_dtheta) / self.k_bar
+            J_softness[r - 1] = ds_dq @ dq + ds_dm @ dm_dtheta + ds_dB @ dB_dtheta
             if J_clear is not None:
                 room, grad_world = self._room(frame.points_m[1:])
                 weights = _soft_min(room)[1]
@@ -247,7 +247,7 @@ class InsertionModel:
                 d_delta = (dq - np.vstack([np.zeros((3 * r - len(dq_prev), n_theta)), dq_prev]))[3:]
                 J_jump[r - 2] = (2.0 * weights * delta) @ d_delta
             dq_prev = dq
-        ev.J_residuals, ev.J_stability, ev.J_jump = J_res, J_stability, J_jump
+        ev.J_residuals, ev.J_softness, ev.J_jump = J_res, J_softness, J_jump
         ev.J_clear = J_clear
 
 

@@ -3,8 +3,9 @@ Gauss-Newton method (scipy ``least_squares``, ``trf``) instead of IPOPT.
 
 Same variables, same model (:class:`.insertion_model.InsertionModel`), same start (the
 paper's residual with a link-level stability margin). What differs is how the limits are
-kept: the row stability margin and the per-joint branch-continuity limit are hinge residuals
-(weight ``HINGE_WEIGHT``: one margin short costs like ``HINGE_WEIGHT`` mm), not
+kept: the row stability margin (softness <= 1) and the per-joint branch-continuity limit are
+hinge residuals (weight ``HINGE_WEIGHT``: a softness one over its bound costs like
+``HINGE_WEIGHT`` mm), not
 constraints; the field change per row is only penalised (with a field per row), not
 bounded; the coil limit is a bound. It is kept as the side-by-side reference for the
 default IPOPT formulation (docs/results.md). Robust designs minimise the mean over
@@ -40,11 +41,11 @@ class LeastSquaresFormulation(TwoStageFormulation):
         for s in range(K):
             ev = m.evaluate(theta, s, jacobian)
             w = 1.0 / np.sqrt(K)  # the mean of E over the conditions
-            hinge_stability = np.maximum(self.model.margin - ev.stability, 0.0)
+            hinge_stability = np.maximum(ev.softness - 1.0, 0.0)
             hinge_jump = np.maximum(ev.jump - JUMP_LIMIT_RAD ** 2, 0.0) / JUMP_LIMIT_RAD ** 2
             parts += [w * ev.residuals, HINGE_WEIGHT * hinge_stability, HINGE_WEIGHT * hinge_jump]
             if jacobian:
-                jacs += [w * ev.J_residuals, -HINGE_WEIGHT * (hinge_stability > 0)[:, None] * ev.J_stability,
+                jacs += [w * ev.J_residuals, HINGE_WEIGHT * (hinge_stability > 0)[:, None] * ev.J_softness,
                          HINGE_WEIGHT * (hinge_jump > 0)[:, None] * ev.J_jump / JUMP_LIMIT_RAD ** 2]
         p, b = m.split(theta)
         gauge = np.array(self.profile.unit_residuals(p), dtype=float)  # |p_i| = 1 (a gauge)

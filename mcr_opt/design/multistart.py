@@ -109,9 +109,12 @@ def _formulation(problem):
 
 
 # The best nominal starts carried on to the robust stage: a fixed number, so that a seed
-# gives the same design on any number of workers (2: what one start per process gave on
-# the 2-core machine the shipped designs were made on).
-ROBUST_STARTS = 2
+# gives the same design on any number of workers. 4, measured (docs/design.md, "Robust
+# design"): with 2, which of the ducts' nominal designs reached the robust stage changed with
+# the last bits of the floating point (another CPU's BLAS kernels), and the pancreatic
+# design with it (worst rig error 0.63-0.93 mm); with 4 the best robust design is found
+# from the same start on every kernel tried, at a few seconds more.
+ROBUST_STARTS = 4
 
 
 @dataclass

@@ -21,7 +21,7 @@ CONDITIONS = [RigCondition(), RigCondition(label="errors", field_offset_T=(2e-4,
 @pytest.mark.parametrize("field", ["steps", "rows"])
 @pytest.mark.parametrize("profile", ["free", "planar"])
 def test_insertion_model_jacobians_match_finite_differences(tmp_path, profile, field):
-    """Residuals, row stability (spectral soft minima) and per-joint row jumps: implicit-function derivatives against
+    """Residuals, row softness (the stability's spectral penalty) and per-joint row jumps: implicit-function derivatives against
     central differences of the replay itself, under nominal and erring rigs."""
     problem = small(tmp_path, profile, field=field)
     prof = profile_for(problem)
@@ -42,7 +42,7 @@ def _check_jacobians(model, theta, conditions):
     for s in range(len(conditions)):
         ev = model.evaluate(theta, s, jacobian=True)
         assert ev.replay.stable_throughout
-        for name in ("residuals", "stability", "jump"):
+        for name in ("residuals", "softness", "jump"):
             J = getattr(ev, "J_" + name)
             J_fd = np.zeros_like(J)
             for j in range(len(theta)):

@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from mcr_opt.design.multistart import multistart
+from mcr_opt.design.multistart import ROBUST_STARTS, multistart
 from design_problems import small
 
 
@@ -21,7 +21,7 @@ def test_same_seed_same_answer_any_worker_count(tmp_path):
 
 def test_robust_design_same_on_one_and_three_workers(tmp_path):
     """The robust stage carries a fixed number of starts, not one per worker."""
-    problem = small(tmp_path, "free", "insertion", starts=3)
+    problem = small(tmp_path, "free", "insertion", starts=ROBUST_STARTS + 1)
     assert problem.robust is not None and not problem.robust.declared  # the default table
     a, ra, _ = multistart(replace(problem, workers=1), progress=False)
     b, rb, _ = multistart(replace(problem, workers=3), progress=False)
@@ -29,7 +29,7 @@ def test_robust_design_same_on_one_and_three_workers(tmp_path):
     np.testing.assert_array_equal(a.directions, b.directions)
     np.testing.assert_array_equal(np.array([B for _, B in a.schedule]), np.array([B for _, B in b.schedule]))
     assert [r.objective_value for r in ra] == [r.objective_value for r in rb]
-    assert sum("passes" in (r.design.info or {}) for r in ra) == 2  # ROBUST_STARTS of the 3
+    assert sum("passes" in (r.design.info or {}) for r in ra) == ROBUST_STARTS  # not every start
 
 
 def test_problem_without_robust_table_is_designed_against_the_default(tmp_path):
