@@ -12,9 +12,9 @@ from the same stage-1 starts:
 - ``full``: the exact Hessian of the Lagrangian (residuals' curvature too).
 
     python benchmarks/hessian_variants.py [--problem bile_duct] [--starts 0 2 4] [--max-iter 60]
-                                          [--variants gn constraints full]
+                                          [--variants gn constraints full] [--name NAME]
 
-Writes benchmarks/results/hessian_variants.json (per variant and start: IPOPT's status,
+Writes benchmarks/results/hessian_variants.json (``--name``; per variant and start: IPOPT's status,
 iterations, objective, replayed error, smallest row eigenvalue, wall time) and prints a
 table. The difference Hessian costs n_theta extra replays per iteration: this is a
 measurement of the idea, not a formulation.
@@ -112,6 +112,7 @@ def main() -> None:
     ap.add_argument("--starts", nargs="*", type=int, default=[0, 1, 2])
     ap.add_argument("--max-iter", type=int, default=60)
     ap.add_argument("--variants", nargs="*", default=["gn", "constraints", "full"])
+    ap.add_argument("--name", default="hessian_variants", help="results file name (benchmarks/results/NAME.json)")
     args = ap.parse_args()
     load = os.getloadavg()
     problem = settle(load_problem(Path("problems") / f"{args.problem}.toml"))
@@ -138,7 +139,7 @@ def main() -> None:
             print(f"| {variant} | {i} | {status} | {iters} | {f:.3f} | {r['mean_error_mm']:.3f} | "
                   f"{r['min_eigenvalue']:.2f} | {wall:.1f} |", flush=True)
     _with_curvature("gn")
-    write_result("hessian_variants", {"problem": args.problem, "max_iter": args.max_iter, "runs": rows}, load)
+    write_result(args.name, {"problem": args.problem, "max_iter": args.max_iter, "runs": rows}, load)
 
 
 if __name__ == "__main__":

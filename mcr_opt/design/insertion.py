@@ -83,8 +83,9 @@ ACTIVE_MORE = 2  # added in later passes (those worse than the NLP's worst)
 # 0.50), docs/design.md "Robust design"
 ROBUST_MAX_ITER = 30
 # IPOPT's iteration cap per start: a guard, not the budget. Measured on the ducts' 8 seeded
-# starts (docs/design.md, "Convergence"): the starts that converge do so in 16-31
-# iterations; those that do not are still not converged at 100.
+# starts (docs/design.md, "Convergence"): after a probe, the starts that converge do so
+# within it; run straight from stage 1, the bile duct's take 26-46 (a guard of 60 with a
+# 20-iteration probe converged more of them but made the pancreatic robust design worse).
 INSERTION_MAX_ITER = 40
 # A start is first probed for this many iterations; the multistart then drops the starts
 # whose objective is more than DROP_RATIO times the best probe's (docs/design.md,
