@@ -9,9 +9,9 @@
                  the worst, mean or CVaR of E over the conditions,
                  :class:`mcr_opt.rig_conditions.RobustObjective`), plus, with a field per
                  row, a smoothness term (1.5 mT of change costs as much as 1 mm);
-    constraints  at every row and under every condition the soft minimum of the
-                 energy Hessian's eigenvalues >= ``margin``, as a smooth spectral
-                 penalty <= 1 (stable, away from the folds where the robot snaps;
+    constraints  at every row and under every condition every eigenvalue of the
+                 energy Hessian >= ``margin``, as a smooth spectral penalty <= 1
+                 (stable, away from the folds where the robot snaps;
                  :mod:`.stability`) and a soft maximum over the
                  joints of the angle change from the previous row <= ``jump_limit``
                  (branch continuity per joint: a snap is a jump); with a ``[lumen]`` designed for, the room every row's segment

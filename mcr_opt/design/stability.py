@@ -16,7 +16,7 @@ one needs its few lowest eigenpairs only.
 
 Why not the LDL^T pivots of H: every pivot bounds lambda_min from above, but only loosely
 (D_e = 1 / (H^-1)_ee, about lambda_min / v_1e^2 near a fold), so a bound on them is no
-margin. Measured on the bile duct (docs/design.md, "Stability"): a design with every
+margin. Measured on the bile duct (docs/design.md, "Constraints"): a design with every
 pivot soft minimum above 7.6 had a row at lambda_min = 0.56 (margin 1.0), and a fold 0.002
 away in the design variables, where the replay snapped to a branch 4000 mm^2 worse. Why
 not a soft minimum over all eigenvalues: at zero field a segmented chain's bending
