@@ -85,10 +85,15 @@ REQUIRED = {
 
 
 @pytest.mark.parametrize("problem_file", PROBLEMS, ids=[p.stem for p in PROBLEMS])
-def test_named_problem_solves_end_to_end(tmp_path, capsys, problem_file):
+def test_named_problem_solves_end_to_end(tmp_path, capsys, problem_file, monkeypatch):
     out = tmp_path / "out"
     # a smoke test of the whole command: nominal designs (the robust stage has its own
     # tests and the headline test runs it at default settings)
+    # --max-evaluations does not bound the lumen pass (LUMEN_MAX_ITER, 60 IPOPT iterations:
+    # 12 of bile_duct_stenosis's 15 s): the pass still runs here, on the same budget as the rest
+    import mcr_opt.design.insertion as insertion_module
+
+    monkeypatch.setattr(insertion_module, "LUMEN_MAX_ITER", 6)
     code = main(["solve", str(problem_file), "-o", str(out), "--starts", "1", "--max-evaluations", "6",
                  "--no-robust", "--no-progress"])
     printed = capsys.readouterr().out
