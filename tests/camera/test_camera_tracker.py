@@ -104,9 +104,12 @@ def test_closed_loop_with_the_camera_matches_points_v1(tmp_path):
         with SimulatedRig(plant=plant, tracker_noise_mm=0.0, camera=camera) as sim:
             rig = tmp_path / f"rig-{kind}.toml"
             # a rendered frame takes ~0.05 s, on a loaded machine up to 0.3 s (a row then
-            # ran 0.3 s late at 4 Hz): the rig's 2 Hz and a budget of nearly the period, so
-            # the test measures the loop, not the machine's load
-            rig.write_text(sim.rig_toml(rate_hz=2.0, reply_timeout_s=1.0, tracker_keys={"answer_budget_s": 0.45}))
+            # ran 0.3 s late at 4 Hz): the camera at the rig's 2 Hz and a budget of nearly the
+            # period, so the test measures the loop, not the machine's load; the exact tracker
+            # renders nothing and runs at the closed-loop tests' 5 Hz (test_rig_closed_loop.py):
+            # the plant is quasi-static, so its error does not depend on the rate
+            rate_hz, budget_s = (2.0, 0.45) if kind == "camera" else (5.0, 0.19)
+            rig.write_text(sim.rig_toml(rate_hz=rate_hz, reply_timeout_s=1.0, tracker_keys={"answer_budget_s": budget_s}))
             log = tmp_path / f"run-{kind}.jsonl"
             assert main(["run", str(sol), "--rig", str(rig), "--log", str(log), "--closed-loop"]) == 0
             sim.settle()
