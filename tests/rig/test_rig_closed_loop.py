@@ -19,12 +19,14 @@ from mcr_opt.rig.transport import BadReply
 from mcr_opt.rig_conditions import RigCondition
 from mcr_opt.simulate.replay import replay
 from small_solutions import design_of, small_solution
-from test_rig_runner import LATENCY_SLACK_S, assert_log_complete, assert_switched_off, read_log
+from test_rig_runner import FAST_HZ, LATENCY_SLACK_S, assert_log_complete, assert_switched_off, read_log
 from test_rig_runner import write_rig as runner_rig
 
 # the rig runs at 2 Hz; at 10 Hz the judged, corrected row missed its half-period deadline
 # in 2 of 20 rows on an idle 2-core machine: 5 Hz leaves it room
 RATE_HZ, TIMEOUT_S = 5.0, 0.3
+# open-loop runs on the plant compute no correction: the runner tests' 10 Hz (test_rig_runner.FAST_HZ)
+OPEN_LOOP_HZ = FAST_HZ
 
 
 def plant_rig(solution, condition=None, noise_mm=0.2, **kw):
@@ -238,7 +240,8 @@ def test_closed_loop_end_to_end(tmp_path, condition):
         with sim:
             log = tmp_path / f"run-{closed}.jsonl"
             extra = ("--closed-loop",) if closed else ()
-            assert run(sol, write_rig(sim, tmp_path), log, *extra, sim=sim) == 0
+            rig = write_rig(sim, tmp_path, rate_hz=RATE_HZ if closed else OPEN_LOOP_HZ)
+            assert run(sol, rig, log, *extra, sim=sim) == 0
         errors[closed] = _mean_error(plant, sol)
         rows = [e for e in read_log(log) if e["event"] == "row"]
         assert len(rows) == 20
@@ -273,7 +276,7 @@ def test_retraction_on_the_plant_follows_the_replay(tmp_path):
     sim, plant = plant_rig(sol, noise_mm=0.0)
     with sim:
         log = tmp_path / "run.jsonl"
-        assert run(sol, write_rig(sim, tmp_path), log, "--retract", sim=sim) == 0
+        assert run(sol, write_rig(sim, tmp_path, rate_hz=OPEN_LOOP_HZ), log, "--retract", sim=sim) == 0
         assert_switched_off(sim)
     design, loaded = design_of(sol)
     expected = retract(design, loaded.schedule, loaded.retraction_schedule, 10).result.frames

@@ -18,7 +18,7 @@ from mcr_opt.rig.runner import RunLog
 from mcr_opt.rig.instrument_sims import SimulatedRig
 from mcr_opt.rig_conditions import RigCondition
 from mcr_opt.simulate.replay import replay
-from test_rig_closed_loop import design_of, plant_rig, run, small_solution, write_rig
+from test_rig_closed_loop import OPEN_LOOP_HZ, design_of, plant_rig, run, small_solution, write_rig
 from test_rig_runner import assert_log_complete, assert_switched_off
 
 STEP_T = 2e-3  # [closed_loop] max_correction_step_mT, default
@@ -175,7 +175,8 @@ def test_open_loop_runs_log_implausible_frames_and_go_on(tmp_path):
 
         sim.tracker.responder.respond = respond
         log = tmp_path / "run.jsonl"
-        assert run(sol, write_rig(sim, tmp_path, rate_hz=RATE_HZ), log, sim=sim) == 0
+        # open loop: no correction to compute, the open-loop tests' 10 Hz
+        assert run(sol, write_rig(sim, tmp_path, rate_hz=OPEN_LOOP_HZ), log, sim=sim) == 0
     rows = [e for e in strict_log(log) if e["event"] == "row"]
     assert len(rows) == 20 and all("closed_loop" not in e for e in rows)
     assert [e["row"] for e in rows if "tracker" in e] == list(range(6, 20))
