@@ -45,7 +45,9 @@ def _cmd(*args):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
            "NUMBA_NUM_THREADS": "1"}
     t0 = time.perf_counter()
-    out = subprocess.run([*pin, sys.executable, "-m", "mcr_opt", *args], env=env, capture_output=True, text=True)
+    # from the repository root, so that the paths a solution records (its centerline) are relative to it
+    out = subprocess.run([*pin, sys.executable, "-m", "mcr_opt", *args], env=env, capture_output=True, text=True,
+                         cwd=ROOT)
     if out.returncode:
         raise SystemExit(f"mcr-opt {' '.join(args)} failed:\n{out.stderr}")
     return time.perf_counter() - t0, out.stdout
@@ -55,7 +57,7 @@ def solution_for(name: str) -> Path:
     path = RESULTS / f"cosserat_{name}.solution.json"
     if not path.exists():
         with tempfile.TemporaryDirectory() as tmp:
-            _cmd("solve", str(ROOT / "problems" / f"{name}.toml"), "-o", tmp, "--workers", "1", "--no-progress",
+            _cmd("solve", f"problems/{name}.toml", "-o", tmp, "--workers", "1", "--no-progress",
                  "--no-figures")
             shutil.copy(Path(tmp) / "solution.json", path)
     return path
