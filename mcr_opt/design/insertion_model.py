@@ -158,7 +158,8 @@ class InsertionModel:
         pr = self.problem
         p, b = self.split(theta)
         u, du_dp = self.profile.unit_directions(p)
-        result = replay(chain_design(pr, u), self.fields.schedule(b), self.S, self.path_world, condition=cond)
+        design = chain_design(pr, u)
+        result = replay(design, self.fields.schedule(b), self.S, self.path_world, condition=cond)
         frames = result.frames
         res = path_residuals(frames, self.targets, self.n_res)
         # the joints that were out in the previous row (the segment that has just emerged at
@@ -170,7 +171,8 @@ class InsertionModel:
         chain = new_evaluator()
         hessians = [chain.derivatives(q, k, m, B, *self._gravity_extra(len(q), cond))[2]
                     for (_, k, m, B, q) in rows]
-        spectra = [softness(H, self.margin * self.k_bar, self.band_top, lowest=f.min_hessian_eig * self.k_bar)
+        # the frames' smallest eigenvalues are in the replayed design's own k_bar
+        spectra = [softness(H, self.margin * self.k_bar, self.band_top, lowest=f.min_hessian_eig * design.k_bar)
                    for H, f in zip(hessians, frames)]
         ev = ConditionEval(res, np.array([c for c, _, _ in spectra]), np.array([v for v, _ in jump_soft]), result,
                            max_jump_rad=max((float(np.max(np.abs(d))) for d in deltas), default=0.0))

@@ -41,14 +41,12 @@ def softness(H, margin: float, band_top: float, lowest: float | None = None):
     ``dense_lower`` interface) for a margin and band top in its units. ``lowest``: its
     smallest eigenvalue where already known (a row whose lowest is above the band is
     skipped without a decomposition)."""
-    ne = H.ne if hasattr(H, "ne") else len(H.dense_lower())
     if lowest is not None and lowest > SKIP_GUARD * band_top:
-        return 0.0, np.zeros(0), np.zeros((ne, 0))
-    A = H.dense_lower()
-    A = np.tril(A) + np.tril(A, -1).T
-    w, V = scipy.linalg.eigh(A, subset_by_value=(-np.inf, band_top), driver="evr")
+        return 0.0, np.zeros(0), np.zeros((H.ne, 0))
+    # LAPACK reads the lower triangle only, which is what dense_lower holds
+    w, V = scipy.linalg.eigh(H.dense_lower(), lower=True, subset_by_value=(-np.inf, band_top), driver="evr")
     if w.size == 0:
-        return 0.0, np.zeros(0), np.zeros((ne, 0))
+        return 0.0, np.zeros(0), np.zeros((H.ne, 0))
     x = (band_top - w) / (band_top - margin)
     return float(np.sum(x ** 3)), -3.0 * x ** 2 / (band_top - margin), V
 
