@@ -32,7 +32,7 @@ from mcr_opt.camera.rigsim import CameraSim
 from mcr_opt.cli import main
 from mcr_opt.rig.instrument_sims import Plant, SimulatedRig
 from mcr_opt.rig_conditions import RigCondition
-from mcr_opt.simulate.replay import ChainDesign, path_errors
+from mcr_opt.replay.chain import ChainDesign, path_errors
 from mcr_opt.solution import load_solution
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,7 +12,7 @@ where they went (field ramps, pushes, relaxations).
 
 Convergence (``--halving``, on the first problem, frictionless): the rod replayed again
 with the time step, the damping, and the rest tolerance each halved, through the API
-(``replay_rod`` with other :class:`~mcr_opt.simulate.cosserat.RodSettings`); the largest
+(``replay_rod`` with other :class:`~mcr_opt.replay.cosserat.RodSettings`); the largest
 change of any station at any whole-link row, and of the Fig. 8 error.
 
 ``--flags "--stiffness-scale 0.9" --name cosserat_vs_chain_stiffness-10``: every replay
@@ -99,9 +99,9 @@ def halving(sol_path: Path, base: dict) -> dict:
     from types import SimpleNamespace
 
     sys.path.insert(0, str(ROOT))
-    from mcr_opt.simulate.command import _contact
-    from mcr_opt.simulate.cosserat import RodDesign, RodSettings, replay_rod
-    from mcr_opt.simulate.replay import design_from_solution
+    from mcr_opt.replay.request import lumen_contact_of as _contact
+    from mcr_opt.replay.cosserat import RodDesign, RodSettings, replay_rod
+    from mcr_opt.replay.chain import design_from_solution
     from mcr_opt.solution import load_solution
 
     sol = load_solution(sol_path)

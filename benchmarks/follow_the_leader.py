@@ -21,7 +21,7 @@ from mcr_opt.design.formulations import settle
 from mcr_opt.design.insertion_model import InsertionModel
 from mcr_opt.design.magnetization import profile_for
 from mcr_opt.problem_reader import load_problem
-from mcr_opt.simulate.replay import design_from_solution, replay
+from mcr_opt.replay.chain import design_from_solution, replay
 from mcr_opt.solution import load_solution
 
 

@@ -35,8 +35,8 @@ TIMER = r"""
 import sys, time, numpy as np
 from dataclasses import replace
 from mcr_opt.solution import load_solution
-from mcr_opt.simulate.command import environment_file
-from mcr_opt.simulate.replay import design_from_solution, replay
+from mcr_opt.replay.request import environment_file
+from mcr_opt.replay.chain import design_from_solution, replay
 sol = load_solution(sys.argv[1])
 if sys.argv[2] == "gravity":
     sol = sol.with_environment(environment_file(sys.argv[3]))

@@ -56,7 +56,7 @@ root = sys.argv[1]
 if root:
     sys.path.insert(0, root)
 import mcr_opt
-from mcr_opt.simulate.replay import ChainDesign, replay
+from mcr_opt.replay.chain import ChainDesign, replay
 from mcr_opt.solution import load_solution
 sol = load_solution(sys.argv[2])
 design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation, sol.base_origin_m)
@@ -65,7 +65,7 @@ t0, c0 = time.perf_counter(), time.process_time()
 result = replay(design, sol.schedule, 10, sol.path_points_m)
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 import importlib
-evaluator = getattr(importlib.import_module("mcr_opt.simulate.replay"), "new_evaluator", None)
+evaluator = getattr(importlib.import_module("mcr_opt.replay.chain"), "new_evaluator", None)
 path = getattr(evaluator(), "name", "dense") if evaluator else "dense"
 print(json.dumps({"wall": wall, "cpu": cpu, "error": result.mean_spatial_error_mm, "file": mcr_opt.__file__,
                   "path": path}))
@@ -75,12 +75,12 @@ print(json.dumps({"wall": wall, "cpu": cpu, "error": result.mean_spatial_error_m
 SCALING_SNIPPET = """
 import sys, time, json, importlib
 import numpy as np
-from mcr_opt.simulate.replay import ChainDesign, replay
-from mcr_opt.simulate.lapack import DenseChain
+from mcr_opt.replay.chain import ChainDesign, replay
+from mcr_opt.replay.lapack import DenseChain
 from mcr_opt.solution import load_solution
 sol = load_solution(sys.argv[1])
 n_links, path_kind = int(sys.argv[2]), sys.argv[3]
-module = importlib.import_module("mcr_opt.simulate.replay")
+module = importlib.import_module("mcr_opt.replay.chain")
 if path_kind == "dense":
     module.new_evaluator = DenseChain
 elif module.new_evaluator().name != "structured":
@@ -108,8 +108,8 @@ CONTACT_SNIPPET = """
 import sys, time, json
 import numpy as np
 from mcr_opt.problem_reader import load_problem
-from mcr_opt.simulate.contact import lumen_contact
-from mcr_opt.simulate.replay import ChainDesign, replay
+from mcr_opt.replay.contact import lumen_contact
+from mcr_opt.replay.chain import ChainDesign, replay
 from mcr_opt.solution import load_solution
 sol = load_solution(sys.argv[1])
 design = ChainDesign(sol.link_length_m, sol.joint_stiffness, sol.moments_body_Am2, sol.base_rotation, sol.base_origin_m)
@@ -209,7 +209,7 @@ def measure(sol_path: Path, tmp: Path, root: str | None, tag: str) -> dict:
     """One repetition of the three timings for the package at ``root`` (None: this one)."""
     sim = tmp / f"sim_{tag}.json"
     process = timed_run([sys.executable, "-m", "mcr_opt", "simulate", str(sol_path), "-o", str(sim)], root)
-    startup = timed_run([sys.executable, "-c", "import mcr_opt.simulate.command, mcr_opt.simulate.replay, "
+    startup = timed_run([sys.executable, "-c", "import mcr_opt.replay.command, mcr_opt.replay.chain, "
                          "mcr_opt.solution"], root)
     call = replay_call(sol_path, root)
     call["sim_error"] = json.loads(sim.read_text())["metrics"]["mean_spatial_error_mm"]

@@ -51,7 +51,7 @@ from mcr_opt.design.two_stage import STAGE1_MARGIN, STAGE1_MAX_ITER
 from mcr_opt.design.paths import path_points_world
 from mcr_opt.design.residual import ResidualNLP
 from mcr_opt.problem_reader import load_problem
-from mcr_opt.simulate.replay import replay
+from mcr_opt.replay.chain import replay
 
 from common import RESULTS, write_result
 

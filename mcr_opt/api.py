@@ -53,6 +53,6 @@ def simulate(solution: Solution, **options) -> Simulation:
     with underscores (``segments_per_link=10``, ``stiffness_scale=0.9``,
     ``field_offset_mT=(0, 1, 0)``, ``wall="rigid"``, ``environment="none"``, ...), with
     the same defaults and checks; an unknown keyword is an InputError."""
-    from .simulate.command import simulate_solution
+    from .replay.request import simulate_solution
 
     return simulate_solution(solution, **options)

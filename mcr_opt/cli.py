@@ -21,7 +21,7 @@ from .errors import InputError, OutputError
 # name -> (module, one-line help)
 COMMANDS = {
     "solve": ("mcr_opt.design.command", "design magnetization and fields for a problem file"),
-    "simulate": ("mcr_opt.simulate.command", "replay a solution's schedule quasi-statically"),
+    "simulate": ("mcr_opt.replay.command", "replay a solution's schedule quasi-statically"),
     "plan": ("mcr_opt.planning.command", "turn a duct centerline into joint angles"),
     "calibrate": ("mcr_opt.calibration.command", "fit pseudo-moduli from ramp data (Eq. 4)"),
     "run": ("mcr_opt.rig.command", "stream a solution to the coil supplies and inserter"),

@@ -66,7 +66,7 @@ DEFAULT_MARGIN_MM = 0.5
 @dataclass(frozen=True)
 class Lumen(Record):
     """A problem's or a solution's lumen: one radius per path link point, the margin the
-    design keeps, and the wall law of the replay (:mod:`mcr_opt.simulate.contact`).
+    design keeps, and the wall law of the replay (:mod:`mcr_opt.replay.contact`).
 
     The ``[lumen]`` table of a problem (:meth:`from_section`) and the ``lumen`` object of a
     solution (:meth:`from_json`) share one check (:meth:`checked`): the same bounds and
@@ -74,7 +74,7 @@ class Lumen(Record):
 
     radius_m: np.ndarray  # (N+1,) at the path's link points, origin first
     margin_m: float
-    wall: str = "soft"  # a name in mcr_opt.simulate.contact's registry
+    wall: str = "soft"  # a name in mcr_opt.replay.contact's registry
     wall_modulus_Pa: float = 5e3  # the phantom's (paper Sec. III-B: E ~ 5 kPa)
     wall_poisson: float = 0.45
     designed: bool = True  # the design keeps the margin (else the lumen is measured only)

@@ -18,7 +18,82 @@ from .errors import InputError
 IN_CODE = "<in code>"  # the "file" an InputError names for a value set by replace()
 
 
-class Record:
+class FrozenDict(dict):
+    """A dict that refuses every change (it still pickles, and JSON writes it as an object)."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("a record's mapping is read-only: make a new record with replace()")
+
+    __setitem__ = __delitem__ = __ior__ = clear = pop = popitem = setdefault = update = _refuse
+
+    def __reduce__(self):
+        return (FrozenDict, (dict(self),))
+
+
+class FrozenList(list):
+    """A list that refuses every change (equal to the list it holds; it pickles, and JSON
+    writes it as an array)."""
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("a record's list is read-only: make a new record with replace()")
+
+    __setitem__ = __delitem__ = __iadd__ = __imul__ = append = extend = insert = pop = remove = clear = _refuse
+    sort = reverse = _refuse
+
+    def __reduce__(self):
+        return (FrozenList, (list(self),))
+
+
+def frozen(value):
+    """A read-only view of ``value``: arrays copied with ``writeable = False``, lists as
+    :class:`FrozenList`, tuples as tuples, dicts as :class:`FrozenDict`, recursively;
+    anything else as it is."""
+    if isinstance(value, np.ndarray):
+        if not value.flags.writeable and value.base is None:
+            return value
+        out = np.array(value, copy=True)
+        out.flags.writeable = False
+        return out
+    if type(value) is FrozenList:
+        return value
+    if isinstance(value, list):
+        return FrozenList(frozen(v) for v in value)
+    if isinstance(value, tuple) and not hasattr(value, "_fields"):
+        return tuple(frozen(v) for v in value)
+    if isinstance(value, dict):
+        return value if _is_frozen_dict(value) else FrozenDict({k: frozen(v) for k, v in value.items()})
+    return value
+
+
+def _is_frozen_dict(value) -> bool:
+    return type(value) is FrozenDict
+
+
+def thawed(value):
+    """A plain, writable copy of a :func:`frozen` value (dicts, lists and floats, as JSON
+    writes them)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)) and not hasattr(value, "_fields"):
+        return [thawed(v) for v in value]
+    if isinstance(value, dict):
+        return {k: thawed(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class FrozenFields:
+    """Mixin for frozen dataclasses whose arrays, lists and dicts must not change in
+    place either: every field is stored as its :func:`frozen` view, so a record is what
+    it says after construction."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, frozen(getattr(self, f.name)))
+
+
+class Record(FrozenFields):
     """Mixin for frozen dataclasses: ``replace(**changes)`` checked by :meth:`check`."""
 
     # lab-unit name -> (field name, factor to SI); e.g. {"moduli_kPa": ("moduli_Pa", 1e3)}

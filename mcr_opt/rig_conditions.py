@@ -79,7 +79,7 @@ class RigCondition:
         """``(design as the robot really sits, this condition without the base pose)``.
 
         ``design`` is anything with ``base_rotation`` and ``base_origin_m`` (a
-        :class:`~mcr_opt.simulate.replay.ChainDesign`): its true base frame is
+        :class:`~mcr_opt.replay.chain.ChainDesign`): its true base frame is
         ``R0 @ R_err`` at ``origin + R0 @ offset``. Replay the returned pair: the base pose
         is then applied exactly once, whether or not the replay applies it itself."""
         rest = replace(self, base_offset_m=(0.0, 0.0, 0.0), base_rotation_rad=(0.0, 0.0, 0.0))

@@ -8,20 +8,27 @@ import numpy as np
 
 from .errors import InputError
 from .fileio import atomic_write_json, check_array, read_json
+from .record import FrozenFields, thawed
 
 FORMAT = "mcr-opt/simulation"
 VERSION = 1
 
 
 @dataclass(frozen=True)
-class Simulation:
+class Simulation(FrozenFields):
     """A replay of a solution's schedule: one frame per row (``points_m`` origin first,
-    world frame), the metrics, and the whole document (:meth:`save` writes it)."""
+    world frame) and the metrics, read-only; :attr:`document` (what :meth:`save` writes)
+    is the source document with the record's frames and metrics."""
 
-    frames: tuple  # of dicts, as in the file
+    frames: tuple  # of read-only mappings, as in the file
     metrics: dict
-    document: dict = field(repr=False, compare=False, default_factory=dict)
+    source_document: dict = field(repr=False, compare=False, default_factory=dict)
     file: str = ""
+
+    @property
+    def document(self) -> dict:
+        """The simulation document of this record (a fresh, writable dict)."""
+        return {**thawed(self.source_document), "frames": thawed(self.frames), "metrics": thawed(self.metrics)}
 
     @classmethod
     def from_document(cls, doc: dict, path) -> "Simulation":

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -10,6 +11,7 @@ from .environment import NONE as NO_ENVIRONMENT
 from .environment import Environment, environment_from_json
 from .errors import InputError
 from .fileio import atomic_write_json, check_array, check_number, read_json
+from .record import IN_CODE, FrozenFields, thawed
 
 FORMAT = "mcr-opt/solution"
 VERSION = 1
@@ -66,10 +68,13 @@ def build_solution(problem, best, results, solve_time_s: float, steps: list, pat
 
 
 @dataclass(frozen=True)
-class Solution:
+class Solution(FrozenFields):
     """A solution file read once, every value checked: what a replay, the rig and every
-    report need (docs/file-formats.md). ``document`` is the whole JSON object as read (or
-    as ``solve`` made it); :meth:`save` writes it back."""
+    report need (docs/file-formats.md). The record is read-only (arrays, rows and
+    mappings included); :meth:`replace` makes a checked copy and :meth:`save` writes what
+    the record holds: :attr:`document` is the source document (the keys the record does
+    not model, such as ``steps`` and ``starts``) with every key the record holds written
+    from the record, so the two never disagree."""
 
     name: str
     n_links: int
@@ -79,14 +84,14 @@ class Solution:
     base_origin_m: np.ndarray
     base_rotation: np.ndarray
     path_points_m: np.ndarray | None
-    schedule: list
-    retraction_schedule: list | None = None  # the designed way out (``retraction``), if any
+    schedule: tuple  # ((insertion_m, field_T (3,)), ...)
+    retraction_schedule: tuple | None = None  # the designed way out (``retraction``), if any
     environment: Environment = NO_ENVIRONMENT  # gravity and buoyancy (mcr_opt.environment)
     diameter_m: float | None = None  # the robot's outer diameter, when the file has it (a lumen or gravity needs it)
     lumen: object = None  # mcr_opt.lumen.Lumen, or None
     metrics: dict = field(default_factory=dict)  # the solve's replay metrics, as written
     design: dict | None = None  # how the schedule was made (solver, field_parametrization, robust)
-    document: dict = field(default_factory=dict, repr=False, compare=False)
+    source_document: dict = field(default_factory=dict, repr=False, compare=False)
     file: str = ""  # where it was read from ("" when made in memory)
 
     @property
@@ -99,16 +104,70 @@ class Solution:
         """``design.robust``: the scenarios designed against, or None."""
         return (self.design or {}).get("robust")
 
+    @property
+    def document(self) -> dict:
+        """The solution document of this record (a fresh, writable dict: changing it
+        changes nothing here)."""
+        doc = thawed(self.source_document)
+        doc.setdefault("format", FORMAT)
+        doc.setdefault("version", VERSION)
+        doc["problem"] = self.name
+        robot = doc.setdefault("robot", {})
+        robot.update({"n_links": thawed(self.n_links), "link_length_m": thawed(self.link_length_m),
+                      "joint_stiffness_Nm_per_rad": thawed(self.joint_stiffness),
+                      "magnetization_Am2": thawed(self.moments_body_Am2)})
+        if self.diameter_m is None:
+            robot.pop("diameter_m", None)
+        else:
+            robot["diameter_m"] = thawed(self.diameter_m)
+        doc["base_frame"] = {"origin_m": thawed(self.base_origin_m), "rotation": thawed(self.base_rotation)}
+        if self.path_points_m is None:
+            if isinstance(doc.get("path"), dict):
+                doc["path"].pop("link_points_m", None)
+        else:
+            path = doc["path"] if isinstance(doc.get("path"), dict) else {}
+            doc["path"] = {**path, "link_points_m": thawed(self.path_points_m)}
+        doc["schedule"] = _row_documents(self.schedule)
+        if self.retraction_schedule is None:
+            doc.pop("retraction", None)
+        else:
+            doc["retraction"] = {**(doc.get("retraction") or {"version": RETRACTION_VERSION}),
+                                 "schedule": _row_documents(self.retraction_schedule)}
+        doc["environment"] = self.environment.to_json()
+        doc["lumen"] = None if self.lumen is None else self.lumen.to_json()
+        doc["metrics"] = thawed(self.metrics)
+        if self.design is None:
+            doc.pop("design", None)
+        else:
+            doc["design"] = thawed(self.design)
+        return doc
+
     def with_environment(self, environment: Environment) -> "Solution":
         """The same solution replayed in another environment (``simulate --environment``)."""
-        return replace(self, environment=environment)
+        return self.replace(environment=environment)
 
     def replace(self, **changes) -> "Solution":
-        return replace(self, **changes)
+        """A copy with ``changes`` (field names), checked as the file reader checks a
+        solution file (InputError naming the key, the file ``<in code>``)."""
+        known = {f.name for f in dataclasses.fields(self)} - {"source_document", "file"}
+        for name in changes:
+            if name not in known:
+                raise InputError(IN_CODE, name, f"unknown key; Solution has {', '.join(sorted(known))}")
+        candidate = dataclasses.replace(self, **changes)
+        try:
+            doc = candidate.document
+        except (TypeError, ValueError, AttributeError) as err:
+            raise InputError(IN_CODE, ", ".join(sorted(changes)), f"cannot be written as a solution: {err}") from None
+        checked = solution_from_document(doc, IN_CODE)
+        return dataclasses.replace(checked, file=self.file)
 
     def save(self, path) -> None:
-        """Write ``document`` as a solution file (atomically: the old file until the new is whole)."""
+        """Write :attr:`document` as a solution file (atomically: the old file until the new is whole)."""
         atomic_write_json(path, self.document)
+
+
+def _row_documents(rows) -> list:
+    return [{"insertion_m": float(s), "field_T": np.asarray(B, dtype=float).tolist()} for s, B in rows]
 
 
 LoadedSolution = Solution  # the name the replay and the rig knew it by

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mcr_opt.simulate.replay import ChainDesign
+from mcr_opt.replay.chain import ChainDesign
 from mcr_opt.solution import load_solution
 
 # --- a 2 x 10 mm robot (paper's section and moduli) and a bending schedule -------------------

@@ -10,10 +10,10 @@ from scipy.integrate import solve_bvp
 
 from mcr_opt import model, model_symbolic
 from mcr_opt.environment import ROBOT_DENSITY, Environment, mix_density
-from mcr_opt.simulate.kernel import load as load_kernel
-from mcr_opt.simulate.lapack import DenseChain
-from mcr_opt.simulate.replay import equilibrium
-from mcr_opt.simulate.semiseparable import KernelChain
+from mcr_opt.replay.kernel import load as load_kernel
+from mcr_opt.replay.lapack import DenseChain
+from mcr_opt.replay.chain import equilibrium
+from mcr_opt.replay.semiseparable import KernelChain
 from problem_text import braided_problem
 
 
@@ -233,7 +233,7 @@ def test_large_deflection_elastica_under_self_weight():
 
 # ------------------------------------------------------------------ replay and files
 def _two_link_design(weight=(0.0, 0.0, 0.0)):
-    from mcr_opt.simulate.replay import ChainDesign
+    from mcr_opt.replay.chain import ChainDesign
 
     i_bend = math.pi * (2e-3) ** 4 / 64
     k = np.array([500e3 * i_bend, 500e3 * i_bend, 10000e3 * 2 * i_bend]) / 10e-3
@@ -252,7 +252,7 @@ def test_replay_with_gravity_same_on_both_paths(monkeypatch):
     and the load visibly changes them."""
     import importlib
 
-    replay_module = importlib.import_module("mcr_opt.simulate.replay")
+    replay_module = importlib.import_module("mcr_opt.replay.chain")
     design = _two_link_design(WEIGHT)
     structured = replay_module.replay(design, ROWS, 10)
     monkeypatch.setattr(replay_module, "load_kernel", lambda: None)
@@ -269,7 +269,7 @@ def test_replay_with_gravity_same_on_both_paths(monkeypatch):
 
 def test_replayed_equilibrium_has_zero_loaded_gradient():
     """Every frame's shape is an equilibrium of the loaded energy (not of the plain one)."""
-    from mcr_opt.simulate.replay import replay
+    from mcr_opt.replay.chain import replay
 
     design = _two_link_design(WEIGHT)
     result = replay(design, ROWS, 10)
@@ -330,7 +330,7 @@ def test_solution_carries_environment_and_simulate_replays_with_it(capsys, tmp_p
     import json
 
     from mcr_opt.cli import main
-    from mcr_opt.simulate.replay import replay
+    from mcr_opt.replay.chain import replay
 
     design = _two_link_design()
     doc = {"format": "mcr-opt/solution", "version": 1, "problem": "two-link",
@@ -407,7 +407,7 @@ def test_environment_none_replays_without_gravity(capsys, tmp_path):
     out = tmp_path / "sim.json"
     assert main(["simulate", str(sol), "-o", str(out), "--environment", "none"]) == 0
     capsys.readouterr()
-    from mcr_opt.simulate.replay import replay
+    from mcr_opt.replay.chain import replay
 
     expected = replay(design, ROWS, 10, doc["path"]["link_points_m"])
     sim = json.loads(out.read_text())
@@ -425,7 +425,7 @@ def test_zero_load_through_the_gravity_path_is_the_plain_replay(tmp_path):
     from mcr_opt.design.chain import chain_design
     from mcr_opt.problem_reader import load_problem
 
-    replay_module = importlib.import_module("mcr_opt.simulate.replay")
+    replay_module = importlib.import_module("mcr_opt.replay.chain")
     path = tmp_path / "p.toml"
     path.write_text(_problem_text(""))
     problem = load_problem(path)

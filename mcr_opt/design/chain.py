@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..simulate.contact import lumen_contact
-from ..simulate.replay import ChainDesign, replay
+from ..replay.contact import lumen_contact
+from ..replay.chain import ChainDesign, replay
 
 
 def chain_design(problem, directions, robot=None) -> ChainDesign:

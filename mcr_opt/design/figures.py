@@ -10,8 +10,8 @@ import matplotlib.ticker  # noqa: E402,F401 - MaxNLocator
 import numpy as np  # noqa: E402
 
 from ..fileio import atomic_savefig  # noqa: E402
-from ..simulate.figure import plane_axes  # noqa: E402
-from ..simulate.replay import whole_link_frames  # noqa: E402
+from ..replay.figure import plane_axes  # noqa: E402
+from ..replay.chain import whole_link_frames  # noqa: E402
 
 
 def shapes_figure(path_points_m, replay, link_length_m, n_links, out_path, title=""):

@@ -52,7 +52,7 @@ import numpy as np
 
 from .. import model
 from ..rig_conditions import NOMINAL, base_pose_matrix
-from ..simulate.replay import ReplayResult, new_evaluator, replay
+from ..replay.chain import ReplayResult, new_evaluator, replay
 from .chain import chain_design
 from .stability import softness, spectral_gradients
 from ..model import polyline_point

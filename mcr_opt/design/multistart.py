@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from ..rig_conditions import NOMINAL
-from ..simulate.replay import ReplayResult, replay
+from ..replay.chain import ReplayResult, replay
 from ..workers import init_worker, terminate
 from .chain import chain_design
 from .formulation_base import DROPPED, DesignResult

@@ -6,7 +6,7 @@ import numpy as np
 
 from .. import model
 from ..problem import Problem
-from ..simulate.replay import replay, whole_link_frames
+from ..replay.chain import replay, whole_link_frames
 from .chain import chain_design
 from .residual import step_diagnostics
 

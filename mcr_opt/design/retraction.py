@@ -8,7 +8,7 @@ is the insertion's (:mod:`.insertion`) with the fields as the only variables:
     variables    b: every retraction row's field, scaled by the coil limit (bounds +-1);
     model        each row's stable equilibrium by continuation from the previous row, on
                  the replay's own robot continuing from the insertion's end
-                 (:meth:`~mcr_opt.simulate.replay.Replayer.withdraw`), with exact
+                 (:meth:`~mcr_opt.replay.chain.Replayer.withdraw`), with exact
                  implicit-function sensitivities (:mod:`.insertion_model`'s pieces);
     objective    follow-the-leader backwards: at every row the robot's tip and the points
                  every link length back from it on the path at the same arc length
@@ -21,7 +21,7 @@ is the insertion's (:mod:`.insertion`) with the fields as the only variables:
                  change per row <= ``[field] max_change_mT_per_row`` (the first from the
                  insertion's last field).
 
-It starts from the insertion run backwards (:func:`~mcr_opt.simulate.retraction.reversed_schedule`),
+It starts from the insertion run backwards (:func:`~mcr_opt.replay.retraction.reversed_schedule`),
 which is feasible wherever the insertion was, and the design replaces it only when its
 replay is stable at every row and no worse by the objective.
 """
@@ -35,8 +35,8 @@ import casadi as ca
 import numpy as np
 
 from .. import model
-from ..simulate.replay import Replayer, new_evaluator, run_rows
-from ..simulate.retraction import REVERSED, DESIGNED, Retraction, reversed_schedule
+from ..replay.chain import Replayer, new_evaluator, run_rows
+from ..replay.retraction import REVERSED, DESIGNED, Retraction, reversed_schedule
 from ..solution import retraction_document
 from .chain import chain_design
 from .eigen import eigen_directional

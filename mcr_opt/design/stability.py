@@ -37,7 +37,7 @@ SKIP_GUARD = 1.01
 
 
 def softness(H, margin: float, band_top: float, lowest: float | None = None):
-    """(c, weights dc/dlambda_i, vectors (ne, p)) of a Hessian (:mod:`mcr_opt.simulate`'s
+    """(c, weights dc/dlambda_i, vectors (ne, p)) of a Hessian (:mod:`mcr_opt.replay`'s
     ``dense_lower`` interface) for a margin and band top in its units. ``lowest``: its
     smallest eigenvalue where already known (a row whose lowest is above the band is
     skipped without a decomposition)."""

@@ -1,7 +1,7 @@
 """Closed-loop field correction from the measured centreline (docs/closed_loop.md).
 
 The robot model here is the replay's segmented chain (S segments per link, the same
-physics as :mod:`mcr_opt.simulate.replay`) run as a *twin* of the real robot inside the
+physics as :mod:`mcr_opt.replay.chain`) run as a *twin* of the real robot inside the
 controller. At every row the controller
 
 1. **measures**: the tracker's points (base frame, every ``spacing`` of arc from the
@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import model
-from ..simulate.replay import ChainDesign, Replayer, equilibrium
+from ..replay.chain import ChainDesign, Replayer, equilibrium
 from .base_pose import BasePose
 from .replan import PlanTwin, path_targets, replan
 from ..arcs import resample_arcs  # noqa: F401 - the 1 mm stations (also imported from here)

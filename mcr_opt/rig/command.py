@@ -116,7 +116,7 @@ def closed_loop_controller(solution_path, rig, rows, document=None):
     """The estimator/controller of ``--closed-loop`` for this solution and rig, built
     before any port opens (it replays the schedule once for its reference shapes);
     ``document``: the solution file's JSON object, when read already."""
-    from ..simulate.replay import design_from_solution
+    from ..replay.chain import design_from_solution
     from ..solution import load_solution, solution_from_document
     from .closed_loop import ClosedLoopController
     from .config import check_currents, check_field

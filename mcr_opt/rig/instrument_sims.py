@@ -110,7 +110,7 @@ class PointsTrackerSim:
 
 class Plant:
     """The simulated robot behind a simulated rig: the quasi-static replay
-    (:class:`mcr_opt.simulate.replay.Replayer`, under a :class:`~mcr_opt.rig_conditions.RigCondition`)
+    (:class:`mcr_opt.replay.chain.Replayer`, under a :class:`~mcr_opt.rig_conditions.RigCondition`)
     driven by what the instruments actually received, in the rig's real order: the
     field changes when the currents do (through the coil model ``B_mT = mT_per_A @ I +
     offset_mT``; a supply with its output off drives 0 A), the robot advances when the
@@ -123,7 +123,7 @@ class Plant:
 
     def __init__(self, design, coil_mT_per_A, coil_offset_mT, steps_per_mm: float, condition=None,
                  segments_per_link: int = 10):
-        from ..simulate.replay import Replayer
+        from ..replay.chain import Replayer
 
         self.design = design  # the nominal robot: the tracker reports in its base frame
         # where the robot really sits (a base-pose condition moves it; path and tracker stay)

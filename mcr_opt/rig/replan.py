@@ -29,8 +29,8 @@ import numpy as np
 
 from .. import model
 from ..model import polyline_point
-from ..simulate.lapack import min_eigenvalue
-from ..simulate.replay import equilibrium
+from ..replay.lapack import min_eigenvalue
+from ..replay.chain import equilibrium
 
 MM = 1e-3
 

@@ -224,7 +224,7 @@ def make_plant(args, sol=None):
     import numpy as np
 
     from ..rig_conditions import RigCondition
-    from ..simulate.replay import design_from_solution
+    from ..replay.chain import design_from_solution
     from ..solution import load_solution
 
     for name, low, high in (("plant_gain", 0.5, 1.5), ("plant_stiffness_scale", 0.5, 2.0),
@@ -255,7 +255,7 @@ def make_plant(args, sol=None):
 def plant_summary(plant, sol) -> str:
     """The plant's path error (the Fig. 8 metric of docs/conventions.md) over the rows it
     executed; ``sol``: the plant's :class:`~mcr_opt.solution.Solution`."""
-    from ..simulate.replay import path_errors
+    from ..replay.chain import path_errors
 
     steps, mean = path_errors(plant.frames, plant.design, plant.S, sol.path_points_m)
     if not steps:

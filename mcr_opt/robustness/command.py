@@ -46,7 +46,7 @@ def add_arguments(p):
     p.add_argument("--segments-per-link", type=int, default=10, metavar="S",
                    help="replay resolution (default 10: 1 mm segments on 10 mm links)")
     p.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
-    from ..simulate.models import DEFAULT_MODEL, REPLAY_MODELS
+    from ..replay.models import DEFAULT_MODEL, REPLAY_MODELS
 
     p.add_argument("--model", choices=sorted(REPLAY_MODELS), default=DEFAULT_MODEL,
                    help="the replay model of every condition (as simulate --model; docs/cosserat.md)")
@@ -112,12 +112,12 @@ def choose_spec(args, sol):
 
 def run(args) -> int:
     from ..fileio import atomic_write_bytes, atomic_write_json, atomic_write_text
-    from ..simulate.replay import design_from_solution
+    from ..replay.chain import design_from_solution
     from ..solution import load_solution
     from .evaluate import DEFAULT_IMPERFECTION_DEG, evaluate
     from .report import describe_classes, table
 
-    from ..simulate.models import model_for
+    from ..replay.models import model_for
 
     folder = _check_args(args)
     sol = load_solution(args.solution)
@@ -132,7 +132,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     contact = None
     if sol.lumen is not None:  # the clearance beside the error, in the solution's lumen (with its wall)
-        from ..simulate.contact import lumen_contact
+        from ..replay.contact import lumen_contact
 
         contact = lumen_contact(sol.lumen, path, sol.diameter_m, design.bending_EI_Nm2)
     rb = evaluate(design, schedule, path, spec, draws=args.draws, seed=args.seed, imperfection_deg=imperfection,

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..rig_conditions import Imperfection, RigCondition, RobustSpec
 from ..workers import init_worker, terminate
-from ..simulate.replay import ChainDesign, replay, whole_link_frames
+from ..replay.chain import ChainDesign, replay, whole_link_frames
 
 DEFAULT_IMPERFECTION_DEG = 0.006  # docs/findings.md, imperfections: ~1e-4 rad, what a real robot always has
 SERIAL_BELOW = 3  # fewer conditions than this: not worth starting processes
@@ -70,8 +70,8 @@ class ConditionResult:
 def replay_condition(design: ChainDesign, schedule, path_points_m, condition: RigCondition,
                      segments_per_link: int = 10, contact=None, model=None) -> ConditionResult:
     """Replay ``schedule`` on a rig with ``condition`` (in the lumen ``contact``, when given:
-    :func:`mcr_opt.simulate.contact.lumen_contact`) and keep what the report needs.
-    ``model``: a :class:`~mcr_opt.simulate.models.ReplayModel` (default: the chain)."""
+    :func:`mcr_opt.replay.contact.lumen_contact`) and keep what the report needs.
+    ``model``: a :class:`~mcr_opt.replay.models.ReplayModel` (default: the chain)."""
     placed, rest = condition.placed(design)  # a base pose moves the robot, not the path
     if model is None:
         r = replay(placed, schedule, segments_per_link, path_points_m, condition=rest, contact=contact)

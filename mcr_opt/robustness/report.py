@@ -101,7 +101,7 @@ def short_report(chain_design, schedule, path_points_world, spec: RobustSpec | N
                  progress: bool = False) -> tuple[dict, str]:
     """The short robustness form of a design, for ``solve`` to print after every design.
 
-    Replays ``chain_design`` (a :class:`~mcr_opt.simulate.replay.ChainDesign`) with
+    Replays ``chain_design`` (a :class:`~mcr_opt.replay.chain.ChainDesign`) with
     ``schedule`` (rows of (insertion_m, field_T world)) under every scenario of ``spec``
     (default :data:`~mcr_opt.rig_conditions.DEFAULT_ROBUST`), plus ``draws`` Monte-Carlo draws
     (0: scenarios only, about 16 replays), in a process pool over ``workers`` processes.

@@ -11,7 +11,7 @@ import numpy as np
 
 from mcr_opt.camera.render import Degradations, Renderer, replay_centerline_mm
 from mcr_opt.cli import main
-from mcr_opt.simulate.replay import design_from_solution, replay
+from mcr_opt.replay.chain import design_from_solution, replay
 from mcr_opt.solution import load_solution
 
 

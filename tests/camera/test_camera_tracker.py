@@ -77,7 +77,7 @@ def test_rig_file_names_the_camera(renderer, tmp_path, capsys):
 
 def _plant_error(plant, sol_path):
     """Mean distance [mm] of the plant's shape after every row from the design's nominal replay."""
-    from mcr_opt.simulate.replay import replay
+    from mcr_opt.replay.chain import replay
 
     design, loaded = design_of(sol_path)
     nominal = replay(design, loaded.schedule, 10).frames

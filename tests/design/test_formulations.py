@@ -30,7 +30,7 @@ def test_insertion_design_improves_on_its_start(tmp_path, formulation):
     p, b, *_ = form.stage1.solve(start)
     from mcr_opt.design.chain import chain_design
     from mcr_opt.design.paths import path_points_world
-    from mcr_opt.simulate.replay import replay
+    from mcr_opt.replay.chain import replay
 
     path = path_points_world(problem)
     base = replay(chain_design(problem, form.profile.unit_directions(p)[0]), form.stage1.fields.schedule(b), 2, path)

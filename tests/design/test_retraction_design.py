@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mcr_opt.design.retraction import RetractionModel, design_retraction
-from mcr_opt.simulate.retraction import reversed_schedule
+from mcr_opt.replay.retraction import reversed_schedule
 from design_problems import small
 
 JACOBIAN_RTOL = 2e-4  # central differences of a replay (equilibria solved to 1e-10 torque)

@@ -7,7 +7,7 @@ import pytest
 
 from mcr_opt import model
 from mcr_opt.design.stability import softness, spectral_gradients
-from mcr_opt.simulate.replay import new_evaluator
+from mcr_opt.replay.chain import new_evaluator
 
 
 def _chain(rng, n):

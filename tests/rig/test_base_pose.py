@@ -22,7 +22,7 @@ from mcr_opt.rig.simulator_command import make_plant
 from mcr_opt.rig_conditions import (ERROR_CLASSES, RigCondition, base_pose_angles, base_pose_matrix,
                                 robust_spec_from_json, robust_spec_from_sizes)
 from mcr_opt.robustness.evaluate import replay_condition
-from mcr_opt.simulate.replay import ChainDesign, Replayer, path_errors, replay
+from mcr_opt.replay.chain import ChainDesign, Replayer, path_errors, replay
 from small_solutions import ROWS, design, solution_doc
 
 OFF = RigCondition(label="off", base_offset_m=(1e-3, -0.5e-3, 0.2e-3), base_rotation_rad=(0.02, 0.05, -0.03))

@@ -17,7 +17,7 @@ from mcr_opt.rig.protocols import PointsV1Tracker
 from mcr_opt.rig.instrument_sims import Plant, SimulatedRig
 from mcr_opt.rig.transport import BadReply
 from mcr_opt.rig_conditions import RigCondition
-from mcr_opt.simulate.replay import replay
+from mcr_opt.replay.chain import replay
 from small_solutions import design_of, small_solution
 from test_rig_runner import FAST_HZ, LATENCY_SLACK_S, assert_log_complete, assert_switched_off, read_log
 from test_rig_runner import write_rig as runner_rig
@@ -264,9 +264,9 @@ def test_closed_loop_end_to_end(tmp_path, condition):
 def test_retraction_on_the_plant_follows_the_replay(tmp_path):
     """`run --retract` on the simulated plant (open loop, tracker read and logged): the
     plant's robot after every retraction row is the retraction replay's
-    (mcr_opt.simulate.retraction), the tracker's centreline shortens with it, and the
+    (mcr_opt.replay.retraction), the tracker's centreline shortens with it, and the
     run ends with the robot back in its sleeve and the coils off."""
-    from mcr_opt.simulate.retraction import retract, reversed_schedule
+    from mcr_opt.replay.retraction import retract, reversed_schedule
 
     sol = small_solution(tmp_path)
     doc = json.loads(sol.read_text())

@@ -7,15 +7,18 @@ end on the simulated rig (the plant is the replay), a fake tracker behind its te
 from __future__ import annotations
 
 import math
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from mcr_opt.rig.frame_judge import POLICY, RobotFrameCheck, max_curvature_per_mm
+from mcr_opt.rig.frame_judge import LAG_CUSUM, POLICY, RobotFrameCheck, max_curvature_per_mm
 from mcr_opt.rig.plausibility import FramePlausibility
 from small_solutions import design_of, small_solution
-from test_rig_runner import assert_log_complete
-from test_rig_tracker_faults import TRACKER_KEYS, faulty_run, fmt, parse
+from test_rig_closed_loop import plant_rig, run, write_rig
+from test_rig_runner import assert_log_complete, assert_switched_off
+from test_rig_tracker_faults import RATE_HZ, TRACKER_KEYS, faulty_run, fmt, parse, strict_log
 
 # 10 mT per axis: the strongest field bends this floppy robot by at most 96 degrees over
 # 10 mm (so a fold is beyond it); the schedule needs at most 7.8 mT.
@@ -93,6 +96,55 @@ def test_clean_and_hair_short_runs_complete(tmp_path, short):
     assert max(e["closed_loop"].get("predicted_distance_mm", 0.0) for e in rows) < 2.0
     if short:
         assert len(rows[10]["measured_points_mm"]) == 9  # 10 mm inserted, measured 9.99 mm
+
+
+PANCREATIC = Path(__file__).resolve().parents[1] / "reference" / "pancreatic_duct.solution.json"
+
+
+def lagged_run(tmp_path, lag: bool):
+    """The shipped pancreatic design (its bend changes the shape row by row by more than
+    the noise) in closed loop; with ``lag`` every reply is the previous row's true frame
+    (k - 1 points at k mm, a real earlier shape), else a true frame one point short (a
+    length measured a hair short): the two have the same count, only the shape differs."""
+    sol = tmp_path / "solution.json"
+    shutil.copy(PANCREATIC, sol)
+    sim, _ = plant_rig(sol)
+    with sim:
+        real = sim.tracker.responder.respond
+        state = {"previous": None}
+
+        def respond(line):
+            reply = real(line)
+            if lag:
+                out = reply if state["previous"] is None else state["previous"]
+            else:
+                out = fmt(parse(reply)[:-1]) if len(parse(reply)) else reply
+            state["previous"] = reply
+            return out
+
+        sim.tracker.responder.respond = respond
+        log = tmp_path / "run.jsonl"
+        lenient = {**TRACKER_KEYS, "max_missing_in_row": 50, "max_missing_fraction": 1.0}
+        code = run(sol, write_rig(sim, tmp_path, rate_hz=RATE_HZ, tracker_keys=lenient), log, "--closed-loop",
+                   sim=sim)
+        assert_switched_off(sim)
+    return code, strict_log(log)
+
+
+@pytest.mark.parametrize("lag", [True, False])
+def test_a_tracker_one_row_late_stops_and_a_hair_short_one_passes(tmp_path, lag):
+    code, entries = lagged_run(tmp_path, lag)
+    rows = [e for e in entries if e["event"] == "row"]
+    end = entries[-1]
+    if not lag:
+        assert code == 0 and len(rows) == 50, end
+        assert not any("refused" in e["closed_loop"]["status"] for e in rows)
+        assert max(e["closed_loop"].get("lag_cusum", 0.0) for e in rows) < LAG_CUSUM / 2
+        return
+    assert code == 1
+    assert end["outcome"] == "fault" and "FrameRefused" in end["reason"] and "lagged:" in end["reason"], end
+    assert_log_complete(entries, end["row_in_progress"])  # the row it was read for never went out
+    assert end["row_in_progress"] < 30, end["row_in_progress"]
 
 
 # ----------------------------------------------------------------------------- the judge alone

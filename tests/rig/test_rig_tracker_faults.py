@@ -17,7 +17,7 @@ from mcr_opt.rig.plausibility import FramePlausibility
 from mcr_opt.rig.runner import RunLog
 from mcr_opt.rig.instrument_sims import SimulatedRig
 from mcr_opt.rig_conditions import RigCondition
-from mcr_opt.simulate.replay import replay
+from mcr_opt.replay.chain import replay
 from test_rig_closed_loop import OPEN_LOOP_HZ, design_of, plant_rig, run, small_solution, write_rig
 from test_rig_runner import assert_log_complete, assert_switched_off
 

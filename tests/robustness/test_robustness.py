@@ -10,7 +10,7 @@ from mcr_opt.cli import main
 from mcr_opt.rig_conditions import DEFAULT_ROBUST, default_robust_spec, robust_spec_from_sizes
 from mcr_opt.robustness.evaluate import draw_conditions, run_conditions
 from mcr_opt.robustness.report import short_report
-from mcr_opt.simulate.replay import design_from_solution
+from mcr_opt.replay.chain import design_from_solution
 from mcr_opt.solution import load_solution
 from problem_text import braided_problem
 

@@ -1,9 +1,15 @@
-"""The viewer's browser tests run Debian's chromium (.ci/run installs it) through Playwright."""
+"""The viewer's browser tests run Debian's chromium through Playwright.
+
+Without a browser they skip with the reason (a newcomer's test command passes); with
+``MCR_OPT_REQUIRE_BROWSER=1`` (``.ci/run`` sets it and installs chromium) a missing
+browser fails them instead, so CI always runs them.
+"""
 
 import os
 from pathlib import Path
 
 import pytest
+from browser_check import missing_browser_action
 
 CHROMIUM = Path(os.environ.get("MCR_OPT_CHROMIUM", "/usr/bin/chromium"))
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -13,9 +19,7 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
 @pytest.fixture(scope="session")
 def browser_type_launch_args(browser_type_launch_args):
     """pytest-playwright's launch, with the system browser (browser downloads are not reachable)."""
-    if not CHROMIUM.exists():
-        if os.environ.get("MCR_OPT_NO_BROWSER"):
-            pytest.skip(f"MCR_OPT_NO_BROWSER is set and there is no {CHROMIUM}")
-        pytest.fail(f"{CHROMIUM} is missing: apt-get install chromium (or set MCR_OPT_CHROMIUM; "
-                    "MCR_OPT_NO_BROWSER=1 skips these tests, saying so)")
+    action = missing_browser_action(CHROMIUM, os.environ)
+    if action is not None:
+        (pytest.fail if action[0] == "fail" else pytest.skip)(action[1])
     return {**browser_type_launch_args, "executable_path": str(CHROMIUM), "args": ARGS}

@@ -79,3 +79,15 @@ def test_drawn_in_chromium_and_the_slider_moves_the_robot(view_file, page):
     assert page.evaluate(tip) > 15  # the robot's tip near full insertion, mm
     page.wait_for_timeout(500)
     assert not problems and not requests, (problems, requests)
+
+
+def test_missing_browser_skips_for_a_newcomer_and_fails_in_ci(tmp_path):
+    """No browser: a skip naming how to get one; with MCR_OPT_REQUIRE_BROWSER=1 (CI), a failure."""
+    from browser_check import missing_browser_action
+
+    absent = tmp_path / "chromium"
+    action, reason = missing_browser_action(absent, {})
+    assert action == "skip" and "apt-get install chromium" in reason and "\n" not in reason
+    assert missing_browser_action(absent, {"MCR_OPT_REQUIRE_BROWSER": "1"})[0] == "fail"
+    absent.write_text("")
+    assert missing_browser_action(absent, {"MCR_OPT_REQUIRE_BROWSER": "1"}) is None

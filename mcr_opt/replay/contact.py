@@ -20,7 +20,7 @@ sums over the points distal to joint e of ``p_j c_j^T``, ``c_j``, ``c_j . (p_j -
 
 Where no point touches, W and its derivatives are zero and the chain's own evaluator
 (structured O(n) Hessian) is used unchanged; where one does, the Hessian is the dense
-one plus the wall's (:class:`~mcr_opt.simulate.lapack.DenseHessian`).
+one plus the wall's (:class:`~mcr_opt.replay.lapack.DenseHessian`).
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def point_weights(lengths) -> np.ndarray:
 
 
 class ContactChain:
-    """An evaluator (:func:`mcr_opt.simulate.replay.new_evaluator`) with the wall added.
+    """An evaluator (:func:`mcr_opt.replay.chain.new_evaluator`) with the wall added.
 
     ``tube`` is the lumen in the chain's base frame, ``lengths_of()`` the free segments'
     lengths of the chain being evaluated (the partial base segment included).
@@ -146,7 +146,7 @@ class ContactChain:
         moved = np.cumsum(np.abs(q - last).sum(axis=1)) * self._reach
         return bool((moved < self._slack).all())
 
-    # the evaluator interface (mcr_opt.simulate.replay); gravity, where there is any, is the
+    # the evaluator interface (mcr_opt.replay.chain); gravity, where there is any, is the
     # base evaluator's (the wall adds its own terms on top)
     def derivatives(self, q, k, m, B, gravity=None):
         U, g, H = self.base.derivatives(q, k, m, B, gravity)
@@ -193,6 +193,6 @@ class LumenContact:
 def lumen_contact(lumen, path_points_world, robot_diameter_m: float, bending_EI: float,
                   wall: bool = True) -> LumenContact:
     """The :class:`LumenContact` of a :class:`mcr_opt.lumen.Lumen` around this path;
-    ``bending_EI`` [N m^2] the robot's (:attr:`~mcr_opt.simulate.replay.ChainDesign.bending_EI_Nm2`)."""
+    ``bending_EI`` [N m^2] the robot's (:attr:`~mcr_opt.replay.chain.ChainDesign.bending_EI_Nm2`)."""
     k_w = wall_for(lumen, robot_diameter_m, bending_EI).stiffness_N_per_m2 if wall else None
     return LumenContact(lumen.tube(path_points_world), 0.5 * robot_diameter_m, k_w)

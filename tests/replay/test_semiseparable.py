@@ -1,4 +1,4 @@
-"""The structured chain Hessian (mcr_opt/simulate/semiseparable.py, _chain_kernel.c)
+"""The structured chain Hessian (mcr_opt/replay/semiseparable.py, _chain_kernel.c)
 against dense numpy: the model's energy, gradient and Hessian (mcr_opt.model, itself
 checked against finite differences and CasADi in test_model.py), numpy.linalg.solve,
 numpy's Cholesky, eigvalsh and the inertia it implies; and the replay through it against
@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from mcr_opt import model
-from mcr_opt.simulate import kernel
-from mcr_opt.simulate.lapack import DenseChain
-from mcr_opt.simulate.replay import ChainDesign, replay
-from mcr_opt.simulate.semiseparable import EIG_RTOL, KernelChain
+from mcr_opt.replay import kernel
+from mcr_opt.replay.lapack import DenseChain
+from mcr_opt.replay.chain import ChainDesign, replay
+from mcr_opt.replay.semiseparable import EIG_RTOL, KernelChain
 
-replay_module = importlib.import_module("mcr_opt.simulate.replay")
+replay_module = importlib.import_module("mcr_opt.replay.chain")
 
 LIB = kernel.load()
 needs_kernel = pytest.mark.skipif(LIB is None, reason="no C compiler: the replay runs its dense path")

@@ -4,7 +4,7 @@
   curvature is uniform, M / EI (the couple here is a magnetized tip element's m x B at
   the tip's final angle, so M is read from that angle);
 - the magnetic elastica of an axially magnetized cantilever in a transverse field: the
-  tip angle from scipy's solve_bvp (the chain's own reference, tests/simulate/test_replay.py)
+  tip angle from scipy's solve_bvp (the chain's own reference, tests/replay/test_replay.py)
   and from the chain at fine segmentation;
 - a straight rod lying on a rigid wall under its weight, pushed along it: the push the
   sleeve must give is Coulomb's mu w L (the force balance of the sliding rod), and at
@@ -25,12 +25,12 @@ import pytest
 
 from mcr_opt.environment import Environment
 from mcr_opt.lumen import Lumen
-from mcr_opt.simulate.contact import lumen_contact
-from mcr_opt.simulate.cosserat import CosseratReplayer, RodDesign, replay_rod
-from mcr_opt.simulate.replay import ChainDesign, replay
-from mcr_opt.simulate.wall_friction import WallFriction
+from mcr_opt.replay.contact import lumen_contact
+from mcr_opt.replay.cosserat import CosseratReplayer, RodDesign, replay_rod
+from mcr_opt.replay.chain import ChainDesign, replay
+from mcr_opt.replay.wall_friction import WallFriction
 
-from simulate.test_replay import elastica_tip_angle  # the chain's own continuum reference (solve_bvp)
+from replay.test_replay import elastica_tip_angle  # the chain's own continuum reference (solve_bvp)
 
 D, DC, MAG = 2e-3, 1e-3, 100e3
 EX, EZ = 500e3, 10000e3

@@ -2,7 +2,7 @@
 
 A model is one subclass of :class:`ReplayModel` registered here by its ``name``: it says
 what it supports (friction, the retraction) and replays a solution's schedule into a
-:class:`~mcr_opt.simulate.replay.ReplayResult` whose frames carry ``points_m`` at the same
+:class:`~mcr_opt.replay.chain.ReplayResult` whose frames carry ``points_m`` at the same
 arc stations, so that every consumer (robustness, measure, the figures, the viewer) reads
 either model's frames the same way.
 """
@@ -54,19 +54,19 @@ class ReplayModel(ABC):
     @abstractmethod
     def replay(self, design, schedule, segments_per_link: int, path_points_m, condition=None, contact=None):
         """``(ReplayResult, extra)``: ``extra`` are keys added to the SIM.json's top level.
-        ``design`` a :class:`~mcr_opt.simulate.replay.ChainDesign` (placed: the base pose
+        ``design`` a :class:`~mcr_opt.replay.chain.ChainDesign` (placed: the base pose
         applied), ``condition`` the rest of the rig condition."""
 
 
 @register_model
 class ChainModel(ReplayModel):
-    """The segmented rigid-link chain by continuation (:mod:`mcr_opt.simulate.replay`)."""
+    """The segmented rigid-link chain by continuation (:mod:`mcr_opt.replay.chain`)."""
 
     name = "chain"
     supports_retraction = True
 
     def replay(self, design, schedule, segments_per_link, path_points_m, condition=None, contact=None):
-        from .replay import replay
+        from .chain import replay
 
         return replay(design, schedule, segments_per_link, path_points_m, perturbation_rad=self.perturbation_rad,
                       condition=condition, contact=contact), {}
@@ -75,7 +75,7 @@ class ChainModel(ReplayModel):
 @register_model
 class CosseratModel(ReplayModel):
     """A PyElastica Cosserat rod pushed out of a sleeve and relaxed to rest every row
-    (:mod:`mcr_opt.simulate.cosserat`), with the wall's Coulomb friction."""
+    (:mod:`mcr_opt.replay.cosserat`), with the wall's Coulomb friction."""
 
     name = "cosserat"
     supports_friction = True

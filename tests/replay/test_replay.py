@@ -15,7 +15,7 @@ import pytest
 from scipy.integrate import solve_bvp
 
 from mcr_opt import model
-from mcr_opt.simulate.replay import ChainDesign, replay
+from mcr_opt.replay.chain import ChainDesign, replay
 
 @pytest.fixture(scope="module", autouse=True)
 def _single_threaded_blas():
@@ -454,7 +454,7 @@ def test_field_step_predictor_reaches_the_same_equilibria(order, monkeypatch):
 
     from mcr_opt.rig_conditions import RigCondition
 
-    replay_module = importlib.import_module("mcr_opt.simulate.replay")
+    replay_module = importlib.import_module("mcr_opt.replay.chain")
     n = 3
     ang = np.radians([20.0, 80.0, 140.0])
     m = M_LINK * np.column_stack([np.sin(ang), 0.3 * np.ones(n), np.cos(ang)])

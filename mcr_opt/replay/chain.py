@@ -12,10 +12,10 @@ segments leaves a partial segment at the base (length f*l/S, moment f*m/S, stiff
 S*k/f), so any increment works.
 
 The gradient and Hessian are the analytic ones of :mod:`mcr_opt.model`. The Hessian is
-used in its semiseparable form (:mod:`mcr_opt.simulate.semiseparable`): its generators
+used in its semiseparable form (:mod:`mcr_opt.replay.semiseparable`): its generators
 and an O(n) LDL^T factorisation, solve and smallest eigenvalue, computed by a small C
 kernel built on first use, so a Newton step costs O(n) and a replay about rows x joints;
-where no C compiler is at hand, the dense numpy/LAPACK path (:mod:`mcr_opt.simulate.lapack`,
+where no C compiler is at hand, the dense numpy/LAPACK path (:mod:`mcr_opt.replay.lapack`,
 O(n^3) per step) gives the same equilibria (docs/replay.md).
 
 Gravity and buoyancy (docs/conventions.md, "Gravity"): a design with a nonzero
@@ -90,7 +90,7 @@ def design_from_solution(sol):
 class Frame:
     insertion_m: float
     field_T: np.ndarray
-    joint_angles_rad: np.ndarray | None  # (n_free, 3) base first; None for the rod (mcr_opt.simulate.cosserat)
+    joint_angles_rad: np.ndarray | None  # (n_free, 3) base first; None for the rod (mcr_opt.replay.cosserat)
     points_m: np.ndarray  # (n_free + 1, 3) world
     min_hessian_eig: float | None  # None for the rod
     stable: bool
@@ -245,7 +245,7 @@ class _Chain:
 
 def new_evaluator():
     """The chain's energy and derivatives for one replay: the structured O(n) Hessian of
-    the compiled kernel (:mod:`mcr_opt.simulate.semiseparable`) where it can be had, else
+    the compiled kernel (:mod:`mcr_opt.replay.semiseparable`) where it can be had, else
     the dense numpy/LAPACK one (docs/replay.md); the same equilibria either way."""
     lib = load_kernel()
     return KernelChain(lib) if lib is not None else DenseChain()
@@ -360,7 +360,7 @@ def _descend(q0, k, m, B, k_bar, max_iter=MAX_NEWTON, ev=None, predictor=None, g
 
 
 def _touches_differently(ev, q_a, q_b) -> bool:
-    """Whether a lumen's wall (:class:`~mcr_opt.simulate.contact.ContactChain`) touches
+    """Whether a lumen's wall (:class:`~mcr_opt.replay.contact.ContactChain`) touches
     other points at q_b than at q_a; False for an evaluator without a wall."""
     touching = getattr(ev, "touching", None)
     return touching is not None and touching(q_a) != touching(q_b)
@@ -516,7 +516,7 @@ def replay(design: ChainDesign, schedule, segments_per_link: int = 10,
     coils make ``condition.applied_field`` of each row's field, the moduli are scaled,
     the row's two operations may come in the other order, and emerging segments may start
     at random angles. Frames keep the *commanded* field; eigenvalues stay in units of the
-    design's own k_bar. ``contact`` (:func:`mcr_opt.simulate.contact.lumen_contact`): the
+    design's own k_bar. ``contact`` (:func:`mcr_opt.replay.contact.lumen_contact`): the
     lumen the robot is in; every frame then reports its clearance, and with a wall law the
     wall pushes back where the robot would cross it (docs/replay.md).
     """

@@ -9,9 +9,9 @@ import pytest
 
 from mcr_opt.cli import main
 from mcr_opt.lumen import WALLS, Lumen, Tube, lumen_from_json, wall_for
-from mcr_opt.simulate.contact import ContactChain, LumenContact
-from mcr_opt.simulate.lapack import DenseChain
-from mcr_opt.simulate.replay import ChainDesign, replay
+from mcr_opt.replay.contact import ContactChain, LumenContact
+from mcr_opt.replay.lapack import DenseChain
+from mcr_opt.replay.chain import ChainDesign, replay
 from mcr_opt.solution import load_solution
 from problem_text import braided_problem
 
@@ -125,7 +125,7 @@ def test_cantilever_pushed_against_a_rigid_wall_balances_the_magnetic_torque():
     q_c = math.asin((R - r) / L)
     F = (m * B * math.cos(q_c) - k * q_c) / (L * math.cos(q_c))
     # the tip stops at the wall, in it by what the wall law says it takes to carry F
-    from mcr_opt.simulate.contact import EDGE_M
+    from mcr_opt.replay.contact import EDGE_M
 
     sink = F / (k_w * L / 2) + EDGE_M / 2  # the tip point carries half the link (trapezoid)
     assert f.points_m[-1, 0] - (R - r) == pytest.approx(sink, rel=2e-2)

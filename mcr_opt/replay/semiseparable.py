@@ -1,5 +1,5 @@
 """The chain Hessian as a semiseparable matrix: O(n) factorisation, solve and smallest
-eigenvalue, through the compiled kernel of :mod:`mcr_opt.simulate.kernel` (docs/replay.md).
+eigenvalue, through the compiled kernel of :mod:`mcr_opt.replay.kernel` (docs/replay.md).
 
 The lower triangle of the chain Hessian (:func:`mcr_opt.model.energy_derivatives`) is
 ``H_ef = a_e . b_f`` for f < e, with 4-vectors a_e and b_f per elementary joint, and

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..fileio import atomic_savefig  # noqa: E402
-from .replay import whole_link_frames  # noqa: E402
+from .chain import whole_link_frames  # noqa: E402
 
 
 def plane_axes(points: np.ndarray) -> tuple[int, int, str, str]:

@@ -4,8 +4,8 @@
 A retraction row is a schedule row like an insertion row, in the rig's order: the coils
 first take the row's field, then the base withdraws to the row's ``insertion_m``; the
 withdrawn segments re-enter the straight, clamped sleeve one at a time
-(:meth:`~mcr_opt.simulate.replay.Replayer.withdraw`). The retraction is replayed on the
-same :class:`~mcr_opt.simulate.replay.Replayer` that has just run the insertion, so it
+(:meth:`~mcr_opt.replay.chain.Replayer.withdraw`). The retraction is replayed on the
+same :class:`~mcr_opt.replay.chain.Replayer` that has just run the insertion, so it
 starts from the insertion's last equilibrium and every per-frame quantity of the
 insertion replay is computed for it the same way.
 
@@ -28,7 +28,7 @@ import numpy as np
 
 from ..model import polyline_point
 from ..rig_conditions import RigCondition
-from .replay import ChainDesign, ReplayResult, Replayer, run_rows
+from .chain import ChainDesign, ReplayResult, Replayer, run_rows
 
 REVERSED, DESIGNED = "reversed", "designed"
 
@@ -108,7 +108,7 @@ def retract(design: ChainDesign, schedule, retraction_rows, segments_per_link: i
             source: str = DESIGNED, contact=None) -> Retraction:
     """Replay the insertion ``schedule``, then ``retraction_rows`` (field-first withdraw
     rows, :func:`reversed_schedule` or a designed one) on the same robot. The arguments
-    are those of :func:`~mcr_opt.simulate.replay.replay` (``contact``: the lumen, whose
+    are those of :func:`~mcr_opt.replay.chain.replay` (``contact``: the lumen, whose
     clearance and wall force every frame of both then reports)."""
     robot = Replayer(design, segments_per_link, 0.0, perturbation_rad, condition, contact)
     insertion = run_rows(robot, schedule, path_points_m)

@@ -20,7 +20,7 @@ import pytest
 
 from mcr_opt.cli import main
 from mcr_opt.rig_conditions import RigCondition
-from mcr_opt.simulate.replay import Replayer, replay
+from mcr_opt.replay.chain import Replayer, replay
 
 from small_solutions import K, MOMENTS, ROWS, design, solution_doc
 
@@ -104,7 +104,7 @@ def test_rig_errors_change_the_replay(sol, tmp_path, capsys):
 def test_flags_reach_the_replay_as_one_condition(label, sol, tmp_path, capsys, monkeypatch):
     import importlib
 
-    replay_module = importlib.import_module("mcr_opt.simulate.replay")
+    replay_module = importlib.import_module("mcr_opt.replay.chain")
     seen = {}
 
     def recording_replay(*args, **kwargs):

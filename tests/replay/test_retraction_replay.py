@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from mcr_opt.cli import main
-from mcr_opt.simulate.replay import ChainDesign, Replayer
-from mcr_opt.simulate.retraction import frame_path_error_mm, retract, reversed_schedule
+from mcr_opt.replay.chain import ChainDesign, Replayer
+from mcr_opt.replay.retraction import frame_path_error_mm, retract, reversed_schedule
 from mcr_opt.solution import load_solution, retraction_document
 
 N, L, S = 2, 10e-3, 10

@@ -16,7 +16,7 @@ Loads, all in the world (= coil) frame:
   rod's directors d1, d2, d3 start as the base frame's x, y, z, the chain's body frame);
 - the net weight per unit length ``(rho_robot - rho_fluid) A g`` of the solution's
   environment, lumped on the nodes by their Voronoi lengths;
-- the lumen's wall and its Coulomb friction (:mod:`mcr_opt.simulate.wall_friction`).
+- the lumen's wall and its Coulomb friction (:mod:`mcr_opt.replay.wall_friction`).
 
 Stiffness from the solution's joint stiffness (paper Eq. 3, ``k = (Ex Ix, Ey Iy, Ez Iz) / l``):
 the bend/twist matrix is ``diag(kx l, ky l, kz l)`` per element (bending from Ex, Ey,
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..rig_conditions import NOMINAL, RigCondition
-from .replay import ChainDesign, Frame, ReplayResult, _Chain, path_errors
+from .chain import ChainDesign, Frame, ReplayResult, _Chain, path_errors
 from .wall_friction import WallFriction
 
 SHEAR_FACTOR = 27.0 / 28.0  # PyElastica's Timoshenko coefficient for a round section (Kaneko 1975)
@@ -235,7 +235,7 @@ def _sleeve_classes(ea):
 
 
 class CosseratReplayer:
-    """The rod, one schedule row at a time (:meth:`row`), like :class:`~mcr_opt.simulate.replay.Replayer`."""
+    """The rod, one schedule row at a time (:meth:`row`), like :class:`~mcr_opt.replay.chain.Replayer`."""
 
     def __init__(self, rod: RodDesign, segments_per_link: int = 10, condition: RigCondition | None = None,
                  contact=None, friction: float = 0.0, perturbation_rad: float = 0.0,

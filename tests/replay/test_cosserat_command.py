@@ -9,7 +9,7 @@ import pytest
 
 from mcr_opt.cli import main
 from mcr_opt.rig_conditions import RigCondition
-from mcr_opt.simulate.cosserat import replay_rod
+from mcr_opt.replay.cosserat import replay_rod
 from small_solutions import solution_doc
 
 ROWS = [(1e-3 * i, [2e-3 * i / 10, 0.0, 1e-3]) for i in range(1, 11)]  # one link out: a short, quick replay
@@ -35,7 +35,7 @@ def run(capsys, *argv):
 
 
 def test_rod_replay_writes_the_chain_format_with_the_rig_condition(sol, tmp_path, capsys, monkeypatch):
-    import mcr_opt.simulate.cosserat as cosserat
+    import mcr_opt.replay.cosserat as cosserat
 
     seen = {}
 

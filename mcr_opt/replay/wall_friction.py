@@ -2,7 +2,7 @@
 
 Normal force: the chain's wall law, called, not copied: a node of the rod's centerline at
 penetration ``delta = d + r - R`` (:meth:`mcr_opt.lumen.Tube.penetration`) feels
-``ell * f(delta)`` along ``-(n - grad R)`` (:func:`mcr_opt.simulate.contact.wall_law`,
+``ell * f(delta)`` along ``-(n - grad R)`` (:func:`mcr_opt.replay.contact.wall_law`,
 the same foundation modulus ``k_w`` of :mod:`mcr_opt.lumen` as the chain's contact
 replay), with ``ell`` the node's share of the rod's length.
 
