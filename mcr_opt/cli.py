@@ -35,6 +35,7 @@ COMMANDS = {
     "centerline": ("mcr_opt.anatomy.centerline_command", "a duct surface's centerline and radius between two points"),
     "phantom": ("mcr_opt.anatomy.phantom_command", "a printable mold (STL) of a problem's lumen"),
     "view": ("mcr_opt.view.command", "a self-contained 3-D HTML page of the insertion, row by row"),
+    "identify": ("mcr_opt.as_built.identify_command", "the robot as built, fitted to the frames of its runs"),
 }
 
 

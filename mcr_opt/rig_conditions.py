@@ -7,7 +7,10 @@ sets the new field first and then advances (docs/conventions.md, ``advance_first
 other way round. ``imperfection_rad`` gives every emerging segment a small random
 starting angle (seeded, all three axes): a real robot is never perfectly straight, and a
 symmetric fold can hide from a perfect one.
-The insertion point may not be where the model puts it: ``base_offset_m`` moves it and
+The robot may not be the one designed: each link's magnetization is turned by
+``magnetization_turn_rad`` about a seeded random axis normal to it, and its moment scaled
+by a seeded factor within ``1 +- magnetization_scale`` (the fabrication tolerance of the
+magnetizing step; :func:`built_directions`). The insertion point may not be where the model puts it: ``base_offset_m`` moves it and
 ``base_rotation_rad`` turns the insertion direction (both in the nominal base frame, see
 :func:`base_pose_matrix`); the replay sees a robot whose base frame is
 :meth:`RigCondition.placed` (the tracker and the path stay in the nominal frame, as a
@@ -70,19 +73,36 @@ class RigCondition:
     imperfection_seed: int = 0
     base_offset_m: tuple = (0.0, 0.0, 0.0)  # insertion point moved, nominal base frame
     base_rotation_rad: tuple = (0.0, 0.0, 0.0)  # insertion direction turned (base_pose_matrix)
+    magnetization_turn_rad: float = 0.0  # each link's moment turned by this about a seeded axis normal to it
+    magnetization_scale: float = 0.0  # each link's moment x a seeded factor in [1 - s, 1 + s]
+    magnetization_seed: int = 0
 
     @property
     def has_base_pose(self) -> bool:
         return bool(np.any(self.base_offset_m) or np.any(self.base_rotation_rad))
 
-    def placed(self, design):
-        """``(design as the robot really sits, this condition without the base pose)``.
+    @property
+    def has_fabrication_error(self) -> bool:
+        return bool(self.magnetization_turn_rad or self.magnetization_scale)
 
-        ``design`` is anything with ``base_rotation`` and ``base_origin_m`` (a
-        :class:`~mcr_opt.replay.chain.ChainDesign`): its true base frame is
-        ``R0 @ R_err`` at ``origin + R0 @ offset``. Replay the returned pair: the base pose
-        is then applied exactly once, whether or not the replay applies it itself."""
-        rest = replace(self, base_offset_m=(0.0, 0.0, 0.0), base_rotation_rad=(0.0, 0.0, 0.0))
+    def built(self, n_links: int) -> "FabricationError":
+        """The seeded per-link turn axes and moment factors of this condition's robot."""
+        return FabricationError.seeded(n_links, self.magnetization_turn_rad, self.magnetization_scale,
+                                       self.magnetization_seed)
+
+    def placed(self, design):
+        """``(design as the robot really is and sits, this condition without what that applied)``.
+
+        ``design`` is anything with ``base_rotation``, ``base_origin_m`` and
+        ``moments_body_Am2`` (a :class:`~mcr_opt.replay.chain.ChainDesign`): its true base
+        frame is ``R0 @ R_err`` at ``origin + R0 @ offset``, and its moments are as built
+        (:meth:`built`). Replay the returned pair: the base pose and the fabrication error
+        are then applied exactly once, whether or not the replay applies them itself."""
+        rest = replace(self, base_offset_m=(0.0, 0.0, 0.0), base_rotation_rad=(0.0, 0.0, 0.0),
+                       magnetization_turn_rad=0.0, magnetization_scale=0.0, magnetization_seed=0)
+        if self.has_fabrication_error:
+            m = np.asarray(design.moments_body_Am2, dtype=float)
+            design = replace(design, moments_body_Am2=self.built(len(m)).moments(m))
         if not self.has_base_pose:
             return design, rest
         R0 = np.asarray(design.base_rotation, dtype=float)
@@ -107,7 +127,9 @@ class RigCondition:
                 "misalignment_rad": list(self.misalignment_rad), "stiffness_scale": self.stiffness_scale,
                 "advance_first": self.advance_first, "imperfection_rad": self.imperfection_rad,
                 "imperfection_seed": self.imperfection_seed, "base_offset_m": list(self.base_offset_m),
-                "base_rotation_rad": list(self.base_rotation_rad)}
+                "base_rotation_rad": list(self.base_rotation_rad),
+                "magnetization_turn_rad": self.magnetization_turn_rad, "magnetization_scale": self.magnetization_scale,
+                "magnetization_seed": self.magnetization_seed}
 
     @classmethod
     def from_json(cls, d: dict) -> "RigCondition":
@@ -115,7 +137,60 @@ class RigCondition:
                    tuple(d.get("misalignment_rad", (0, 0))), float(d.get("stiffness_scale", 1.0)),
                    bool(d.get("advance_first", False)), float(d.get("imperfection_rad", 0.0)),
                    int(d.get("imperfection_seed", 0)), tuple(d.get("base_offset_m", (0, 0, 0))),
-                   tuple(d.get("base_rotation_rad", (0, 0, 0))))
+                   tuple(d.get("base_rotation_rad", (0, 0, 0))), float(d.get("magnetization_turn_rad", 0.0)),
+                   float(d.get("magnetization_scale", 0.0)), int(d.get("magnetization_seed", 0)))
+
+
+@dataclass(frozen=True)
+class FabricationError:
+    """How a built robot's link moments differ from the design's: link i's moment is turned
+    by ``turn_rad`` about the axis normal to it nearest ``axes[i]`` (a seeded random
+    vector) and scaled by ``factors[i]``. With u a link's designed unit direction and
+    v = (a x u) / |a x u|, the built direction is ``cos(turn) u + sin(turn) v``: smooth in
+    u wherever a is not along u, so a design can be differentiated through it
+    (:meth:`direction_jacobian`)."""
+
+    turn_rad: float
+    axes: np.ndarray  # (N, 3) seeded random vectors
+    factors: np.ndarray  # (N,)
+
+    @classmethod
+    def seeded(cls, n_links: int, turn_rad: float, scale: float, seed: int) -> "FabricationError":
+        # axes first, then the factors, both always drawn: the same seed gives the same
+        # axes whatever the sizes
+        rng = np.random.default_rng([int(seed), 0x6D61_676E])
+        axes = rng.normal(size=(n_links, 3))
+        factors = 1.0 + float(scale) * rng.uniform(-1.0, 1.0, n_links)
+        return cls(float(turn_rad), axes, factors)
+
+    def _normals(self, u):
+        w = np.cross(self.axes, u)
+        return w / np.linalg.norm(w, axis=1, keepdims=True), w
+
+    def directions(self, u) -> np.ndarray:
+        """(N, 3) built unit directions of designed unit directions ``u`` (N, 3)."""
+        u = np.asarray(u, dtype=float)
+        v, _ = self._normals(u)
+        return np.cos(self.turn_rad) * u + np.sin(self.turn_rad) * v
+
+    def direction_jacobian(self, u) -> np.ndarray:
+        """(N, 3, 3): d(built direction i) / d(u_i), u held as given (not renormalised)."""
+        u = np.asarray(u, dtype=float)
+        v, w = self._normals(u)
+        norm = np.linalg.norm(w, axis=1)
+        cross = np.zeros((len(u), 3, 3))  # d(a x u)/du = [a]_x
+        a = self.axes
+        cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+        cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
+        proj = np.eye(3) - v[:, :, None] * v[:, None, :]
+        return (np.cos(self.turn_rad) * np.eye(3) + np.sin(self.turn_rad) * proj @ cross / norm[:, None, None])
+
+    def moments(self, moments_Am2) -> np.ndarray:
+        """(N, 3) built moments of designed moments (direction turned, magnitude scaled)."""
+        m = np.asarray(moments_Am2, dtype=float)
+        size = np.linalg.norm(m, axis=1, keepdims=True)
+        u = np.divide(m, size, out=np.zeros_like(m), where=size > 0)
+        return self.directions(u) * size * self.factors[:, None]
 
 
 NOMINAL = RigCondition()
@@ -257,9 +332,44 @@ class BaseRotation(RigErrorClass):
         return {"base_rotation_rad": tuple(float(x) for x in rng.uniform(-1, 1, 3) * np.radians(self.size))}
 
 
+# Seeded robots a fabrication class is designed and judged against: a robot's turn axes
+# and factors are random, so its corners are a few seeded robots at the full size.
+FABRICATION_ROBOTS = 4
+
+
+class MagnetizationTurn(RigErrorClass):
+    """Each link's magnetization turned by ``size`` deg about a random axis normal to it
+    (the orientation tolerance of magnetized parts and of a magnetizing tray)."""
+
+    key, unit, max_size = "magnetization_deg", "deg", 30.0
+
+    def scenarios(self):
+        return [RigCondition(label=f"magnetization turned {self.size:g} deg (robot {s})",
+                             magnetization_turn_rad=float(np.radians(self.size)), magnetization_seed=s)
+                for s in range(1, FABRICATION_ROBOTS + 1)]
+
+    def draw(self, rng):
+        return {"magnetization_turn_rad": float(np.radians(self.size)),
+                "magnetization_seed": int(rng.integers(1, 2**31))}
+
+
+class MagnetizationScale(RigErrorClass):
+    """Each link's moment scaled by a random factor within 1 +- ``size`` (the doping and
+    the magnetizing field vary from link to link)."""
+
+    key, unit, max_size = "magnetization_scale", "", 0.5
+
+    def scenarios(self):
+        return [RigCondition(label=f"moments +-{100 * self.size:g} % (robot {s})", magnetization_scale=self.size,
+                             magnetization_seed=s) for s in range(1, FABRICATION_ROBOTS + 1)]
+
+    def draw(self, rng):
+        return {"magnetization_scale": self.size, "magnetization_seed": int(rng.integers(1, 2**31))}
+
+
 ERROR_CLASSES: dict[str, type[RigErrorClass]] = {
     c.key: c for c in (StrayField, CoilGain, Misalignment, Stiffness, RowOrder, Imperfection, BaseOffset,
-                       BaseRotation)}
+                       BaseRotation, MagnetizationTurn, MagnetizationScale)}
 
 
 class RobustObjective(ABC):
@@ -381,7 +491,7 @@ def robust_spec_from_section(sec, present: bool | None = None) -> RobustSpec | N
 
     Keys: one per error class (``stray_field_mT``, ``gain``, ``misalignment_deg``,
     ``stiffness``, ``advance_first`` (true/false), ``imperfection_deg``, ``base_offset_mm``,
-    ``base_rotation_deg``), and
+    ``base_rotation_deg``, ``magnetization_deg``, ``magnetization_scale``), and
     ``objective`` (worst | mean | quantile), ``quantile``, ``monte_carlo``, ``seed``.
     An absent table (``present`` False) gives None; an empty one, or one with only zero
     sizes, is an error. ``present`` defaults to "the table has keys".
@@ -452,7 +562,9 @@ def _sizes_of_scenarios(conditions: list[RigCondition]) -> dict:
              "imperfection_deg": max((float(np.degrees(c.imperfection_rad)) for c in conditions), default=0.0),
              "base_offset_mm": max((float(np.max(np.abs(c.base_offset_m))) * 1e3 for c in conditions), default=0.0),
              "base_rotation_deg": max((float(np.degrees(np.max(np.abs(c.base_rotation_rad)))) for c in conditions),
-                                      default=0.0)}
+                                      default=0.0),
+             "magnetization_deg": max((float(np.degrees(c.magnetization_turn_rad)) for c in conditions), default=0.0),
+             "magnetization_scale": max((c.magnetization_scale for c in conditions), default=0.0)}
     return {k: (v if isinstance(v, bool) else float(f"{v:.12g}")) for k, v in sizes.items() if v}
 
 
@@ -520,7 +632,10 @@ def _condition_from_json(c, file, key: str) -> RigCondition:
             raise ValueError("field_offset_T, base_offset_m and base_rotation_rad need 3 values, misalignment_rad 2")
     except (TypeError, ValueError) as exc:
         raise InputError(file, key, f"is not a rig condition: {exc}") from None
-    values = np.r_[offset, mis, base_o, base_r, cond.gain, cond.stiffness_scale, cond.imperfection_rad]
-    if not np.all(np.isfinite(values)) or cond.gain <= 0 or cond.stiffness_scale <= 0 or cond.imperfection_rad < 0:
-        raise InputError(file, key, "needs finite values, gain and stiffness_scale > 0, imperfection_rad >= 0")
+    values = np.r_[offset, mis, base_o, base_r, cond.gain, cond.stiffness_scale, cond.imperfection_rad,
+                   cond.magnetization_turn_rad, cond.magnetization_scale]
+    if (not np.all(np.isfinite(values)) or cond.gain <= 0 or cond.stiffness_scale <= 0 or cond.imperfection_rad < 0
+            or cond.magnetization_turn_rad < 0 or not 0 <= cond.magnetization_scale < 1):
+        raise InputError(file, key, "needs finite values, gain and stiffness_scale > 0, imperfection_rad and "
+                         "magnetization_turn_rad >= 0, magnetization_scale in [0, 1)")
     return replace(cond, field_offset_T=offset, misalignment_rad=mis, base_offset_m=base_o, base_rotation_rad=base_r)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -161,9 +162,25 @@ class Solution(FrozenFields):
         checked = solution_from_document(doc, IN_CODE)
         return dataclasses.replace(checked, file=self.file)
 
+    @property
+    def fingerprint(self) -> dict:
+        """The robot's :func:`robot_fingerprint` (what a run log records of it)."""
+        return robot_fingerprint(self.document)
+
     def save(self, path) -> None:
         """Write :attr:`document` as a solution file (atomically: the old file until the new is whole)."""
         atomic_write_json(path, self.document)
+
+
+def robot_fingerprint(document: dict) -> dict:
+    """What names the robot of a run log: its link count, link length and the sha256 of
+    its designed moments and joint stiffness as float64 numbers (``mcr-opt identify``
+    refuses a log whose robot is not the solution's)."""
+    robot = document.get("robot", {})
+    numbers = np.concatenate([np.asarray(robot.get("magnetization_Am2", []), dtype=float).ravel(),
+                              np.asarray(robot.get("joint_stiffness_Nm_per_rad", []), dtype=float).ravel()])
+    return {"n_links": robot.get("n_links"), "link_length_m": robot.get("link_length_m"),
+            "sha256": hashlib.sha256(numbers.astype("<f8").tobytes()).hexdigest()}
 
 
 def _row_documents(rows) -> list:

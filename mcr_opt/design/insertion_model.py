@@ -167,6 +167,7 @@ class InsertionModel:
         deltas = [(frames[r - 1].joint_angles_rad - _emerged(frames[r - 2].joint_angles_rad, r)).reshape(-1)[3:]
                   for r in range(2, self.rows + 1)]
         jump_soft = [_soft_max(d ** 2, JUMP_TAU_RAD2) for d in deltas]
+        u, du_dp = _as_built(u, du_dp, cond)  # the moments the condition's robot really has
         rows = self._row_inputs(frames, u, cond)
         chain = new_evaluator()
         hessians = [chain.derivatives(q, k, m, B, *self._gravity_extra(len(q), cond))[2]
@@ -257,6 +258,18 @@ class InsertionModel:
         """(room A - d per point [mm], its gradient in the point [per m], world frame)."""
         pr = self.allowed.project(points_world)
         return (pr.radius - pr.distance) / MM, pr.radius_gradient - pr.normal
+
+
+def _as_built(u, du_dp, cond):
+    """(per-link moment directions x factors of the robot a condition builds, their
+    derivative in the profile's parameters): the design's own where the condition has no
+    fabrication error (:class:`mcr_opt.rig_conditions.FabricationError`)."""
+    if not cond.has_fabrication_error:
+        return u, du_dp
+    fab = cond.built(len(u))
+    built = fab.directions(u) * fab.factors[:, None]
+    d_built = fab.factors[:, None, None] * np.einsum("nij,njp->nip", fab.direction_jacobian(u), du_dp)
+    return built, d_built
 
 
 def _soft_max(c, tau: float):

@@ -74,6 +74,13 @@ def add_arguments(p):
     g.add_argument("--base-rotation-deg", type=float, nargs=3, default=DEFAULTS.base_rotation_deg, metavar=("AX", "AY", "AZ"),
                    help="the insertion direction turned about the nominal base x, then y, then z [deg] "
                         "(default 0 0 0)")
+    g.add_argument("--magnetization-deg", type=float, default=DEFAULTS.magnetization_deg, metavar="D",
+                   help="the robot as built: each link's magnetization turned by D deg about a seeded random "
+                        "axis normal to it (default 0)")
+    g.add_argument("--magnetization-scale", type=float, default=DEFAULTS.magnetization_scale, metavar="S",
+                   help="the robot as built: each link's moment x a seeded factor within 1 +- S (default 0)")
+    g.add_argument("--magnetization-seed", type=int, default=DEFAULTS.magnetization_seed, metavar="N",
+                   help="which seeded robot (default 0)")
 
 
 def run(args) -> int:

@@ -260,7 +260,8 @@ class CosseratReplayer:
         Ex = float(np.mean(EI[:, 0])) / (math.pi * d**4 / 64)
         G = Ex / (2 * (1 + POISSON))
         start = origin - L * R0[:, 2]  # the rod's proximal end, deep in the sleeve
-        self.rod = ea.CosseratRod.straight_rod(n_el, start, R0[:, 2], R0[:, 0], L, d / 2, rho,
+        # (copies: PyElastica normalises its direction arguments in place)
+        self.rod = ea.CosseratRod.straight_rod(n_el, start, R0[:, 2].copy(), R0[:, 0].copy(), L, d / 2, rho,
                                                youngs_modulus=Ex, shear_modulus=G)
         r = self.rod
         for i in range(n_el):

@@ -61,6 +61,9 @@ class ReplayOptions:
     imperfection_seed: int = 0
     base_offset_mm: tuple = (0.0, 0.0, 0.0)
     base_rotation_deg: tuple = (0.0, 0.0, 0.0)
+    magnetization_deg: float = 0.0
+    magnetization_scale: float = 0.0
+    magnetization_seed: int = 0
 
     @classmethod
     def names(cls) -> list[str]:
@@ -121,6 +124,17 @@ def rig_condition(args):
     if not all(_finite_within(a, -20.0, 20.0) for a in base_rotation):
         raise InputError("--base-rotation-deg", None, "must be three finite angles within +-20 deg, "
                          f"got {list(base_rotation)}")
+    from ..rig_conditions import MagnetizationScale, MagnetizationTurn
+
+    turn = getattr(args, "magnetization_deg", 0.0)
+    scale = getattr(args, "magnetization_scale", 0.0)
+    seed = getattr(args, "magnetization_seed", 0)
+    if not _finite_within(turn, 0.0, MagnetizationTurn.max_size):
+        raise InputError("--magnetization-deg", None, f"must be 0..{MagnetizationTurn.max_size:g}, got {turn}")
+    if not _finite_within(scale, 0.0, MagnetizationScale.max_size):
+        raise InputError("--magnetization-scale", None, f"must be 0..{MagnetizationScale.max_size:g}, got {scale}")
+    if not 0 <= seed < 2**63:
+        raise InputError("--magnetization-seed", None, f"must be a non-negative integer, got {seed}")
     parts = []
     if args.field_scale != 1.0:
         parts.append(f"gain {args.field_scale:g}")
@@ -138,6 +152,8 @@ def rig_condition(args):
         parts.append(f"insertion point {list(base_offset)} mm")
     if any(base_rotation):
         parts.append(f"insertion direction {list(base_rotation)} deg")
+    if turn or scale:
+        parts.append(f"as built: magnetization turned {turn:g} deg, moments +-{100 * scale:g} % (robot {seed})")
     return RigCondition(label=", ".join(parts) or "nominal",
                         field_offset_T=tuple(float(b) for b in offset), gain=float(args.field_scale),
                         misalignment_rad=tuple(math.radians(a) for a in args.misalignment_deg),
@@ -145,7 +161,9 @@ def rig_condition(args):
                         imperfection_rad=math.radians(args.imperfection_deg),
                         imperfection_seed=int(args.imperfection_seed),
                         base_offset_m=tuple(float(a) * 1e-3 for a in base_offset),
-                        base_rotation_rad=tuple(math.radians(a) for a in base_rotation))
+                        base_rotation_rad=tuple(math.radians(a) for a in base_rotation),
+                        magnetization_turn_rad=math.radians(turn), magnetization_scale=float(scale),
+                        magnetization_seed=int(seed))
 
 
 def check_replayable(path, sol, segments_per_link: int, condition) -> None:

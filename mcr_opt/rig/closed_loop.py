@@ -53,6 +53,7 @@ import numpy as np
 
 from .. import model
 from ..replay.chain import ChainDesign, Replayer, equilibrium
+from ..replay.segments import FreeChain, arc_weights
 from .base_pose import BasePose
 from .replan import PlanTwin, path_targets, replan
 from ..arcs import resample_arcs  # noqa: F401 - the 1 mm stations (also imported from here)
@@ -72,60 +73,6 @@ def _require_finite(where: str, *values) -> None:
     for v in values:
         if not np.all(np.isfinite(np.asarray(v, dtype=float))):
             raise NonFinite(f"{where} is not finite")
-
-
-def _arc_weights(lengths, spacing: float) -> np.ndarray:
-    """W (n, n_points) with ``W @ chain_points`` the chain's points at arcs spacing, 2
-    spacing, ... (linear along the straight segments, so exact)."""
-    arc = np.concatenate([[0.0], np.cumsum(lengths)])
-    n = int(np.floor(arc[-1] / spacing + 1e-9))
-    W = np.zeros((n, len(arc)))
-    for i in range(n):
-        a = min(spacing * (i + 1), arc[-1])
-        j = min(int(np.searchsorted(arc, a, side="right")) - 1, len(arc) - 2)
-        t = (a - arc[j]) / (arc[j + 1] - arc[j])
-        W[i, j], W[i, j + 1] = 1.0 - t, t
-    return W
-
-
-class _Twin:
-    """The free part of the segmented chain (base first) at one insertion; the same
-    segmentation as the replay (moment m/S, stiffness S k, partial base segment)."""
-
-    def __init__(self, design: ChainDesign, S: int):
-        self.S = S
-        self.n_total = design.n_links * S
-        self.seg = design.link_length_m / S
-        link_of = np.arange(self.n_total) // S
-        self.k_seg = design.joint_stiffness[link_of] * S
-        self.m_seg = design.moments_body_Am2[link_of] / S
-        self.k_bar = design.k_bar
-
-    def layout(self, insertion: float):
-        """(n_free, f) for an insertion: segments out and the base segment's fraction."""
-        x = insertion / self.seg
-        n = int(np.ceil(x - 1e-9))
-        if n <= 0:
-            return 0, 1.0
-        n = min(n, self.n_total)
-        return n, float(np.clip(x - (n - 1), 1e-6, 1.0))
-
-    def arrays(self, n: int, f: float):
-        idx = np.arange(self.n_total - n, self.n_total)
-        k, m = self.k_seg[idx].copy(), self.m_seg[idx].copy()
-        lengths = np.full(n, self.seg)
-        if n:
-            k[0] /= f
-            m[0] *= f
-            lengths[0] *= f
-        return k, m, lengths
-
-    def grow(self, q, n: int) -> np.ndarray:
-        """q with straight new segments prepended at the base (emerging), or trimmed."""
-        q = np.asarray(q, dtype=float).reshape(-1, 3)
-        if n > len(q):
-            return np.vstack([np.zeros((n - len(q), 3)), q])
-        return q[len(q) - n:]
 
 
 @dataclass
@@ -192,7 +139,7 @@ class ClosedLoopController:
         # 0.1 * margin_weight_m / 1 m of error at every measured point.
         self.margin = float(margin)
         self.margin_weight = float(margin_weight_m)
-        self.twin = _Twin(design, self.S)
+        self.twin = FreeChain(design, self.S)
         self.R0 = np.asarray(design.base_rotation, dtype=float)
         # theta = (d_x, d_y, d_z [T], s); with the base pose (self.pose, its error state
         # (do, dw) reset to zero after every update) the filter's state has 10 entries;
@@ -264,7 +211,7 @@ class ClosedLoopController:
         """(W, the twin's arc points as the tracker sees them: nominal frame)."""
         n, f = self.twin.layout(insertion)
         _, _, lengths = self.twin.arrays(n, f)
-        W = _arc_weights(lengths, self.spacing)
+        W = arc_weights(lengths, self.spacing)
         return W, self.pose.to_nominal(W @ model.chain_points(q, lengths)) if n else np.zeros((0, 3))
 
     def _sensitivities(self, q, insertion, B_world, with_dq=False, with_pose=False):
@@ -276,7 +223,7 @@ class ClosedLoopController:
         k, m, lengths = self.twin.arrays(n, f)
         B_base = self._B_eff_base(B_world)
         H, _, dg_dB, dP = model.equilibrium_sensitivities(q, k, m, B_base, lengths)
-        W = _arc_weights(lengths, self.spacing)
+        W = arc_weights(lengths, self.spacing)
         pts_base = W @ model.chain_points(q, lengths)
         R = self.pose.rotation
         dPq = np.einsum("ab,ibj->iaj", R, np.einsum("ip,pkj->ikj", W, dP)).reshape(-1, 3 * n)  # (3 n_pts, 3n)
@@ -574,7 +521,7 @@ class ClosedLoopController:
         y = self.pose.to_base(y)  # the chain's own frame, from where it really starts
         n, f = self.twin.layout(insertion)
         k, m, lengths = self.twin.arrays(n, f)
-        W = _arc_weights(lengths, self.spacing)[:len(y)]
+        W = arc_weights(lengths, self.spacing)[:len(y)]
         lam = 1e-4  # m^2 per rad^2: a 1 cm pull per rad, far weaker than the data
         for _ in range(iterations):
             _, _, _, dP = model.equilibrium_sensitivities(q, k, m, np.zeros(3), lengths)

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import refuse_overwrite
+from ..solution import robot_fingerprint
 from .config import read_rig, read_schedule
 from .runner import Runner, RunLog, dry_run, dwell_rows, serial_links
 
@@ -33,6 +34,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--closed-loop", action="store_true",
                         help="correct every row's field from the tracker's measured shape (needs [tracker]; "
                              "docs/closed_loop.md)")
+    parser.add_argument("--observe", action="store_true",
+                        help="stream the schedule open loop and log the tracker's frame at every row and after "
+                             "the last one, for `mcr-opt identify` (needs [tracker]; the field is never "
+                             "corrected; docs/as_built.md)")
     parser.add_argument("--retract", action="store_true",
                         help="after the schedule, run the solution's designed retraction (`retraction`, "
                              "from `mcr-opt solve --retract`): field first, then withdraw, every row "
@@ -54,6 +59,11 @@ def run(args) -> int:
     if retract and args.closed_loop:
         raise InputError("--retract", None, "cannot be combined with --closed-loop (the closed loop "
                          "follows the insertion only)")
+    observe = bool(getattr(args, "observe", False))
+    if observe and (args.closed_loop or retract):
+        raise InputError("--observe", None, "runs open loop on the insertion: not with --closed-loop or --retract")
+    if observe and rig.tracker is None:
+        raise InputError(args.rig, "tracker", "is required for --observe (the frames are what is observed)")
     from ..fileio import read_json
     from ..solution import FORMAT, VERSION
 
@@ -91,7 +101,8 @@ def run(args) -> int:
     try:
         outcome = Runner(rig, rows, serial_links(rig), log=log, controller=controller,
                          meta={"solution": str(args.solution), "rig": str(args.rig),
-                               "closed_loop": bool(args.closed_loop), "retract": retract}).run()
+                               "closed_loop": bool(args.closed_loop), "retract": retract, "observe": observe,
+                               "robot": robot_fingerprint(document), "steps_per_mm": rig.steps_per_mm}).run()
     finally:
         log.close()
     coils = shutdown_summary(outcome.shutdown)

@@ -363,7 +363,15 @@ class Runner:
         if self.rows:  # the last field holds its time too
             last = self.rows[-1]
             self._wait(self._t0 + last.start(rig.rate_hz) + last.duration(rig.rate_hz))
-        self._check_position({})
+        final: dict = {}
+        self._check_position(final)
+        if self.readings is not None and self.meta.get("observe"):
+            # an observed run also measures the robot after its last row (every other
+            # reading is taken before its row's field): the full insertion is seen too
+            reading = self.readings.read(self._inserted_steps / rig.steps_per_mm)
+            final.update(measured_points_mm=reading.received, insertion_m=self.rows[-1].insertion_m if self.rows
+                         else 0.0, **({"tracker": reading.reason} if reading.reason else {}))
+            self._write("final_reading", t_s=self._elapsed(), **final)
 
     def _correct(self, row: Row, reading, compute_deadline: float):
         """The closed-loop field of a row, checked against every coil limit. A row

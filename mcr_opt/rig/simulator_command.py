@@ -66,6 +66,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--plant-base-rotation-deg", type=float, nargs=3, default=(0.0, 0.0, 0.0),
                         metavar=("AX", "AY", "AZ"), help="the plant's insertion direction turned about the nominal "
                                                          "base x, then y, then z [deg]")
+    parser.add_argument("--plant-magnetization-deg", type=float, default=0.0, metavar="D",
+                        help="the plant robot as built: each link's magnetization turned by D deg about a seeded "
+                             "axis normal to it (default 0)")
+    parser.add_argument("--plant-magnetization-scale", type=float, default=0.0, metavar="S",
+                        help="the plant robot as built: each link's moment x a seeded factor within 1 +- S")
+    parser.add_argument("--plant-magnetization-seed", type=int, default=0, metavar="N",
+                        help="which seeded robot the plant is (default 0)")
     parser.add_argument("--tracker-noise-mm", type=float, default=0.2,
                         help="Gaussian noise of every tracker coordinate [mm] (default 0.2)")
     parser.add_argument("--tracker-seed", type=int, default=0, help="seed of the tracker noise (default 0)")
@@ -228,7 +235,8 @@ def make_plant(args, sol=None):
     from ..solution import load_solution
 
     for name, low, high in (("plant_gain", 0.5, 1.5), ("plant_stiffness_scale", 0.5, 2.0),
-                            ("plant_misalignment_deg", -20.0, 20.0), ("tracker_noise_mm", 0.0, 5.0)):
+                            ("plant_misalignment_deg", -20.0, 20.0), ("tracker_noise_mm", 0.0, 5.0),
+                            ("plant_magnetization_deg", 0.0, 30.0), ("plant_magnetization_scale", 0.0, 0.5)):
         value = getattr(args, name)
         if not (np.isfinite(value) and low <= value <= high):
             raise InputError("command line", f"--{name.replace('_', '-')}", f"must be in [{low:g}, {high:g}], got {value}")
@@ -247,7 +255,12 @@ def make_plant(args, sol=None):
                              misalignment_rad=(float(np.radians(args.plant_misalignment_deg)), 0.0),
                              stiffness_scale=args.plant_stiffness_scale,
                              base_offset_m=tuple(float(a) * 1e-3 for a in base_offset),
-                             base_rotation_rad=tuple(float(a) for a in np.radians(base_rotation)))
+                             base_rotation_rad=tuple(float(a) for a in np.radians(base_rotation)),
+                             magnetization_turn_rad=float(np.radians(args.plant_magnetization_deg)),
+                             magnetization_scale=float(args.plant_magnetization_scale),
+                             magnetization_seed=int(args.plant_magnetization_seed))
+    if not 0 <= args.plant_magnetization_seed < 2**63:
+        raise InputError("command line", "--plant-magnetization-seed", "must be a non-negative integer")
     # The same coil as the rig file rig-sim writes (inline 2 mT/A, no offset).
     return Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)
 

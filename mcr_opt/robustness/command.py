@@ -43,6 +43,11 @@ def add_arguments(p):
     p.add_argument("--imperfection-deg", type=float, default=None, metavar="D",
                    help="std of the random starting angles of emerging segments in every draw, all axes "
                         "[deg] (default 0.006, about 1e-4 rad; 0 for a perfect robot)")
+    p.add_argument("--magnetization-deg", type=float, default=None, metavar="D",
+                   help="also judge the robot as built: each link's magnetization turned by D deg (seeded "
+                        "robots; the [robust] class magnetization_deg)")
+    p.add_argument("--magnetization-scale", type=float, default=None, metavar="S",
+                   help="also judge each link's moment scaled within 1 +- S (the class magnetization_scale)")
     p.add_argument("--segments-per-link", type=int, default=10, metavar="S",
                    help="replay resolution (default 10: 1 mm segments on 10 mm links)")
     p.add_argument("--workers", type=int, default=None, metavar="W", help="processes (default: one per core)")
@@ -99,7 +104,32 @@ def spec_from_solution(sol):
 
 
 def choose_spec(args, sol):
-    """(spec, declared scenarios or None, source) by the precedence in the module doc."""
+    """(spec, declared scenarios or None, source) by the precedence in the module doc, with
+    the fabrication classes of ``--magnetization-deg`` / ``--magnetization-scale`` added."""
+    spec, scenarios, source = _base_spec(args, sol)
+    extra = {key: value for key, value in (("magnetization_deg", getattr(args, "magnetization_deg", None)),
+                                           ("magnetization_scale", getattr(args, "magnetization_scale", None)))
+             if value is not None}
+    if not extra:
+        return spec, scenarios, source
+    from dataclasses import replace
+
+    from ..rig_conditions import robust_spec_from_sizes
+
+    for key, value in extra.items():
+        if not (np.isfinite(value) and value > 0):
+            raise InputError(f"--{key.replace('_', '-')}", None, f"must be > 0, got {value}")
+    try:
+        added = robust_spec_from_sizes(extra, "command line", "robust").classes
+    except InputError as exc:
+        raise InputError(f"--{exc.key.rsplit('.', 1)[-1].replace('_', '-')}", None, exc.message) from None
+    kept = tuple(c for c in spec.classes if c.key not in extra)
+    listed = None if scenarios is None else scenarios + [c for cls in added for c in cls.scenarios()]
+    return replace(spec, classes=kept + added), listed, f"{source} + " + ", ".join(
+        f"{k} = {v:g}" for k, v in extra.items())
+
+
+def _base_spec(args, sol):
     from ..rig_conditions import default_robust_spec
 
     if args.robust_from:

@@ -15,7 +15,8 @@ JACOBIAN_RTOL = 2e-4  # central differences of a replay (equilibria solved to 1e
 CONDITIONS = [RigCondition(), RigCondition(label="errors", field_offset_T=(2e-4, -5e-4, 1e-4), gain=1.05,
                                            misalignment_rad=(0.03, -0.02), stiffness_scale=0.9),
               RigCondition(label="advance first", advance_first=True),
-              RigCondition(label="base pose", base_offset_m=(1e-3, 0.0, -5e-4), base_rotation_rad=(0.01, 0.05, 0.0))]
+              RigCondition(label="base pose", base_offset_m=(1e-3, 0.0, -5e-4), base_rotation_rad=(0.01, 0.05, 0.0)),
+              RigCondition(label="as built", magnetization_turn_rad=0.08, magnetization_scale=0.1, magnetization_seed=3)]
 
 
 @pytest.mark.parametrize("field", ["steps", "rows"])
@@ -69,7 +70,7 @@ def test_insertion_model_jacobians_with_gravity(tmp_path, gravity):
     problem = settle(load_problem(path))
     assert problem.environment.active
     prof, fields = profile_for(problem), Steps(problem)
-    conditions = CONDITIONS[:1] + CONDITIONS[3:]  # nominal, and a base pose (the load turns with the base)
+    conditions = CONDITIONS[:1] + CONDITIONS[3:4]  # nominal, and a base pose (the load turns with the base)
     model = InsertionModel(problem, prof, fields, conditions, margin=10.0)
     assert model.gravity
     rng = np.random.default_rng(5)
