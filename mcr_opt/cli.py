@@ -36,6 +36,8 @@ COMMANDS = {
     "phantom": ("mcr_opt.anatomy.phantom_command", "a printable mold (STL) of a problem's lumen"),
     "view": ("mcr_opt.view.command", "a self-contained 3-D HTML page of the insertion, row by row"),
     "identify": ("mcr_opt.as_built.identify_command", "the robot as built, fitted to the frames of its runs"),
+    "characterize": ("mcr_opt.as_built.characterize_command", "a schedule that makes the robot as built identifiable"),
+    "tray": ("mcr_opt.as_built.tray_command", "the magnetizing tray that holds each link at its designed angle"),
 }
 
 

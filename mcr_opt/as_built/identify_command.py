@@ -60,6 +60,10 @@ def run(args) -> int:
                          "bent the robot): observe a characterization run (mcr-opt characterize)")
     record = as_built_of(result, sol, runs, args, priors)
     record.save(args.out)
+    for run in runs:
+        if run.outcome != "completed":
+            print(f"note: a run in {run.file} ended {run.outcome or 'early'} after {len(run.commands)} rows; "
+                  "its frames are used")
     print(summary(record, result))
     print(f"wrote {args.out}")
     return 0

@@ -42,6 +42,7 @@ class Run:
     observations: tuple  # of Observation
     dropped: tuple  # ("line L", why) of frames not fitted
     robot: dict  # the start line's robot fingerprint
+    outcome: str = "completed"  # the end line's: a run cut short by a fault still holds its frames
 
     @property
     def n_points(self) -> int:
@@ -86,7 +87,7 @@ def read_runs(path, fingerprint: dict) -> list[Run]:
             _frame(path, where, entry, current, len(current["commands"]), entry.get("insertion_m"))
         elif event == "end":
             runs.append(Run(str(path), tuple(current["commands"]), tuple(current["observations"]),
-                            tuple(current["dropped"]), current["robot"]))
+                            tuple(current["dropped"]), current["robot"], str(entry.get("outcome", ""))))
             current = None
     if current is not None:
         raise InputError(path, current["where"], "this run has no end line: a truncated run log")

@@ -34,6 +34,9 @@ def add_arguments(p):
     p.add_argument("--retract", action="store_true",
                    help="also design the retraction's fields (the magnetization fixed) and write them "
                         "as the solution's `retraction` (docs/design.md, Retraction)")
+    p.add_argument("--as-built", metavar="ASBUILT.toml", default=None,
+                   help="design the fields for this identified robot (mcr-opt identify): its moments kept, "
+                        "robust to what is still uncertain of them (docs/as_built.md)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
@@ -53,6 +56,10 @@ def run(args) -> int:
                                           "seed": args.seed, "workers": args.workers,
                                           "max_evaluations": args.max_evaluations,
                                           "field_parametrization": args.field_parametrization})
+    if args.as_built:
+        from ..as_built.design import for_the_robot_as_built
+
+        problem = for_the_robot_as_built(problem, args.as_built)
     flags = {"formulation": "--formulation", "field_parametrization": "--field"}
     flags = {k: v for k, v in flags.items() if getattr(args, k, None)}
     out = Path(args.out)
@@ -69,8 +76,11 @@ def run(args) -> int:
         return 128 + stop.signal.value
     # every file goes into a hidden staging folder that replaces OUTDIR only when all are
     # written: a failure (or a kill) part-way leaves the previous solution intact
+    solution = done.solution
+    if args.as_built:  # which robot the fields are for
+        solution = solution.replace(design={**solution.design, "as_built": str(args.as_built)})
     with folder.staging() as tmp:
-        done.solution.save(tmp / "solution.json")
+        solution.save(tmp / "solution.json")
         atomic_write_text(tmp / "report.txt", done.report + "\n")
         if not args.no_figures:
             write_figures(done, tmp)

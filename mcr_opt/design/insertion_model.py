@@ -267,7 +267,7 @@ def _as_built(u, du_dp, cond):
     if not cond.has_fabrication_error:
         return u, du_dp
     fab = cond.built(len(u))
-    built = fab.directions(u) * fab.factors[:, None]
+    built = fab.moments(u)  # (u may carry a moment ratio: an as-built profile's)
     d_built = fab.factors[:, None, None] * np.einsum("nij,njp->nip", fab.direction_jacobian(u), du_dp)
     return built, d_built
 

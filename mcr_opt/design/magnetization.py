@@ -11,6 +11,7 @@ directions are variables.
 - ``planar``: (ux, uz) per link, in the body x-z plane (uy = 0).
 - ``tip_driven``: only the distal link magnetized, along its axis (+z); nothing to design.
 - ``fixed``: the problem's ``directions``; nothing to design.
+- ``as_built``: an identified robot's moments (``solve --as-built``); nothing to design.
 
 Being linear, the map is the same in CasADi (the NLPs) and numpy (the replay-based model),
 and its Jacobian is the constant matrix ``D``. Adding a profile means adding one subclass
@@ -179,7 +180,33 @@ class Fixed(MagnetizationProfile):
         return self.checked_directions(problem)
 
 
-PROFILES: dict[str, type[MagnetizationProfile]] = {c.name: c for c in (Free, Planar, TipDriven, Fixed)}
+class AsBuilt(MagnetizationProfile):
+    """The identified robot's moments (``mcr-opt solve --as-built``): ``directions`` are
+    each link's moment over the material's M V, kept as given (their lengths are the
+    moment ratios identification found), so every formulation's ``M V u`` is the built
+    moment; nothing to design."""
+
+    name = "as_built"
+    takes_directions = True
+    # a moment ratio outside this is no robot built to the design (a unit slip?)
+    RATIO = (0.2, 5.0)
+
+    @classmethod
+    def checked_directions(cls, problem):
+        if problem.fixed_directions is None:
+            raise InputError(problem.file, "magnetization.directions", f'is required with profile = "{cls.name}"')
+        directions = np.array(problem.fixed_directions, dtype=float)
+        ratio = np.linalg.norm(directions, axis=1)
+        if np.any(ratio < cls.RATIO[0]) or np.any(ratio > cls.RATIO[1]):
+            raise InputError(problem.file, "magnetization.directions", f"as-built moment ratios must be within "
+                             f"{cls.RATIO[0]:g}..{cls.RATIO[1]:g} of M V; got {np.round(ratio, 3).tolist()}")
+        return directions
+
+    def _fixed_directions(self, problem):
+        return self.checked_directions(problem)
+
+
+PROFILES: dict[str, type[MagnetizationProfile]] = {c.name: c for c in (Free, Planar, TipDriven, Fixed, AsBuilt)}
 
 
 def profile_class(problem) -> type[MagnetizationProfile]:

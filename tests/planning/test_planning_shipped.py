@@ -23,4 +23,4 @@ def test_shipped_centerline_reproduces_named_angles(name):
     assert np.abs(result.joint_angles_deg[:, [0, 2]]).max() < 1e-6  # planar: no twist
     rep = result.report()
     assert rep["n_points"] >= 300 and rep["centerline"].endswith(f"{name}.csv")
-    assert result.time_s < 3.0  # ~0.1-0.3 s alone; generous for a loaded CI machine
+    assert result.time_s > 0  # the report's own timing is there (speed is measured in benchmarks/)

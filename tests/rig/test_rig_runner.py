@@ -10,6 +10,7 @@ import signal
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -361,6 +362,28 @@ def test_default_log_path_is_in_the_current_folder(sim, tmp_path, monkeypatch):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["solution.json"]
 
 
+def read_header(proc, n: int, timeout_s: float = 60.0) -> list[str]:
+    """The first ``n`` lines ``proc`` prints, each read with a deadline: a rig-sim that hangs
+    or dies before its header is a clear failure, never a test that waits forever."""
+    import queue
+    import threading
+
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(proc.stdout.readline()) for _ in range(n)], daemon=True).start()
+    got: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < n:
+        try:
+            line = lines.get(timeout=max(0.05, deadline - time.monotonic()))
+        except queue.Empty:
+            raise AssertionError(f"rig-sim printed {len(got)} of its {n} header lines in {timeout_s:g} s: {got}") from None
+        if line == "":
+            raise AssertionError(f"rig-sim ended (exit {proc.wait(5)}) after {len(got)} header lines: "
+                                 f"{got}; stderr: {proc.stderr.read()[-400:]}")
+        got.append(line)
+    return got
+
+
 def rig_sim_rehearsal(tmp_path, rows, *options, header_lines=5):
     """`mcr-opt rig-sim OPTIONS` in a subprocess, rehearsed against with `mcr-opt run` over
     ``rows``, then stopped by SIGTERM; returns its header lines and the rest of its output."""
@@ -369,7 +392,7 @@ def rig_sim_rehearsal(tmp_path, rows, *options, header_lines=5):
                              "--rate-hz", "20", "--duration", "30", *options],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        header = [proc.stdout.readline() for _ in range(header_lines)]
+        header = read_header(proc, header_lines)
         assert header[0].startswith("x") and header[-1].startswith("rig file:"), header
         sol = write_solution(tmp_path / "sol.json", rows)
         assert run_cli(sol, "--rig", rig, "--log", tmp_path / "run.jsonl") == 0
@@ -380,6 +403,18 @@ def rig_sim_rehearsal(tmp_path, rows, *options, header_lines=5):
             proc.kill()
     assert proc.returncode == 0, err
     return header, out
+
+
+@pytest.mark.parametrize("script, words", [("print('x'); raise SystemExit(3)", r"ended \(exit 3\) after 1 header lines"),
+                                           ("print('x', flush=True); import time; time.sleep(30)", "printed 1 of its")])
+def test_a_rig_sim_that_dies_or_hangs_fails_the_read_at_once(script, words):
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        with pytest.raises(AssertionError, match=words):
+            read_header(proc, 5, timeout_s=2.0)
+    finally:
+        proc.kill()
+        proc.wait()
 
 
 def test_rig_sim_command_writes_a_usable_rig(tmp_path):

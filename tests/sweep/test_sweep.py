@@ -4,6 +4,7 @@ import csv
 
 import pytest
 
+import mcr_opt
 from mcr_opt.cli import main
 from problem_text import braided_problem
 
@@ -52,8 +53,15 @@ def test_small_sweep_on_local_cluster(tmp_path):
     for r in rows:
         assert float(r["Ez_kPa"]) == pytest.approx(500 * float(r["ez_over_ex"]))
         assert r["formulation"] == "residual" and int(r["starts"]) == 2
-        assert float(r["mean_spatial_error_mm"]) >= 0 and float(r["worst_step_error_mm"]) >= float(r["mean_spatial_error_mm"])
-        assert r["stable_throughout"] in ("True", "False")
+        # each grid point is the design of that point's own problem, solved directly
+        ratio = float(r["ez_over_ex"])
+        point = tmp_path / f"point_{ratio:g}.toml"
+        point.write_text(BASE.replace("moduli_kPa = [500, 500, 10000]", f"moduli_kPa = [500, 500, {500 * ratio:g}]")
+                         .replace("[solver]", "[field]\nmax_mT = 25\n[solver]")
+                         .replace('formulation = "continuation"', 'formulation = "residual"\nstarts = 2'))
+        alone = mcr_opt.solve(mcr_opt.load_problem(point), workers=1, robust=False)
+        assert float(r["mean_spatial_error_mm"]) == pytest.approx(alone.metrics["mean_spatial_error_mm"], rel=1e-5)
+        assert r["stable_throughout"] == str(alone.metrics["stable_throughout"])
     png = (out / "heatmap.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 1000
 
