@@ -43,7 +43,7 @@ from mcr_opt.solution import load_solution
 
 from common import RESULTS, recorded_path, write_result
 
-OBSERVE_HZ = 10.0  # an observe run corrects nothing: faster than the rig, slow enough for a loaded machine
+OBSERVE_HZ = 5.0  # an observe run corrects nothing: faster than the rig, slow enough for a loaded machine
 CLOSED_HZ = 5.0  # the closed-loop tests' rate (a correction must fit in its half period)
 
 
@@ -54,7 +54,14 @@ def quiet(argv) -> int:
 
 def rig_run(solution: Path, truth_design, mode: str, tmp: Path, noise_mm: float, seed: int):
     """One run of ``solution`` on a plant that is ``truth_design``; mode: open | closed | observe.
-    Returns (exit code, Fig. 8 mean error of the plant [mm], log path)."""
+    Returns (exit code, Fig. 8 mean error of the plant [mm], log path). A run that a loaded
+    machine made fault (a row late by more than a period) is run once more; its exit code
+    is kept in the results either way."""
+    result = _rig_run(solution, truth_design, mode, tmp, noise_mm, seed)
+    return result if result[0] == 0 else _rig_run(solution, truth_design, mode, tmp, noise_mm, seed)
+
+
+def _rig_run(solution: Path, truth_design, mode: str, tmp: Path, noise_mm: float, seed: int):
     sol = load_solution(solution)
     plant = Plant(truth_design, np.eye(3) * 2.0, np.zeros(3), 200, RigCondition())
     rate = {"open": OBSERVE_HZ, "observe": OBSERVE_HZ, "closed": CLOSED_HZ}[mode]

@@ -49,24 +49,23 @@ def frozen(value):
     :class:`FrozenList`, tuples as tuples, dicts as :class:`FrozenDict`, recursively;
     anything else as it is."""
     if isinstance(value, np.ndarray):
-        if not value.flags.writeable and value.base is None:
+        base = value.base
+        if not value.flags.writeable and isinstance(base, np.ndarray) and not base.flags.writeable \
+                and base.base is None:
             return value
-        out = np.array(value, copy=True)
+        # a read-only view of a read-only copy: setting ``flags.writeable`` back fails
+        owner = np.array(value, copy=True)
+        owner.flags.writeable = False
+        out = owner.view()
         out.flags.writeable = False
         return out
-    if type(value) is FrozenList:
-        return value
-    if isinstance(value, list):
+    if isinstance(value, list):  # (a FrozenList too: its items may have been unpickled writable)
         return FrozenList(frozen(v) for v in value)
     if isinstance(value, tuple) and not hasattr(value, "_fields"):
         return tuple(frozen(v) for v in value)
     if isinstance(value, dict):
-        return value if _is_frozen_dict(value) else FrozenDict({k: frozen(v) for k, v in value.items()})
+        return FrozenDict({k: frozen(v) for k, v in value.items()})
     return value
-
-
-def _is_frozen_dict(value) -> bool:
-    return type(value) is FrozenDict
 
 
 def thawed(value):
@@ -91,6 +90,11 @@ class FrozenFields:
     def __post_init__(self):
         for f in dataclasses.fields(self):
             object.__setattr__(self, f.name, frozen(getattr(self, f.name)))
+
+    def __setstate__(self, state):
+        # pickle and copy.deepcopy restore the fields without __init__: frozen again here
+        for name, value in state.items():
+            object.__setattr__(self, name, frozen(value))
 
 
 class Record(FrozenFields):

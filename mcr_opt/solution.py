@@ -121,7 +121,8 @@ class Solution(FrozenFields):
             robot.pop("diameter_m", None)
         else:
             robot["diameter_m"] = thawed(self.diameter_m)
-        doc["base_frame"] = {"origin_m": thawed(self.base_origin_m), "rotation": thawed(self.base_rotation)}
+        frame = doc["base_frame"] if isinstance(doc.get("base_frame"), dict) else {}
+        doc["base_frame"] = {**frame, "origin_m": thawed(self.base_origin_m), "rotation": thawed(self.base_rotation)}
         if self.path_points_m is None:
             if isinstance(doc.get("path"), dict):
                 doc["path"].pop("link_points_m", None)
@@ -134,18 +135,20 @@ class Solution(FrozenFields):
         else:
             doc["retraction"] = {**(doc.get("retraction") or {"version": RETRACTION_VERSION}),
                                  "schedule": _row_documents(self.retraction_schedule)}
-        doc["environment"] = self.environment.to_json()
-        doc["lumen"] = None if self.lumen is None else self.lumen.to_json()
+        if self.environment != NO_ENVIRONMENT or doc.get("environment") is not None:
+            doc["environment"] = self.environment.to_json()  # (absent or null stays so: no gravity)
+        if self.lumen is not None or "lumen" in doc:
+            doc["lumen"] = None if self.lumen is None else self.lumen.to_json()
         doc["metrics"] = thawed(self.metrics)
-        if self.design is None:
-            doc.pop("design", None)
-        else:
+        if self.design is not None or "design" in doc:
             doc["design"] = thawed(self.design)
         return doc
 
     def with_environment(self, environment: Environment) -> "Solution":
-        """The same solution replayed in another environment (``simulate --environment``)."""
-        return self.replace(environment=environment)
+        """The same solution replayed in another environment (``simulate --environment``;
+        an :class:`Environment` is checked where it is made, and the replay checks what
+        it needs of the robot, naming the file)."""
+        return dataclasses.replace(self, environment=environment)
 
     def replace(self, **changes) -> "Solution":
         """A copy with ``changes`` (field names), checked as the file reader checks a
@@ -155,6 +158,11 @@ class Solution(FrozenFields):
             if name not in known:
                 raise InputError(IN_CODE, name, f"unknown key; Solution has {', '.join(sorted(known))}")
         candidate = dataclasses.replace(self, **changes)
+        if set(changes) & PHYSICS and "metrics" not in changes:
+            # another robot, path or schedule: what the source said of its replay is not
+            # this record's (its metrics, design steps and starts are dropped, not kept stale)
+            source = {k: v for k, v in thawed(self.source_document).items() if k not in DERIVED}
+            candidate = dataclasses.replace(candidate, metrics={}, source_document=source)
         try:
             doc = candidate.document
         except (TypeError, ValueError, AttributeError) as err:
@@ -181,6 +189,13 @@ def robot_fingerprint(document: dict) -> dict:
                               np.asarray(robot.get("joint_stiffness_Nm_per_rad", []), dtype=float).ravel()])
     return {"n_links": robot.get("n_links"), "link_length_m": robot.get("link_length_m"),
             "sha256": hashlib.sha256(numbers.astype("<f8").tobytes()).hexdigest()}
+
+
+# the fields that change what a replay of the record gives, and the keys of a solution
+# document that were computed from them
+PHYSICS = {"n_links", "link_length_m", "joint_stiffness", "moments_body_Am2", "base_origin_m", "base_rotation",
+           "path_points_m", "schedule", "retraction_schedule", "environment", "diameter_m", "lumen"}
+DERIVED = ("steps", "starts")
 
 
 def _row_documents(rows) -> list:

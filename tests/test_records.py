@@ -81,3 +81,35 @@ def test_records_do_not_change_in_place(loaded, tmp_path):
     assert isinstance(problem.ipopt_options, FrozenDict)
     with pytest.raises(TypeError):
         problem.ipopt_options["max_iter"] = 1
+
+
+def test_frozen_after_pickle_and_copy_and_flags_cannot_be_undone(loaded):
+    import copy
+    import pickle
+
+    solution, _ = loaded
+    for again in (pickle.loads(pickle.dumps(solution)), copy.deepcopy(solution)):
+        with pytest.raises(ValueError):
+            again.schedule[0][1][0] = 9.0
+        with pytest.raises(ValueError):
+            again.moments_body_Am2[0, 0] = 1.0
+        with pytest.raises(TypeError):
+            again.metrics["x"] = 1
+    with pytest.raises(ValueError):
+        solution.joint_stiffness.flags.writeable = True
+
+
+def test_a_changed_robot_drops_what_was_computed_from_the_old_one(loaded, tmp_path):
+    import json as _json
+
+    solution, folder = loaded
+    doc = solution.document
+    doc["steps"], doc["starts"], doc["base_frame"]["note"] = [{"inserted_links": 1}], [{"index": 0}], "kept"
+    doc["metrics"] = {"mean_spatial_error_mm": 0.5}
+    (folder / "more.json").write_text(_json.dumps(doc))
+    more = mcr_opt.load_solution(folder / "more.json")
+    stiffer = more.replace(joint_stiffness=2 * more.joint_stiffness).document
+    assert "steps" not in stiffer and "starts" not in stiffer and stiffer["metrics"] == {}
+    assert stiffer["base_frame"]["note"] == "kept"  # keys the record does not model stay
+    renamed = more.replace(name="other").document  # nothing physical changed: all kept
+    assert renamed["steps"] == doc["steps"] and renamed["metrics"] == doc["metrics"]

@@ -114,7 +114,7 @@ def load_as_built(path, n_links: int | None = None) -> AsBuilt:
         file=str(path))
     identifiable = sec.raw("identifiable", {})
     fit = sec.raw("fit", {})
-    cov = sec.raw("covariance")
+    cov = sec.raw("covariance", None)
     parameters, matrix = (), None
     if cov is not None:
         if not isinstance(cov, dict) or "parameters" not in cov or "matrix" not in cov:

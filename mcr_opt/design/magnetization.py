@@ -49,6 +49,13 @@ class MagnetizationProfile:
             raise InputError(problem.file, "magnetization.directions", f"only allowed with profile = {takers}")
         return None
 
+    @classmethod
+    def required_directions(cls, problem) -> np.ndarray:
+        """The problem's ``[magnetization] directions`` (a copy), which this profile needs."""
+        if problem.fixed_directions is None:
+            raise InputError(problem.file, "magnetization.directions", f'is required with profile = "{cls.name}"')
+        return np.array(problem.fixed_directions, dtype=float)
+
     def _fixed_directions(self, problem) -> np.ndarray | None:
         return None
 
@@ -166,9 +173,7 @@ class Fixed(MagnetizationProfile):
 
     @classmethod
     def checked_directions(cls, problem):
-        if problem.fixed_directions is None:
-            raise InputError(problem.file, "magnetization.directions", f'is required with profile = "{cls.name}"')
-        directions = np.array(problem.fixed_directions, dtype=float)
+        directions = cls.required_directions(problem)
         norms = np.linalg.norm(directions, axis=1)
         nonzero = norms > 1e-12
         if not np.any(nonzero):
@@ -193,9 +198,7 @@ class AsBuilt(MagnetizationProfile):
 
     @classmethod
     def checked_directions(cls, problem):
-        if problem.fixed_directions is None:
-            raise InputError(problem.file, "magnetization.directions", f'is required with profile = "{cls.name}"')
-        directions = np.array(problem.fixed_directions, dtype=float)
+        directions = cls.required_directions(problem)
         ratio = np.linalg.norm(directions, axis=1)
         if np.any(ratio < cls.RATIO[0]) or np.any(ratio > cls.RATIO[1]):
             raise InputError(problem.file, "magnetization.directions", f"as-built moment ratios must be within "

@@ -29,13 +29,18 @@ POLICY = {"frozen": "stop", "lagged": "stop", "mirrored": "stop", "fold-back": "
 # has the count of a length measured a hair short (k - 1 points at k mm), so the count
 # cannot tell them apart; the shape can, once the two predictions differ. Two rows late
 # or more, the count is wrong and FramePlausibility refuses it.
-# One row's evidence is the squared-distance difference over the standard deviation the
-# noise gives it; a lag is named on one row beyond LAG_SIGMAS, or when the evidence of
-# successive rows, each less LAG_DRIFT (a CUSUM test), sums beyond LAG_CUSUM: a tracker
-# late every row gives a steady positive drift, a true frame a negative one. Measured
-# on the pancreatic design's closed loop with 0.2 mm noise: a late tracker reaches
-# LAG_CUSUM within about 20 rows, a true frame one point short stays below 2.
+# One row's evidence is z = (|frame - this row's prediction|^2 - |frame - the earlier
+# one's|^2) / (2 noise |the two predictions apart|): normal with mean +-apart / (2 noise)
+# (a late frame +, a true one -) and unit variance. A row is tested only where the two
+# predictions are LAG_SEPARATION noise sigmas apart or more (root sum over the points):
+# where they nearly coincide neither the noise nor a model error smaller than half their
+# distance can make a true frame look late. A lag is named on one tested row beyond
+# LAG_SIGMAS, or when successive tested rows' evidence, each less LAG_DRIFT, sums beyond
+# LAG_CUSUM (a CUSUM test; an untested row resets it). Measured on the pancreatic design's
+# closed loop with 0.2 mm noise: a late tracker is named within 30 rows, a true frame one
+# point short never (tests/rig/test_rig_frames.py).
 LAG_ROWS = 2
+LAG_SEPARATION = 2.0
 LAG_SIGMAS = 5.0
 LAG_DRIFT = 0.5
 LAG_CUSUM = 6.0
@@ -95,11 +100,9 @@ class RobotFrameCheck:
     1. **frozen**: the frame's points equal the last frame's (over the points they share,
        to 1e-9 mm: a frame repeated, or extended by a point) while the prediction moved
        by at least ``frozen_motion_mm`` between the two over those points;
-       **lagged**: over the n points the frame has, its squared distance to this row's
-       prediction exceeds that to the prediction of one of the last LAG_ROWS rows (which
-       must have n points too) by more than LAG_SIGMAS x 2 noise x the distance between
-       the two predictions (the standard deviation of that difference under Gaussian
-       noise of ``noise_mm`` per coordinate): the frame is an earlier robot;
+       **lagged**: over the n points the frame has, it fits the prediction of one of the
+       last LAG_ROWS rows (``row`` numbers them; it must have n points too) better than
+       this row's, by the test the constants LAG_* describe: the frame is an earlier robot;
     2. **fold-back**: two points SELF_GAP_POINTS mm of arc apart or more are closer than
        SELF_CONTACT_MM (the body would pass through itself), or **fold-back** /
        **curvature**: the turn between two chords of BASELINE_POINTS mm exceeds what the
@@ -129,24 +132,24 @@ class RobotFrameCheck:
         self.mirror_min_mm = float(mirror_min_mm)
         self.noise_mm = max(float(noise_mm), 0.01)  # a noiseless tracker still rounds its output
         self._last: tuple[np.ndarray, np.ndarray | None] | None = None  # (frame, its prediction)
-        self._earlier: list[np.ndarray] = []  # the predictions of the last LAG_ROWS rows, newest first
+        self._earlier: list[tuple[int | None, np.ndarray]] = []  # (row, prediction), newest first
         self._lag_sum = 0.0  # the CUSUM of the lag evidence
         self.measures: dict = {}  # the last frame's numbers, for the row's log
 
-    def judge(self, points_mm, predicted_mm=None) -> Verdict | None:
+    def judge(self, points_mm, predicted_mm=None, row: int | None = None) -> Verdict | None:
         pts = np.asarray(points_mm, dtype=float).reshape(-1, 3)
         pred = None if predicted_mm is None else np.asarray(predicted_mm, dtype=float).reshape(-1, 3)
         last, self._last = self._last, (pts.copy(), None if pred is None else pred.copy())
         earlier = self._earlier
         if pred is not None:
-            self._earlier = [pred.copy(), *earlier][:LAG_ROWS]
+            self._earlier = [(row, pred.copy()), *earlier][:LAG_ROWS]
         self.measures = {}
         if last is not None:
             verdict = self._frozen(pts, pred, *last)
             if verdict:
                 return verdict
         if pred is not None:
-            verdict = self._lagged(pts, pred, earlier)
+            verdict = self._lagged(pts, pred, earlier, row)
             if verdict:
                 return verdict
         verdict = self._bend(pts)
@@ -185,33 +188,42 @@ class RobotFrameCheck:
         return Verdict("frozen", f"frozen: the frame repeats the last one's {n} points while the robot was predicted "
                                  f"to move {moved:.3g} mm (frozen_motion_mm {self.frozen_motion_mm:g})")
 
-    def _lagged(self, pts, pred, earlier) -> Verdict | None:
+    def _lagged(self, pts, pred, earlier, row) -> Verdict | None:
         n = len(pts)
-        if n == 0 or len(pred) < n:
-            return None
-        now = float(np.sum((pts - pred[:n]) ** 2))
-        for rows_back, old in enumerate(earlier, start=1):
-            if len(old) < n:
-                continue
-            apart = float(np.sqrt(np.sum((pred[:n] - old[:n]) ** 2)))
-            if apart == 0.0:
-                continue
-            then = float(np.sum((pts - old[:n]) ** 2))
-            evidence = (now - then) / (2.0 * self.noise_mm * apart)
-            if rows_back == 1:
-                self._lag_sum = max(0.0, self._lag_sum + evidence - LAG_DRIFT)
-                self.measures.update(lag_sigmas=round(evidence, 3), lag_cusum=round(self._lag_sum, 3))
-            how = None
-            if evidence > LAG_SIGMAS:
-                how = f"by {evidence:.1f} noise sigmas in this row (at most {LAG_SIGMAS:g})"
-            elif rows_back == 1 and self._lag_sum > LAG_CUSUM:
-                how = (f"row after row: the evidence summed to {self._lag_sum:.1f} sigmas (CUSUM, "
-                       f"at most {LAG_CUSUM:g})")
-            if how:
-                return Verdict("lagged", f"lagged: the frame fits the robot predicted {rows_back} row(s) ago "
-                                         f"({math.sqrt(then / n):.3g} mm rms) better than this row's "
-                                         f"({math.sqrt(now / n):.3g} mm rms) {how}: the tracker answers late")
-        return None
+        tested = False
+        verdict = None
+        if n and len(pred) >= n:
+            now = float(np.sum((pts - pred[:n]) ** 2))
+            for old_row, old in earlier:
+                rows_back = (row - old_row) if row is not None and old_row is not None else None
+                if rows_back is not None and not 1 <= rows_back <= LAG_ROWS:
+                    continue  # rows in between had no judged frame: that prediction is not "the last row's"
+                if len(old) < n:
+                    continue
+                apart = float(np.sqrt(np.sum((pred[:n] - old[:n]) ** 2)))
+                if apart < LAG_SEPARATION * self.noise_mm:
+                    continue
+                then = float(np.sum((pts - old[:n]) ** 2))
+                evidence = (now - then) / (2.0 * self.noise_mm * apart)
+                how = None
+                if evidence > LAG_SIGMAS:
+                    how = f"by {evidence:.1f} noise sigmas in this row (at most {LAG_SIGMAS:g})"
+                if old is earlier[0][1]:
+                    tested = True
+                    self._lag_sum = max(0.0, self._lag_sum + evidence - LAG_DRIFT)
+                    self.measures.update(lag_sigmas=round(evidence, 3), lag_cusum=round(self._lag_sum, 3))
+                    if how is None and self._lag_sum > LAG_CUSUM:
+                        how = (f"row after row: the evidence summed to {self._lag_sum:.1f} sigmas (CUSUM, "
+                               f"at most {LAG_CUSUM:g})")
+                if how:
+                    back = f"{rows_back} row(s)" if rows_back is not None else "a row"
+                    verdict = Verdict("lagged", f"lagged: the frame fits the robot predicted {back} ago "
+                                                f"({math.sqrt(then / n):.3g} mm rms) better than this row's "
+                                                f"({math.sqrt(now / n):.3g} mm rms) {how}: the tracker answers late")
+                    break
+        if not tested:
+            self._lag_sum = 0.0
+        return verdict
 
     def _bend(self, pts) -> Verdict | None:
         return self._self_contact(pts) or self._turn(pts)

@@ -383,7 +383,7 @@ class Runner:
         proposal, status = None, None
         judge = getattr(self.controller, "frame_check", None)
         if reading.points is not None and judge is not None:
-            verdict = judge.judge(reading.points, self.controller.predicted_points_mm())
+            verdict = judge.judge(reading.points, self.controller.predicted_points_mm(), row=row.index)
             if verdict is not None and verdict.policy == "stop":
                 raise FrameRefused(f"row {row.index}: tracker frame refused, {verdict.reason} (policy: stop; "
                                    "docs/closed_loop.md)")

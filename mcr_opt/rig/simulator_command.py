@@ -237,7 +237,7 @@ def make_plant(args, sol=None):
     for name, low, high in (("plant_gain", 0.5, 1.5), ("plant_stiffness_scale", 0.5, 2.0),
                             ("plant_misalignment_deg", -20.0, 20.0), ("tracker_noise_mm", 0.0, 5.0),
                             ("plant_magnetization_deg", 0.0, 30.0), ("plant_magnetization_scale", 0.0, 0.5)):
-        value = getattr(args, name)
+        value = getattr(args, name, 0.0 if name.startswith("plant_magnetization") else None)
         if not (np.isfinite(value) and low <= value <= high):
             raise InputError("command line", f"--{name.replace('_', '-')}", f"must be in [{low:g}, {high:g}], got {value}")
     offset = np.asarray(args.plant_field_offset_mT, dtype=float)
@@ -256,10 +256,10 @@ def make_plant(args, sol=None):
                              stiffness_scale=args.plant_stiffness_scale,
                              base_offset_m=tuple(float(a) * 1e-3 for a in base_offset),
                              base_rotation_rad=tuple(float(a) for a in np.radians(base_rotation)),
-                             magnetization_turn_rad=float(np.radians(args.plant_magnetization_deg)),
-                             magnetization_scale=float(args.plant_magnetization_scale),
-                             magnetization_seed=int(args.plant_magnetization_seed))
-    if not 0 <= args.plant_magnetization_seed < 2**63:
+                             magnetization_turn_rad=float(np.radians(getattr(args, "plant_magnetization_deg", 0.0))),
+                             magnetization_scale=float(getattr(args, "plant_magnetization_scale", 0.0)),
+                             magnetization_seed=int(getattr(args, "plant_magnetization_seed", 0)))
+    if not 0 <= condition.magnetization_seed < 2**63:
         raise InputError("command line", "--plant-magnetization-seed", "must be a non-negative integer")
     # The same coil as the rig file rig-sim writes (inline 2 mT/A, no offset).
     return Plant(design, np.eye(3) * 2.0, np.zeros(3), 200, condition)

@@ -195,3 +195,54 @@ def test_a_log_without_frames_and_a_wrong_link_count_are_refused(observed, capsy
     if out.exists():
         with pytest.raises(InputError, match=r"as_built\.magnetization_Am2: has 5 links; the problem's robot has 4"):
             load_as_built(out, n_links=4)
+
+
+def test_observe_needs_a_tracker_and_runs_open_loop_only(tmp_path, capsys):
+    sol = small_solution(tmp_path)
+    with SimulatedRig() as sim:  # no plant: no tracker in its rig file
+        rig = tmp_path / "rig.toml"
+        rig.write_text(sim.rig_toml(rate_hz=20.0))
+        assert main(["run", str(sol), "--rig", str(rig), "--observe", "--log", str(tmp_path / "a.jsonl")]) == 2
+        assert "tracker: is required for --observe" in capsys.readouterr().err
+        assert main(["run", str(sol), "--rig", str(rig), "--observe", "--closed-loop",
+                     "--log", str(tmp_path / "b.jsonl")]) == 2
+        assert "--observe: runs open loop" in capsys.readouterr().err
+    assert not (tmp_path / "a.jsonl").exists() and not (tmp_path / "b.jsonl").exists()
+
+
+def test_rig_sim_plays_a_robot_that_is_not_the_solutions(tmp_path):
+    """``rig-sim --plant-magnetization-*``: the plant's moments are the built robot's."""
+    import argparse
+
+    from mcr_opt.replay.chain import design_from_solution
+    from mcr_opt.rig.simulator_command import add_arguments, make_plant
+    from mcr_opt.solution import load_solution
+
+    sol = small_solution(tmp_path)
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--plant", str(sol), "--plant-magnetization-deg", "5", "--plant-magnetization-scale",
+                              "0.1", "--plant-magnetization-seed", "4"])
+    plant = make_plant(args)
+    built = RigCondition(magnetization_turn_rad=float(np.radians(5)), magnetization_scale=0.1,
+                         magnetization_seed=4).placed(design_from_solution(load_solution(sol))[0])[0]
+    assert np.allclose(plant.placed_design.moments_body_Am2, built.moments_body_Am2)
+    args = parser.parse_args(["--plant", str(sol), "--plant-magnetization-deg", "50"])
+    with pytest.raises(InputError, match="--plant-magnetization-deg"):
+        make_plant(args)
+
+
+def test_simulate_and_robustness_take_the_fabrication_tolerance(tmp_path, capsys):
+    sol = small_solution(tmp_path)
+    sim = tmp_path / "sim.json"
+    assert main(["simulate", str(sol), "-o", str(sim), "--magnetization-deg", "8", "--magnetization-scale", "0.1",
+                 "--magnetization-seed", "2"]) == 0
+    cond = json.loads(sim.read_text())["rig_condition"]
+    assert cond["magnetization_turn_rad"] == pytest.approx(np.radians(8)) and cond["magnetization_seed"] == 2
+    out = tmp_path / "rb"
+    assert main(["robustness", str(sol), "-o", str(out), "--draws", "3", "--no-figures", "--no-progress",
+                 "--workers", "1", "--magnetization-deg", "3", "--magnetization-scale", "0.05"]) == 0
+    text = (out / "robustness.txt").read_text()
+    assert "magnetization_deg = 3" in text and "magnetization turned 3 deg (robot 4)" in text
+    assert main(["robustness", str(sol), "-o", str(tmp_path / "rb2"), "--magnetization-deg", "-1"]) == 2
+    assert "--magnetization-deg" in capsys.readouterr().err

@@ -210,3 +210,18 @@ def test_a_hair_short_length_keeps_its_count():
     assert check.reason(pts[:10], 12.0) is not None  # two short: an occluded tip
     assert check.reason(pts, 11.5) is None
     assert math.isclose(check.length_slack_mm, 0.05)
+
+
+def test_a_hold_with_predictions_that_barely_move_is_never_called_late():
+    """Thousands of rows whose predictions move less than the noise can tell (a ramp on a
+    fully inserted robot, a hold): the lag test does not run there, so its CUSUM cannot
+    drift into a false stop on a true tracker."""
+    rng = np.random.default_rng(0)
+    check = RobotFrameCheck(max_curvature_per_mm=1.0, noise_mm=0.2)
+    base = np.column_stack([np.zeros(40), np.zeros(40), np.arange(1.0, 41.0)])
+    move = np.zeros((40, 3))
+    move[-5:, 0] = 1.0
+    for r in range(3000):
+        pred = base + move * 1e-3 * r
+        verdict = check.judge(pred + rng.normal(0.0, 0.2, pred.shape), pred, row=r)
+        assert verdict is None, (r, verdict)
