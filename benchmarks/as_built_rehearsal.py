@@ -13,6 +13,9 @@ points-v1 tracker of NOISE mm):
 3. `mcr-opt solve PROBLEM --as-built ASBUILT.toml` (robust, as a user runs it), then that
    design open loop and closed loop on the same robot.
 
+With ``--observe-schedule CHAR.json --identify-only`` the observe run executes a
+characterization (`mcr-opt characterize`) instead, and only the identification is scored.
+
 Path errors are the Fig. 8 mean over the whole-link insertions of what the plant really
 did. Writes benchmarks/results/as_built_rehearsal.json (per robot as it goes, so a run
 cut short keeps what it measured).
@@ -111,11 +114,13 @@ def one_robot(args, tol_deg: float, tol_scale: float, seed: int, tmp: Path) -> d
     out = {"seed": seed}
     t0 = time.perf_counter()
     codes = {}
-    codes["as_designed_open"], out["as_designed_open_mm"], _ = rig_run(args.solution, truth, "open", tmp,
-                                                                     args.noise_mm, seed)
-    codes["as_designed_closed"], out["as_designed_closed_mm"], _ = rig_run(args.solution, truth, "closed", tmp,
+    if not args.identify_only:
+        codes["as_designed_open"], out["as_designed_open_mm"], _ = rig_run(args.solution, truth, "open", tmp,
                                                                          args.noise_mm, seed)
-    codes["observe"], _, log = rig_run(args.solution, truth, "observe", tmp, args.noise_mm, seed)
+        codes["as_designed_closed"], out["as_designed_closed_mm"], _ = rig_run(args.solution, truth, "closed", tmp,
+                                                                             args.noise_mm, seed)
+    observed = args.observe_schedule or args.solution  # the design itself, or a characterization
+    codes["observe"], _, log = rig_run(observed, truth, "observe", tmp, args.noise_mm, seed)
     out["exit_codes"] = codes
     asbuilt = tmp / f"asbuilt-{seed}.toml"
     started = time.perf_counter()
@@ -127,6 +132,8 @@ def one_robot(args, tol_deg: float, tol_scale: float, seed: int, tmp: Path) -> d
         out["identify_exit"] = code
         return out
     out["identified"] = identification_errors(asbuilt, truth.moments_body_Am2, design.moments_body_Am2)
+    if args.identify_only:
+        return out
     redesign = tmp / f"redesign-{seed}"
     started = time.perf_counter()
     argv = ["solve", str(args.problem), "--as-built", str(asbuilt), "-o", str(redesign), "--no-figures",
@@ -179,11 +186,15 @@ def main_(argv=None) -> int:
     p.add_argument("--noise-mm", type=float, default=0.1)
     p.add_argument("--nominal-redesign", dest="robust_redesign", action="store_false",
                    help="re-design with --no-robust (faster; the default is robust, as a user runs it)")
+    p.add_argument("--observe-schedule", type=Path, default=None, metavar="CHAR.json",
+                   help="observe this schedule (mcr-opt characterize's) instead of the design's own")
+    p.add_argument("--identify-only", action="store_true", help="only observe and identify (no runs, no re-design)")
     p.add_argument("--name", default="as_built_rehearsal")
     args = p.parse_args(argv)
     tolerances = args.tolerance or [[3.0, 0.05], [5.0, 0.10]]
     load = os.getloadavg()
     result = {"solution": recorded_path(args.solution), "problem": recorded_path(args.problem),
+              "observed": recorded_path(args.observe_schedule or args.solution),
               "noise_mm": args.noise_mm, "robust_redesign": args.robust_redesign, "tolerances": {}}
     with tempfile.TemporaryDirectory() as folder:
         for deg, scale in tolerances:

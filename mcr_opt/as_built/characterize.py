@@ -124,8 +124,9 @@ def _all_frames_jacobian(model, rows) -> np.ndarray:
 
 
 def _probe_jacobian(model, prefix, probe_rows, hold_index, design, tube, radius):
-    """The Jacobian of the hold frame of a probe after ``prefix``, or None when the probe
-    breaks a limit (stability, the lumen, the way back)."""
+    """The Jacobian of every frame an observe run takes of a probe after ``prefix`` (its
+    ramps, its hold), or None when the probe breaks a limit (stability, the lumen, the way
+    back)."""
     rows = list(prefix) + list(probe_rows)
     result = replay(design, rows, model.S, None)
     frames = result.frames
@@ -139,6 +140,7 @@ def _probe_jacobian(model, prefix, probe_rows, hold_index, design, tube, radius)
     before, after = frames[len(prefix) - 1].points_m, frames[-1].points_m
     if np.max(np.linalg.norm(after - before, axis=1)) * 1e3 > RETURN_TOLERANCE_MM:
         return None
-    hold = len(prefix) + hold_index
-    pred = model.predict(np.zeros(model.n_params), _run_of(rows, {hold}))
-    return pred.jacobians[0]
+    # an observe run sees the robot after every row of the probe (the ramps too)
+    seen = set(range(len(prefix) + 1, len(rows) + 1))
+    pred = model.predict(np.zeros(model.n_params), _run_of(rows, seen))
+    return np.concatenate([j.reshape(-1, model.n_params) for j in pred.jacobians])

@@ -47,6 +47,8 @@ def run(args) -> int:
                              f"{sol.n_links}")
         max_field, max_change = problem.max_field_T, problem.max_field_change_T
     design = design_from_solution(sol)[0]
+    if np.any(np.linalg.norm(design.moments_body_Am2, axis=1) <= 0):
+        raise InputError(args.solution, "robot.magnetization_Am2", "every link needs a designed moment to identify")
     if np.max(np.abs([B for _, B in sol.schedule])) > max_field + 1e-12:
         raise InputError(args.solution, "schedule", f"already exceeds the field limit {max_field * 1e3:g} mT per axis")
     result = characterize(sol, design, max_field_T=max_field, max_change_T=max_change, noise_mm=args.noise_mm,

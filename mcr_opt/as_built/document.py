@@ -1,5 +1,5 @@
 """``ASBUILT.toml``: the robot as built, as ``mcr-opt identify`` writes it and ``solve
---as-built`` and ``rig-sim --plant-as-built`` read it (docs/file-formats.md, as built).
+--as-built`` reads it (docs/as_built.md, "ASBUILT.toml").
 
 Moments are body-frame A m^2 per link (docs/conventions.md); ``moment_scale`` is each
 link's moment over its designed one (at the design's stiffness: the gauge), with its
@@ -114,11 +114,17 @@ def load_as_built(path, n_links: int | None = None) -> AsBuilt:
         file=str(path))
     identifiable = sec.raw("identifiable", {})
     fit = sec.raw("fit", {})
+    for key, value in (("identifiable", identifiable), ("fit", fit)):
+        if not isinstance(value, dict):
+            raise InputError(path, f"as_built.{key}", "must be a table")
     cov = sec.raw("covariance", None)
     parameters, matrix = (), None
     if cov is not None:
         if not isinstance(cov, dict) or "parameters" not in cov or "matrix" not in cov:
             raise InputError(path, "as_built.covariance", "must be a table with parameters and matrix")
+        if not isinstance(cov["parameters"], list) or len(cov["parameters"]) != 3 * n + 3:
+            raise InputError(path, "as_built.covariance.parameters", f"must name the {3 * n + 3} identified "
+                             "parameters (per link two direction angles and a log moment, and the stray field)")
         parameters = tuple(str(p) for p in cov["parameters"])
         matrix = check_array(cov["matrix"], path, "as_built.covariance.matrix", (len(parameters), len(parameters)))
         if not np.allclose(matrix, matrix.T, rtol=1e-6, atol=1e-15) or np.min(np.linalg.eigvalsh(matrix)) < -1e-12:

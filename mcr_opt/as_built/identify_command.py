@@ -46,10 +46,14 @@ def run(args) -> int:
     refuse_overwrite(args.out, args.solution, *args.logs, option="-o")
     sol = load_solution(args.solution)
     runs = [run for log in args.logs for run in read_runs(log, sol.fingerprint)]
-    if not any(run.observations for run in runs):
+    runs = [run for run in runs if run.observations]  # (a first attempt that faulted at once has none)
+    if not runs:
         raise InputError(args.logs[0], "measured_points_mm", "no row holds a usable frame: nothing was measured "
                          "(record the run with mcr-opt run --observe and a tracker)")
     design = design_from_solution(sol)[0]
+    if np.any(np.linalg.norm(design.moments_body_Am2, axis=1) <= 0):
+        raise InputError(args.solution, "robot.magnetization_Am2", "every link needs a designed moment: a direction "
+                         "is identified around it")
     if np.any(design.weight_N_per_m):
         raise InputError(args.solution, "environment", "identification models no gravity yet: replay the "
                          "observed runs without it (environment gravity [0, 0, 0])")

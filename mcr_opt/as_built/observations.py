@@ -1,11 +1,12 @@
-"""What a run measured, read back from its run log (docs/as_built.md, "Observations").
+"""What a run measured, read back from its run log (docs/as_built.md, "Observing a run").
 
 A run log (``mcr-opt run --log``, JSON Lines) holds per row the field sent and the
 insertion, and, when the rig has a tracker, the frame read *before* the row's field: the
 robot after the rows before it. ``run --observe`` adds a ``final_reading`` after the last
 row. :func:`read_runs` turns the complete runs of a log into :class:`Run` records, every
-value checked; a frame the runner found implausible, or whose point count does not
-match the insertion it was read at, is dropped and counted, never fitted.
+value checked; a frame the runner found implausible or the closed loop refused, or whose
+point count does not match the insertion it was read at, is dropped and counted, never
+fitted.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import check_input_size
+from ..replay.chain import MAX_FIELD_T
 
 SPACING_MM = 1.0  # points-v1: one point every 1 mm of arc
 
@@ -84,7 +86,11 @@ def read_runs(path, fingerprint: dict) -> list[Run]:
         elif event == "row":
             _row(path, where, entry, current)
         elif event == "final_reading":
-            _frame(path, where, entry, current, len(current["commands"]), entry.get("insertion_m"))
+            if "insertion_m" not in entry:
+                raise InputError(path, f"{where}: insertion_m", "is required in a final_reading line")
+            insertion = _insertion(path, where, entry["insertion_m"], current)
+            if current["commands"]:  # (the robot after no row is not out: nothing to see)
+                _frame(path, where, entry, current, len(current["commands"]), insertion)
         elif event == "end":
             runs.append(Run(str(path), tuple(current["commands"]), tuple(current["observations"]),
                             tuple(current["dropped"]), current["robot"], str(entry.get("outcome", ""))))
@@ -104,6 +110,11 @@ def _start(path, where, entry, fingerprint) -> dict:
     if robot.get("n_links") != fingerprint.get("n_links"):
         raise InputError(path, f"{where}: robot.n_links", f"is {robot.get('n_links')!r}; the solution's robot has "
                          f"{fingerprint.get('n_links')} links: a log of another robot")
+    length, want = robot.get("link_length_m"), fingerprint.get("link_length_m")
+    if not (isinstance(length, (int, float)) and not isinstance(length, bool) and want
+            and abs(length - want) <= 1e-9 * max(1.0, abs(want))):
+        raise InputError(path, f"{where}: robot.link_length_m", f"is {length!r}; the solution's links are {want} m: "
+                         "a log of another robot")
     if robot.get("sha256") != fingerprint.get("sha256"):
         raise InputError(path, f"{where}: robot.sha256", "is not the solution's robot (its moments or stiffness "
                          "differ): a log of another robot")
@@ -114,19 +125,37 @@ def _row(path, where, entry, run) -> None:
     for key in ("insertion_m", "field_T"):
         if key not in entry:
             raise InputError(path, f"{where}: {key}", "is required in a row line")
-    insertion = entry["insertion_m"]
-    field = np.asarray(entry["field_T"], dtype=float) if isinstance(entry["field_T"], list) else None
-    if not (isinstance(insertion, (int, float)) and math.isfinite(insertion) and insertion >= 0):
-        raise InputError(path, f"{where}: insertion_m", f"must be a finite number >= 0, got {insertion!r}")
+    insertion = _insertion(path, where, entry["insertion_m"], run)
+    try:
+        field = np.asarray(entry["field_T"], dtype=float)
+    except (TypeError, ValueError):
+        field = None
     if field is None or field.shape != (3,) or not np.all(np.isfinite(field)):
         raise InputError(path, f"{where}: field_T", "must be three finite numbers")
+    if np.max(np.abs(field)) > MAX_FIELD_T:
+        raise InputError(path, f"{where}: field_T", f"is {field.tolist()} T: beyond {MAX_FIELD_T:g} T per axis")
     if "measured_points_mm" not in entry:
         raise InputError(path, f"{where}: measured_points_mm", "is missing: the run had no tracker "
                          "(record it with mcr-opt run --observe)")
     rows_before = len(run["commands"])
     previous = run["commands"][-1][0] if run["commands"] else 0.0
-    _frame(path, where, entry, run, rows_before, previous)
-    run["commands"].append((float(insertion), field))
+    status = (entry.get("closed_loop") or {}).get("status", "") if isinstance(entry.get("closed_loop"), dict) else ""
+    if "refused frame" in str(status):  # the closed loop's judge refused it (mirrored, frozen, ...)
+        run["dropped"].append((where, str(status)))
+    else:
+        _frame(path, where, entry, run, rows_before, previous)
+    run["commands"].append((insertion, field))
+
+
+def _insertion(path, where, value, run) -> float:
+    """A logged insertion: a number within the robot's length (a bool is no number)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise InputError(path, f"{where}: insertion_m", f"must be a finite number >= 0, got {value!r}")
+    length = run["robot"].get("n_links", 0) * run["robot"].get("link_length_m", 0.0)
+    if value > length + 1e-9:
+        raise InputError(path, f"{where}: insertion_m", f"is {value * 1e3:.6g} mm, beyond the robot's "
+                         f"{length * 1e3:.6g} mm")
+    return float(value)
 
 
 def _frame(path, where, entry, run, rows_before: int, insertion_m) -> None:

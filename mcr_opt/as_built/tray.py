@@ -7,8 +7,9 @@ link i lies in its own slot, the slots side by side along +Y (link 0 at the smal
 its axis in the slot's X-Z plane at the angle ``alpha = acos(u_z)`` from +Z, its distal
 end (body +z) along ``(sin alpha, 0, cos alpha)``. A link's roll about its axis is set
 by a groove along the slot's wall where the link's body +x line must lie (the reference
-line a link carries from its mould); i + 1 notches on the top face, beside the slot's
-distal end, give its index. Each slot is the link's cylinder (with a clearance) swept up
+line a link carries from its mould), or its body -x line where +x faces the open top
+(``SlotPose.groove_side``; ``mcr-opt tray`` prints which); i + 1 notches on the top face,
+beyond the slot's distal end, give its index. Each slot is the link's cylinder (with a clearance) swept up
 through the top face, so a link drops in from above whatever its angle.
 """
 
@@ -37,6 +38,13 @@ class SlotPose:
     centre: np.ndarray  # mm
     roll: np.ndarray  # unit, the link's body +x in the tray (normal to the axis)
     alpha_deg: float  # angle between the link's axis and the field
+    groove_side: str = "+x"  # the body line the groove marks: +x, or -x where +x faces the open top
+
+    @property
+    def groove(self) -> np.ndarray:
+        """Unit, from the axis to the groove: the body +x line, or -x where +x faces up
+        (into the slot's open sweep, where no wall is left to cut it in)."""
+        return self.roll if self.groove_side == "+x" else -self.roll
 
 
 def link_rotation(u) -> np.ndarray:
@@ -64,7 +72,8 @@ def slot_poses(directions, link_length_mm: float, diameter_mm: float) -> list[Sl
         # the cylinder's lowest point at FLOOR_MM: its half-extent below the centre
         drop = 0.5 * link_length_mm * abs(a[2]) + r * math.sqrt(max(0.0, 1.0 - a[2] ** 2))
         half_x = 0.5 * link_length_mm * abs(a[0]) + r * math.sqrt(max(0.0, 1.0 - a[0] ** 2))
-        poses.append(SlotPose(i, a, np.array([SIDE_MM + half_x, y, FLOOR_MM + drop]), roll, alpha))
+        side = "-x" if roll[2] > 1e-9 else "+x"
+        poses.append(SlotPose(i, a, np.array([SIDE_MM + half_x, y, FLOOR_MM + drop]), roll, alpha, side))
         y += 2 * r + SIDE_MM
     return poses
 
@@ -77,7 +86,7 @@ def tray_mesh(directions, link_length_mm: float, diameter_mm: float):
     r = diameter_mm / 2 + CLEARANCE_MM
     tops = [p.centre[2] + 0.5 * link_length_mm * abs(p.axis[2]) + r for p in poses]
     height = max(tops) + 1.0
-    width_x = max(2 * p.centre[0] for p in poses) + 1.0 + 1.5 * NOTCH_MM * len(poses) + SIDE_MM
+    width_x = max(2 * p.centre[0] for p in poses) + 1.0 + 1.5 * NOTCH_MM * (len(poses) + 1) + SIDE_MM
     width_y = poses[-1].centre[1] + r + SIDE_MM
     block = trimesh.creation.box(extents=(width_x, width_y, height))
     block.apply_translation((width_x / 2, width_y / 2, height / 2))
@@ -85,7 +94,7 @@ def tray_mesh(directions, link_length_mm: float, diameter_mm: float):
     for p in poses:
         cuts.append(_swept_cylinder(p, link_length_mm, r, height))
         cuts.append(_groove(p, link_length_mm, r))
-        cuts += _notches(p, link_length_mm, height)
+        cuts += _notches(p, link_length_mm, r, height)
     cut = trimesh.boolean.union(cuts, engine="manifold")
     tray = trimesh.boolean.difference([block, cut], engine="manifold")
     return tray, poses
@@ -112,25 +121,28 @@ def _swept_cylinder(pose: SlotPose, length: float, radius: float, height: float)
 
 
 def _groove(pose: SlotPose, length: float, radius: float):
-    """A thin bar along the slot's wall on the side of the link's body +x."""
+    """A thin bar along the slot's wall on the side of the link's marked body line."""
     import trimesh
 
     width, depth = GROOVE_MM
     bar = trimesh.creation.box(extents=(width, 2 * depth, length))
     T = np.eye(4)
-    frame = np.column_stack([np.cross(pose.axis, pose.roll), pose.roll, pose.axis])
+    side = pose.groove
+    frame = np.column_stack([np.cross(pose.axis, side), side, pose.axis])
     T[:3, :3] = frame
-    T[:3, 3] = pose.centre + pose.roll * radius
+    T[:3, 3] = pose.centre + side * radius
     bar.apply_transform(T)
     return bar
 
 
-def _notches(pose: SlotPose, length: float, height: float) -> list:
+def _notches(pose: SlotPose, length: float, radius: float, height: float) -> list:
     """index + 1 small cubes cut into the top face beyond the slot's distal end (+X side)."""
     import trimesh
 
     out = []
-    x0 = pose.centre[0] + 0.5 * length * abs(pose.axis[0]) + 1.0
+    # the slot's opening reaches the cylinder's whole extent along X (it is swept straight up)
+    half_x = 0.5 * length * abs(pose.axis[0]) + radius * math.sqrt(max(0.0, 1.0 - pose.axis[0] ** 2))
+    x0 = pose.centre[0] + half_x + 1.0 + NOTCH_MM / 2
     for k in range(pose.index + 1):
         cube = trimesh.creation.box(extents=(NOTCH_MM, NOTCH_MM, NOTCH_MM))
         cube.apply_translation((x0 + k * 1.5 * NOTCH_MM, pose.centre[1], height))

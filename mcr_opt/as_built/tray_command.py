@@ -30,7 +30,8 @@ def run(args) -> int:
     atomic_write_bytes(args.out, mesh.export(file_type="stl"))
     for p in poses:
         print(f"link {p.index}: axis {p.alpha_deg:.1f} deg from the field (+Z), distal end towards "
-              f"{'+X' if p.axis[0] >= 0 else '-X'}; body +x along {np.round(p.roll, 3).tolist()}")
+              f"{'+X' if p.axis[0] >= 0 else '-X'}; its body {p.groove_side} line in the groove "
+              f"(body +x along {np.round(p.roll, 3).tolist()})")
     ext = mesh.extents
     print(f"tray {ext[0]:.1f} x {ext[1]:.1f} x {ext[2]:.1f} mm, {len(poses)} slots; wrote {args.out}")
     return 0

@@ -95,7 +95,8 @@ def observed_log(tmp_path, sol, condition=AS_BUILT, noise_mm=0.05):
     log = tmp_path / "run.jsonl"
     with SimulatedRig(plant=plant, tracker_noise_mm=noise_mm) as sim:
         rig = tmp_path / "rig.toml"
-        rig.write_text(sim.rig_toml(rate_hz=20.0, reply_timeout_s=1.0))
+        # 5 Hz: a row may be one period late before the run stops, 0.2 s holds on a loaded machine
+        rig.write_text(sim.rig_toml(rate_hz=5.0, reply_timeout_s=1.0))
         assert main(["run", str(sol), "--rig", str(rig), "--log", str(log), "--observe"]) == 0
         sim.settle()
     return log
@@ -161,6 +162,16 @@ def _edit_row(lines, edit):
 
 BAD_LOGS = {
     "truncated": (lambda lines: lines[:-3], "no end line"),
+    "other link length": (lambda lines: [lines[0].replace('"link_length_m": 0.01', '"link_length_m": 0.02')]
+                          + lines[1:], "robot.link_length_m"),
+    "field not numbers": (lambda lines: _edit_row(lines, lambda e: e.__setitem__("field_T", ["a", "b", "c"])),
+                          "field_T: must be three finite numbers"),
+    "field of a tesla": (lambda lines: _edit_row(lines, lambda e: e.__setitem__("field_T", [2.0, 0.0, 0.0])),
+                         "beyond"),
+    "insertion a bool": (lambda lines: _edit_row(lines, lambda e: e.__setitem__("insertion_m", True)),
+                         "insertion_m: must be a finite number"),
+    "insertion beyond": (lambda lines: _edit_row(lines, lambda e: e.__setitem__("insertion_m", 1.0)),
+                         "beyond the robot's"),
     "not JSON": (lambda lines: lines[:4] + [lines[4][:40]] + lines[5:], "is not JSON"),
     "no points": (lambda lines: _edit_row(lines, lambda e: e.pop("measured_points_mm")), "measured_points_mm"),
     "NaN points": (lambda lines: _edit_row(lines, lambda e: e.__setitem__("measured_points_mm", [[float("nan")] * 3] * 4)),
@@ -246,3 +257,26 @@ def test_simulate_and_robustness_take_the_fabrication_tolerance(tmp_path, capsys
     assert "magnetization_deg = 3" in text and "magnetization turned 3 deg (robot 4)" in text
     assert main(["robustness", str(sol), "-o", str(tmp_path / "rb2"), "--magnetization-deg", "-1"]) == 2
     assert "--magnetization-deg" in capsys.readouterr().err
+
+
+def test_frames_the_closed_loop_refused_and_empty_runs_are_not_fitted(observed, tmp_path):
+    """A frame the closed loop's judge refused is dropped; a run that faulted before any
+    frame (appended before a good one, as logs are) is skipped, not a crash."""
+    from mcr_opt.as_built.observations import read_runs
+    from mcr_opt.solution import load_solution
+
+    folder, sol, log = observed
+    lines = log.read_text().splitlines()
+    start, end = json.loads(lines[0]), json.loads(lines[-1])
+    faulted = [json.dumps(start), json.dumps({**end, "outcome": "fault", "rows_done": 0})]
+
+    def refuse(entry):
+        entry["closed_loop"] = {"status": "open loop (refused frame: mirrored: ...)"}
+
+    both = tmp_path / "both.jsonl"
+    both.write_text("\n".join(faulted + _edit_row(lines, refuse)) + "\n")
+    runs = read_runs(both, load_solution(sol).fingerprint)
+    assert [len(r.observations) for r in runs] == [0, 49]  # 49 row frames + the final one, less the refused
+    assert any("refused frame" in why for _, why in runs[1].dropped)
+    out = tmp_path / "asbuilt.toml"
+    assert main(["identify", str(both), "--solution", str(sol), "-o", str(out), "--noise-mm", "0.1"]) == 0
