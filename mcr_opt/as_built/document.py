@@ -51,7 +51,10 @@ class AsBuilt(FrozenFields):
     def to_toml(self) -> str:
         lines = [f"format = {toml_value(FORMAT)}", f"version = {VERSION}", "", "[as_built]"]
         for key in ("solution", "magnetization_Am2", "magnetization_sigma_deg", "moment_scale", "moment_scale_sigma",
-                    "stiffness_scale", "stray_field_mT", "stray_field_sigma_mT", "fit_rms_mm"):
+                    "stiffness_scale"):
+            lines.append(f"{key} = {toml_value(_plain(getattr(self, key)))}")
+        lines.append("stiffness_scale_sigma = 0.0  # fixed by the gauge: see [as_built.identifiable]")
+        for key in ("stray_field_mT", "stray_field_sigma_mT", "fit_rms_mm"):
             lines.append(f"{key} = {toml_value(_plain(getattr(self, key)))}")
         lines += ["", "[as_built.identifiable]"]
         lines += [f"{k} = {toml_value(_plain(v))}" for k, v in self.identifiable.items()]
@@ -112,6 +115,7 @@ def load_as_built(path, n_links: int | None = None) -> AsBuilt:
         fit_rms_mm=float(sec.number("fit_rms_mm", 0.0, min=0)),
         stiffness_scale=float(sec.number("stiffness_scale", 1.0, min=0, min_exclusive=True)),
         file=str(path))
+    sec.number("stiffness_scale_sigma", 0.0, min=0)  # (the gauge's: read, and zero as written)
     identifiable = sec.raw("identifiable", {})
     fit = sec.raw("fit", {})
     for key, value in (("identifiable", identifiable), ("fit", fit)):
