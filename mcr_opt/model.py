@@ -195,9 +195,40 @@ def _moment_terms(q, m_body, B, frames=None):
     return axes, M, tau, float(distal[0] @ B)
 
 
-def _skew(b) -> np.ndarray:
+def skew(b) -> np.ndarray:
     """[b]x with [b]x a = b x a; row-wise, a x b = a @ [b]x."""
+    b = np.asarray(b, dtype=float)
     return np.array([[0.0, -b[2], b[1]], [b[2], 0.0, -b[0]], [-b[1], b[0], 0.0]])
+
+
+_skew = skew  # the model's own name for it
+
+
+def rotation_vector_matrix(w) -> np.ndarray:
+    """exp([w]x): the rotation by |w| about w (Rodrigues); the package's one axis-angle
+    rotation (the closed loop's base pose, the planner's transport, the tray)."""
+    w = np.asarray(w, dtype=float)
+    a = float(np.linalg.norm(w))
+    K = skew(w)
+    if a < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(a) / a * K + (1.0 - np.cos(a)) / a**2 * (K @ K)
+
+
+def smallest_rotation(a, b) -> np.ndarray:
+    """The smallest rotation taking unit vector a to unit vector b (a half turn about an
+    axis normal to a when b = -a)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    v = np.cross(a, b)
+    c = float(np.dot(a, b))
+    s = float(np.linalg.norm(v))
+    if s < 1e-15:
+        if c > 0:
+            return np.eye(3)
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    return rotation_vector_matrix(v / s * np.arctan2(s, c))
 
 
 def _generators(axes, M, B, N=None, w=None):

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .errors import InputError
+from .model import skew
 
 MT = 1e-3
 
@@ -178,10 +179,7 @@ class FabricationError:
         u = np.asarray(u, dtype=float)
         v, w = self._normals(u)
         norm = np.linalg.norm(w, axis=1)
-        cross = np.zeros((len(u), 3, 3))  # d(a x u)/du = [a]_x
-        a = self.axes
-        cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
-        cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
+        cross = np.array([skew(a) for a in self.axes])  # d(a x u)/du = [a]_x
         proj = np.eye(3) - v[:, :, None] * v[:, None, :]
         return (np.cos(self.turn_rad) * np.eye(3) + np.sin(self.turn_rad) * proj @ cross / norm[:, None, None])
 

@@ -404,3 +404,24 @@ def test_symbolic_pivots_and_lifted_residuals_match_numpy(n, seed):
     packed = np.array([[Pe[i, j] for i, j in model_symbolic.PACKED] for Pe in P[1:]]).reshape(-1)
     residuals = np.array(model_symbolic.lifted_pivot_function(n)(*args, D, C.reshape(-1), packed)).ravel()
     assert np.max(np.abs(residuals)) < 1e-12 * max(1.0, np.abs(D).max())
+
+
+def test_the_one_rotation_helper_against_scipy():
+    """model.rotation_vector_matrix is scipy's rotation vector; smallest_rotation takes a to
+    b by the angle between them, about their normal (a half turn for b = -a)."""
+    from scipy.spatial.transform import Rotation
+
+    from mcr_opt.model import rotation_vector_matrix, skew, smallest_rotation
+
+    rng = np.random.default_rng(3)
+    for w in [*rng.normal(size=(5, 3)), np.zeros(3), np.array([1e-14, 0, 0])]:
+        assert np.allclose(rotation_vector_matrix(w), Rotation.from_rotvec(w).as_matrix(), atol=1e-12)
+    a, b = rng.normal(size=3), rng.normal(size=3)
+    assert np.allclose(skew(a) @ b, np.cross(a, b))
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    R = smallest_rotation(a, b)
+    assert np.allclose(R @ a, b) and np.allclose(R.T @ R, np.eye(3))
+    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+    assert angle == pytest.approx(np.degrees(np.arccos(a @ b)))
+    half = smallest_rotation(a, -a)
+    assert np.allclose(half @ a, -a) and np.isclose(np.linalg.det(half), 1.0)

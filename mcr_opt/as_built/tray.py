@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..model import smallest_rotation
+
 FIELD_AXIS = np.array([0.0, 0.0, 1.0])
 CLEARANCE_MM = 0.15  # radial, for a printed slot to take a cast link
 FLOOR_MM = 1.5  # material under the deepest link
@@ -105,7 +107,7 @@ def _cylinder(pose: SlotPose, length: float, radius: float, lift: float = 0.0):
 
     cyl = trimesh.creation.cylinder(radius=radius, height=length, sections=SECTIONS)
     T = np.eye(4)
-    T[:3, :3] = _frame(pose.axis)
+    T[:3, :3] = smallest_rotation([0.0, 0.0, 1.0], pose.axis)  # the cylinder's +z along the link's axis
     T[:3, 3] = pose.centre + np.array([0.0, 0.0, lift])
     cyl.apply_transform(T)
     return cyl
@@ -148,12 +150,3 @@ def _notches(pose: SlotPose, length: float, radius: float, height: float) -> lis
         cube.apply_translation((x0 + k * 1.5 * NOTCH_MM, pose.centre[1], height))
         out.append(cube)
     return out
-
-
-def _frame(axis) -> np.ndarray:
-    """A rotation taking +z to ``axis``."""
-    z = np.asarray(axis, dtype=float)
-    helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(helper, z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])

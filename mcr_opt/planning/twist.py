@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import minimize
 
+from ..model import smallest_rotation
+
 GRID = 72  # twist grid of the global search: 5 degrees, well inside one energy basin
 _FD = 1e-6  # central-difference step of the polish gradient [rad]
 
@@ -54,22 +56,6 @@ def _rz(phi):
     return out
 
 
-def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking unit vector a to unit vector b (Rodrigues)."""
-    v = np.cross(a, b)
-    c = float(np.dot(a, b))
-    s = np.linalg.norm(v)
-    if s < 1e-15:
-        if c > 0:
-            return np.eye(3)
-        # a half turn: any axis normal to a will do
-        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-        axis /= np.linalg.norm(axis)
-        return 2 * np.outer(axis, axis) - np.eye(3)
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx * ((1 - c) / s**2)
-
-
 def transport_frames(directions: np.ndarray) -> np.ndarray:
     """Parallel-transport link frames F_i (z along d_i), starting from the base frame."""
     d = np.asarray(directions, dtype=float)
@@ -77,7 +63,7 @@ def transport_frames(directions: np.ndarray) -> np.ndarray:
     frames = np.empty((len(d), 3, 3))
     prev_d, prev_f = np.array([0.0, 0, 1]), np.eye(3)  # the unbent robot along base +z
     for i, di in enumerate(d):
-        prev_f = _min_rotation(prev_d, di) @ prev_f
+        prev_f = smallest_rotation(prev_d, di) @ prev_f
         prev_f[:, 2] = di  # keep z exact against rounding
         prev_d = di
         frames[i] = prev_f

@@ -15,23 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model import rotation_vector_matrix, skew  # noqa: F401 - (rotation_vector_matrix also imported from here)
 from ..rig_conditions import base_pose_angles
-
-
-def skew(v) -> np.ndarray:
-    """[v]x, with [v]x u = v x u."""
-    x, y, z = (float(a) for a in v)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def rotation_vector_matrix(w) -> np.ndarray:
-    """exp([w]x) (Rodrigues)."""
-    w = np.asarray(w, dtype=float)
-    a = float(np.linalg.norm(w))
-    K = skew(w)
-    if a < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + np.sin(a) / a * K + (1.0 - np.cos(a)) / a**2 * (K @ K)
 
 
 class BasePose:
