@@ -342,5 +342,4 @@ def retraction_document(schedule, **more) -> dict:
     """The solution's ``retraction`` value for field-first withdraw rows ``schedule``;
     ``more``: the keys that say how it was made and how it replays."""
     return {"version": RETRACTION_VERSION, "order": "field first, then withdraw",
-            "schedule": [{"insertion_m": float(s), "field_T": np.asarray(B, dtype=float).tolist()}
-                         for s, B in schedule], **more}
+            "schedule": _row_documents(schedule), **more}

@@ -75,7 +75,7 @@ def characterize(sol, design, *, max_field_T: float, max_change_T: float, noise_
                     up = _ramp(B, target, max_change_T)
                     down = _ramp(target, B, max_change_T)
                     probe_rows = [(s, f) for f in up] + [(s, target)] + [(s, f) for f in down]
-                    J = _probe_jacobian(model, rows[:r + 1], probe_rows, len(up) + 1, design, tube, radius)
+                    J = _probe_jacobian(model, rows[:r + 1], probe_rows, design, tube, radius)
                     if J is not None:
                         candidates.append({"row": r, "rows": probe_rows, "info": _information(J, noise_mm),
                                            "depth_mm": s * 1e3, "field_change_mT": (target - B) * 1e3})
@@ -123,7 +123,7 @@ def _all_frames_jacobian(model, rows) -> np.ndarray:
     return np.concatenate([j.reshape(-1, model.n_params) for j in pred.jacobians])
 
 
-def _probe_jacobian(model, prefix, probe_rows, hold_index, design, tube, radius):
+def _probe_jacobian(model, prefix, probe_rows, design, tube, radius):
     """The Jacobian of every frame an observe run takes of a probe after ``prefix`` (its
     ramps, its hold), or None when the probe breaks a limit (stability, the lumen, the way
     back)."""

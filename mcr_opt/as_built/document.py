@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import Section, atomic_write_text, check_array, read_toml, toml_value
-from ..record import FrozenFields
+from ..record import FrozenFields, thawed
 
 FORMAT = "mcr-opt/as-built"
 VERSION = 1
@@ -52,14 +52,14 @@ class AsBuilt(FrozenFields):
         lines = [f"format = {toml_value(FORMAT)}", f"version = {VERSION}", "", "[as_built]"]
         for key in ("solution", "magnetization_Am2", "magnetization_sigma_deg", "moment_scale", "moment_scale_sigma",
                     "stiffness_scale"):
-            lines.append(f"{key} = {toml_value(_plain(getattr(self, key)))}")
+            lines.append(f"{key} = {toml_value(thawed(getattr(self, key)))}")
         lines.append("stiffness_scale_sigma = 0.0  # fixed by the gauge: see [as_built.identifiable]")
         for key in ("stray_field_mT", "stray_field_sigma_mT", "fit_rms_mm"):
-            lines.append(f"{key} = {toml_value(_plain(getattr(self, key)))}")
+            lines.append(f"{key} = {toml_value(thawed(getattr(self, key)))}")
         lines += ["", "[as_built.identifiable]"]
-        lines += [f"{k} = {toml_value(_plain(v))}" for k, v in self.identifiable.items()]
+        lines += [f"{k} = {toml_value(thawed(v))}" for k, v in self.identifiable.items()]
         lines += ["", "[as_built.fit]"]
-        lines += [f"{k} = {toml_value(_plain(v))}" for k, v in self.fit.items()]
+        lines += [f"{k} = {toml_value(thawed(v))}" for k, v in self.fit.items()]
         if self.covariance is not None:
             lines += ["", "[as_built.covariance]", f"parameters = {toml_value(list(self.parameters))}",
                       f"matrix = {toml_value(np.asarray(self.covariance).tolist())}"]
@@ -67,14 +67,6 @@ class AsBuilt(FrozenFields):
 
     def save(self, path) -> None:
         atomic_write_text(path, self.to_toml())
-
-
-def _plain(value):
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (tuple, list)):
-        return [_plain(v) for v in value]
-    return value
 
 
 def load_as_built(path, n_links: int | None = None) -> AsBuilt:

@@ -139,8 +139,9 @@ def _row(path, where, entry, run) -> None:
                          "(record it with mcr-opt run --observe)")
     rows_before = len(run["commands"])
     previous = run["commands"][-1][0] if run["commands"] else 0.0
-    status = (entry.get("closed_loop") or {}).get("status", "") if isinstance(entry.get("closed_loop"), dict) else ""
-    if "refused frame" in str(status):  # the closed loop's judge refused it (mirrored, frozen, ...)
+    loop = entry.get("closed_loop")
+    status = str(loop.get("status", "")) if isinstance(loop, dict) else ""
+    if "refused frame" in status:  # the closed loop's judge refused it (mirrored, frozen, ...)
         run["dropped"].append((where, str(status)))
     else:
         _frame(path, where, entry, run, rows_before, previous)

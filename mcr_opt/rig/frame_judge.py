@@ -194,7 +194,7 @@ class RobotFrameCheck:
         verdict = None
         if n and len(pred) >= n:
             now = float(np.sum((pts - pred[:n]) ** 2))
-            for old_row, old in earlier:
+            for back_index, (old_row, old) in enumerate(earlier):
                 rows_back = (row - old_row) if row is not None and old_row is not None else None
                 if rows_back is not None and not 1 <= rows_back <= LAG_ROWS:
                     continue  # rows in between had no judged frame: that prediction is not "the last row's"
@@ -208,7 +208,7 @@ class RobotFrameCheck:
                 how = None
                 if evidence > LAG_SIGMAS:
                     how = f"by {evidence:.1f} noise sigmas in this row (at most {LAG_SIGMAS:g})"
-                if old is earlier[0][1]:
+                if back_index == 0:  # the last row's prediction carries the CUSUM
                     tested = True
                     self._lag_sum = max(0.0, self._lag_sum + evidence - LAG_DRIFT)
                     self.measures.update(lag_sigmas=round(evidence, 3), lag_cusum=round(self._lag_sum, 3))
